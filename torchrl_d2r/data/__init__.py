@@ -1,0 +1,23 @@
+"""Demonstrations: LeRobot v3 datasets, TorchRL demo buffers, and the prefix-clip dataset D_sub."""
+from __future__ import annotations
+
+from torchrl_d2r.data.collect import CollectResult, collect_scripted_demos, policy_image_key
+from torchrl_d2r.data.demos import DemoEpisode, load_demo_buffer, read_demo_episodes
+from torchrl_d2r.data.lerobot_io import demo_features, open_lerobot_dataset, write_lerobot_dataset
+from torchrl_d2r.data.prefix_clips import PrefixClip, PrefixClipDataset, clip_frame_indices, sticky_labels
+
+__all__ = [
+    "CollectResult",
+    "DemoEpisode",
+    "PrefixClip",
+    "PrefixClipDataset",
+    "clip_frame_indices",
+    "collect_scripted_demos",
+    "demo_features",
+    "load_demo_buffer",
+    "open_lerobot_dataset",
+    "policy_image_key",
+    "read_demo_episodes",
+    "sticky_labels",
+    "write_lerobot_dataset",
+]
