@@ -8,6 +8,13 @@ Subpackages:
 """
 from __future__ import annotations
 
+import os
+
+# Headless rendering for MuJoCo (MetaWorld, robosuite): EGL works with Mesa's llvmpipe on machines
+# with no display or GPU. It must be set before mujoco is first imported, by any subpackage.
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
 __version__ = "0.1.0"
 
 __all__ = ["__version__"]

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import abc
+import atexit
+import weakref
 from dataclasses import dataclass
 from typing import Literal
 
@@ -13,6 +15,17 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 __all__ = ["RewardMode", "REWARD_MODES", "CameraConfig", "FixedLengthSimEnv"]
+
+# Envs holding GL renderers. Closing them before interpreter teardown avoids EGL tracebacks from
+# renderers garbage-collected after the EGL display is gone (an env the user never closed).
+_LIVE_RENDERING_ENVS: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_live_renderers() -> None:
+    for env in list(_LIVE_RENDERING_ENVS):
+        env._close_renderers()
+
 
 RewardMode = Literal["none", "gt_sparse", "gt_step"]
 REWARD_MODES: tuple[str, ...] = ("none", "gt_sparse", "gt_step")
@@ -91,7 +104,7 @@ class FixedLengthSimEnv(EnvBase):
             if cam is not None:
                 self._check_camera(cam.camera)
                 self.cameras[key] = cam
-        self._renderers: dict[int, object] = {}
+        self._renderers: dict[int, tuple] = {}  # size -> (model, mujoco.Renderer)
         self._t = 0
         self._make_specs()
 
@@ -120,8 +133,12 @@ class FixedLengthSimEnv(EnvBase):
         """One simulator step: returns the state vector and the success signal."""
 
     @abc.abstractmethod
-    def _render_camera(self, camera: str, size: int) -> np.ndarray:
-        """An upright, unmirrored ``uint8 [size, size, 3]`` image from ``camera``."""
+    def _mj_model_data(self) -> tuple:
+        """The simulator's current ``(mujoco.MjModel, mujoco.MjData)``."""
+
+    def _orient(self, camera: str, img: np.ndarray) -> np.ndarray:
+        """Turns a raw MuJoCo render of ``camera`` upright (identity unless a camera is mounted oddly)."""
+        return img
 
     # ---- specs --------------------------------------------------------------------------------
     def _check_camera(self, camera: str) -> None:
@@ -156,6 +173,36 @@ class FixedLengthSimEnv(EnvBase):
         )
 
     # ---- rendering ----------------------------------------------------------------------------
+    def _render_camera(self, camera: str, size: int, *, segmentation: bool = False) -> np.ndarray:
+        """An upright, unmirrored image from ``camera``: ``uint8 [size, size, 3]``, or with
+        ``segmentation`` MuJoCo's ``int32 [size, size, 2]`` (object id, object type) per pixel."""
+        import mujoco
+
+        model, data = self._mj_model_data()
+        entry = self._renderers.get(size)
+        if entry is None or entry[0] is not model:
+            # Created on first use, so that building an env (e.g. ParallelEnv's metadata copy in the
+            # parent process) opens no GL context; rebuilt if the simulator replaced its model.
+            if entry is not None:
+                entry[1].close()
+            entry = self._renderers[size] = (model, mujoco.Renderer(model, height=size, width=size))
+            _LIVE_RENDERING_ENVS.add(self)
+        renderer = entry[1]
+        if segmentation:
+            renderer.enable_segmentation_rendering()
+        try:
+            renderer.update_scene(data, camera=camera)
+            img = renderer.render()
+        finally:
+            if segmentation:
+                renderer.disable_segmentation_rendering()
+        return np.ascontiguousarray(self._orient(camera, img))
+
+    def _close_renderers(self) -> None:
+        for _, renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
+
     def _apply_render_options(self, model) -> None:
         """Shadows and reflections off (speed), if asked. Call once the MuJoCo model exists."""
         if not self.shadows:
@@ -163,7 +210,7 @@ class FixedLengthSimEnv(EnvBase):
         if not self.reflections:
             model.mat_reflectance[:] = 0
 
-    def _images(self) -> dict[str, torch.Tensor]:
+    def render_cameras(self) -> dict[str, torch.Tensor]:
         """Renders every configured camera; one render per camera, resized for smaller views."""
         out: dict[str, torch.Tensor] = {}
         cache: dict[str, np.ndarray] = {}
@@ -188,7 +235,7 @@ class FixedLengthSimEnv(EnvBase):
             "success": torch.tensor([bool(success)]),
             "step_count": torch.tensor([self._t], dtype=torch.int64),
         }
-        obs.update(self._images())
+        obs.update(self.render_cameras())
         return obs
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

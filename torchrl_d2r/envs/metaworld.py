@@ -118,26 +118,18 @@ class MetaWorldEnv(FixedLengthSimEnv):
         self._last_obs = obs
         return obs, bool(info["success"] > 0.5)
 
-    def _render_camera(self, camera: str, size: int) -> np.ndarray:
-        import mujoco
+    def _mj_model_data(self) -> tuple:
+        return self._mw.model, self._mw.data
 
-        renderer = self._renderers.get(size)
-        if renderer is None:
-            # Created on first use so that building the env (e.g. ParallelEnv's metadata copy in the
-            # parent process) opens no GL context.
-            renderer = self._renderers[size] = mujoco.Renderer(self._mw.model, height=size, width=size)
-        renderer.update_scene(self._mw.data, camera=camera)
-        img = renderer.render()
+    def _orient(self, camera: str, img: np.ndarray) -> np.ndarray:
         if camera.startswith("corner"):
             # MetaWorld's corner cameras are mounted upside down: rotate 180 degrees (a vertical
             # flip alone would mirror the scene).
-            img = img[::-1, ::-1]
-        return np.ascontiguousarray(img)
+            return img[::-1, ::-1]
+        return img
 
     def close(self, *, raise_if_closed: bool = True) -> None:
-        for renderer in self._renderers.values():
-            renderer.close()
-        self._renderers.clear()
+        self._close_renderers()
         if getattr(self, "_mw", None) is not None:
             self._mw.close()
         super().close(raise_if_closed=raise_if_closed)

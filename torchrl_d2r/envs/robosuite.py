@@ -125,7 +125,8 @@ class RobosuiteEnv(FixedLengthSimEnv):
         if render:
             ensure_numba_kernels_compiled()
         self.scene = scene
-        self._sim = make_robosuite_sim(scene, render=render, horizon=max_steps * action_repeat + 1)
+        # we render with our own mujoco.Renderer; robosuite's offscreen renderer would be a second GL context
+        self._sim = make_robosuite_sim(scene, render=False, horizon=max_steps * action_repeat + 1)
         self._rng = np.random.default_rng(seed)
         self._obs_keys = ("robot0_proprio-state", "object-state")
         obs = self._sim.reset()
@@ -181,11 +182,11 @@ class RobosuiteEnv(FixedLengthSimEnv):
         obs, _, _, _ = self._sim.step(action)
         return self._state(obs), bool(self._sim._check_success())
 
-    def _render_camera(self, camera: str, size: int) -> np.ndarray:
-        img = self._sim.sim.render(camera_name=camera, width=size, height=size)
-        return np.ascontiguousarray(img[::-1])  # OpenGL rows run bottom-up
+    def _mj_model_data(self) -> tuple:
+        return self._sim.sim.model._model, self._sim.sim.data._data
 
     def close(self, *, raise_if_closed: bool = True) -> None:
+        self._close_renderers()
         if getattr(self, "_sim", None) is not None:
             self._sim.close()
             self._sim = None

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Sets up everything torchrl_d2r needs, idempotently: system libraries (where it can), a Python 3.12
+# virtual environment in .venv/ with the pinned stack (requirements/lock.txt), and the package itself.
+# Safe to rerun: it does nothing when the environment already matches the lock file.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+log() { echo "[setup] $*" >&2; }
+
+# ---- system libraries ---------------------------------------------------------------------------
+# torchcodec (lerobot's video decoder) links the FFmpeg 5 shared libraries; MuJoCo renders headless
+# through EGL (Mesa).
+SYSTEM_PKGS=(libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4
+             libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)
+missing_libs() {
+  for lib in libavcodec.so.59 libavformat.so.59 libavutil.so.57 libswscale.so.6 libEGL.so.1; do
+    ldconfig -p 2>/dev/null | grep -q "$lib" || { echo "$lib"; return; }
+  done
+}
+if [ -n "$(missing_libs)" ]; then
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && command -v sudo >/dev/null && SUDO="sudo"
+  if command -v apt-get >/dev/null && { [ "$(id -u)" -eq 0 ] || [ -n "$SUDO" ]; }; then
+    log "installing system libraries: ${SYSTEM_PKGS[*]}"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${SYSTEM_PKGS[@]}" >/dev/null
+  else
+    log "WARNING: missing $(missing_libs); install FFmpeg 5 and EGL libraries (${SYSTEM_PKGS[*]}) by hand."
+  fi
+fi
+
+# ---- Python 3.12 --------------------------------------------------------------------------------
+is_py312() { "$@" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 12))' >/dev/null 2>&1; }
+find_python() {
+  if [ -n "${D2R_PYTHON:-}" ] && is_py312 "$D2R_PYTHON"; then echo "$D2R_PYTHON"; return; fi
+  for cand in python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12 python3; do
+    if command -v "$cand" >/dev/null && is_py312 "$cand"; then command -v "$cand"; return; fi
+  done
+  # pyenv shims fail when the global version is not 3.12: ask pyenv for an installed 3.12 directly.
+  if command -v pyenv >/dev/null; then
+    for v in $(pyenv versions --bare 2>/dev/null | grep -E '^3\.12(\.[0-9]+)?$' | sort -V -r); do
+      p="$(pyenv root)/versions/$v/bin/python3.12"
+      if is_py312 "$p"; then echo "$p"; return; fi
+    done
+  fi
+  return 1
+}
+
+# ---- the virtual environment --------------------------------------------------------------------
+STAMP=".venv/.d2r-installed"
+WANT="$(cat requirements/lock.txt pyproject.toml | sha256sum | cut -d' ' -f1)"
+if [ -x .venv/bin/python ] && [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$WANT" ]; then
+  exit 0
+fi
+PY="$(find_python)" || { log "ERROR: Python 3.12 not found. Install CPython 3.12, or set D2R_PYTHON=/path/to/python3.12."; exit 1; }
+if ! is_py312 .venv/bin/python; then
+  log "creating .venv with $PY"
+  rm -rf .venv
+  "$PY" -m venv .venv
+fi
+log "installing the pinned stack (requirements/lock.txt); the first time takes a few minutes"
+.venv/bin/python -m pip install -q --upgrade "pip>=24"
+.venv/bin/python -m pip install -q -r requirements/lock.txt
+.venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+.venv/bin/python -m pip check
+echo "$WANT" > "$STAMP"
+log "done: $(.venv/bin/d2r --version)"

@@ -1,0 +1,37 @@
+"""Shared fixtures. Everything here is real: MetaWorld/robosuite simulation, lerobot's writer/reader."""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+import torchrl_d2r  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is imported)
+
+torch.set_num_threads(1)
+
+DEMO_TASK = "metaworld/coffee-push"  # the scripted policy solves it at every seed tried, in ~30 steps
+DEMO_SEED = 3
+
+
+@pytest.fixture(scope="session")
+def demo_dataset(tmp_path_factory):
+    """3 scripted coffee-push demos with the policy view, written by ``d2r collect`` (in-process)."""
+    from torchrl_d2r.cli import main
+
+    out = tmp_path_factory.mktemp("demos") / "coffee-push"
+    rc = main(["collect", "--task", DEMO_TASK, "--episodes", "3", "--seed", str(DEMO_SEED), "--out", str(out),
+               "--policy-pixels", "--no-shadows"])
+    assert rc == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def demo_episodes(demo_dataset):
+    from torchrl_d2r.data import read_demo_episodes
+
+    return read_demo_episodes(demo_dataset, progress=False)
