@@ -32,6 +32,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         args.episodes,
         args.out,
         seed=args.seed,
+        max_steps=args.max_steps,
         policy_pixels=args.policy_pixels,
         policy_size=args.policy_size,
         critic_size=args.critic_size,
@@ -80,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="new dataset folder")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=None, help="episode length (default: the task's)")
     p.add_argument("--policy-pixels", action="store_true", help="also record the policy view")
     p.add_argument("--policy-size", type=int, default=84)
     p.add_argument("--critic-size", type=int, default=224)

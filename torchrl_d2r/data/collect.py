@@ -67,6 +67,7 @@ def collect_scripted_demos(
     out: str | Path,
     *,
     seed: int = 0,
+    max_steps: int | None = None,
     policy_pixels: bool = False,
     policy_size: int = 84,
     critic_size: int = 224,
@@ -87,6 +88,7 @@ def collect_scripted_demos(
 
     Keyword Args:
         seed: seeds the env; the same seed gives the same dataset.
+        max_steps: episode length in policy steps (default: the task's, 100 for MetaWorld).
         policy_pixels: also record the policy camera (same camera, ``policy_size`` px).
         policy_size: size of the policy view.
         critic_size: size of the critic view.
@@ -112,7 +114,8 @@ def collect_scripted_demos(
     if num_episodes < 1:
         raise ValueError(f"collect_scripted_demos: num_episodes must be >= 1, got {num_episodes}.")
     env = make_env(task, critic_pixels=True, critic_size=critic_size, pixels=policy_pixels,
-                   policy_size=policy_size, reward_mode="gt_sparse", seed=seed, shadows=shadows)
+                   policy_size=policy_size, reward_mode="gt_sparse", seed=seed, shadows=shadows,
+                   max_steps=max_steps)
     policy = ENV_POLICY_MAP[info.scene]()
     max_attempts = max_attempts or 10 * num_episodes
     stats = {"accepted": 0, "rejected": 0, "attempts": 0}

@@ -19,7 +19,7 @@ from torchrl_d2r.data.lerobot_io import (
     read_sidecar,
 )
 
-__all__ = ["DemoEpisode", "read_demo_episodes", "load_demo_buffer", "DEFAULT_BUFFER_KEY_MAP"]
+__all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer", "DEFAULT_BUFFER_KEY_MAP"]
 
 
 @dataclass
@@ -153,6 +153,33 @@ def read_demo_episodes(
 DEFAULT_BUFFER_KEY_MAP = {"state": "observation", "critic": "critic_pixels", "policy": "pixels"}
 
 
+def _demo_buffer_class():
+    from torchrl.data.datasets import LeRobotExperienceReplay
+
+    class DemoReplayBuffer(LeRobotExperienceReplay):
+        """:class:`~torchrl.data.datasets.LeRobotExperienceReplay` whose samples carry no ``"index"`` entry.
+
+        ``TensorDictReplayBuffer`` writes the sampled storage indices into every sample, while the
+        online half of :class:`~torchrl.data.OfflineToOnlineReplayBuffer` is a plain
+        ``ReplayBuffer`` that does not, so the two batches could not be concatenated. The indices
+        stay available through ``sample(return_info=True)``.
+        """
+
+        def sample(self, batch_size: int | None = None, return_info: bool = False, include_info=None):
+            out = super().sample(batch_size, return_info=return_info, include_info=include_info)
+            data = out[0] if return_info else out
+            data.pop("index", None)
+            return out
+
+    return DemoReplayBuffer
+
+
+def __getattr__(name: str):  # DemoReplayBuffer is built lazily: importing torchrl.data.datasets is slow
+    if name == "DemoReplayBuffer":
+        return _demo_buffer_class()
+    raise AttributeError(name)
+
+
 def load_demo_buffer(
     source: str | Path,
     *,
@@ -161,6 +188,7 @@ def load_demo_buffer(
     critic_camera: str | None = None,
     policy_camera: str | None = None,
     episodes: Sequence[int] | None = None,
+    transform=None,
     progress: bool = True,
 ):
     """A LeRobot demo dataset as a TorchRL replay buffer of TED transitions.
@@ -168,13 +196,16 @@ def load_demo_buffer(
     Built with torchrl's :class:`~torchrl.data.datasets.LeRobotExperienceReplay` (``from_columns``)
     on frames read by lerobot's own reader. Keys match :func:`~torchrl_d2r.envs.make_env`:
     ``observation``, ``action``, ``success``, ``pixels`` / ``critic_pixels`` (HWC ``uint8``) at the
-    root, and ``("next", ...)`` for the same observations at ``t + 1`` plus ``reward``, ``success``,
-    ``done``, ``terminated`` (always ``False``: episodes are fixed length) and ``truncated``. The
+    root with ``step_count`` and ``done``/``terminated``/``truncated`` (``False``), and
+    ``("next", ...)`` for the same observations at ``t + 1`` plus ``reward``, ``success``, ``done``,
+    ``terminated`` (always ``False``: episodes are fixed length) and ``truncated``. The
     last step of an episode has no recorded next observation: its ``next`` observation repeats the
     last one and ``("next", "truncated")`` is set — never bootstrap from it. ``episode`` and
     ``frame`` make the buffer episode-aware (``SliceSampler(traj_key="episode")`` when
-    ``slice_len`` is given); it can serve as the offline half of
-    :class:`~torchrl.data.OfflineToOnlineReplayBuffer`.
+    ``slice_len`` is given; torchrl's slice sampler then also marks slice ends ``done``/``truncated``).
+    It serves as the offline half of :class:`~torchrl.data.OfflineToOnlineReplayBuffer` once both
+    halves have the same keys (drop ``episode``, ``frame`` and ``language_instruction`` with
+    ``transform=ExcludeTransform(...)`` when the online data comes straight from the env).
 
     Args:
         source: a LeRobot dataset folder or hub repo id.
@@ -185,10 +216,12 @@ def load_demo_buffer(
         critic_camera: image feature suffix to load as ``critic_pixels`` (e.g. ``"corner2"``).
         policy_camera: image feature suffix to load as ``pixels`` (e.g. ``"corner2_84"``).
         episodes: which episodes (default all).
+        transform: a transform applied to every sample.
         progress: progress bar while decoding video.
-    """
-    from torchrl.data.datasets import LeRobotExperienceReplay
 
+    Returns:
+        a :class:`DemoReplayBuffer`.
+    """
     cams = {k: v for k, v in (("critic", critic_camera), ("policy", policy_camera)) if v is not None}
     demos = read_demo_episodes(source, cameras=list(dict.fromkeys(cams.values())), episodes=episodes, progress=progress)
     for d in demos:
@@ -215,6 +248,10 @@ def load_demo_buffer(
         add("next.observation", shifted(d.state))
         add("action", d.action)
         add("success", prev_success)
+        add("step_count", np.arange(T))
+        add("next.step_count", np.arange(1, T + 1))
+        for flag in ("done", "terminated", "truncated"):
+            add(flag, np.zeros(T, dtype=bool))
         add("next.success", d.success)
         add("next.reward", d.reward)
         add("next.done", last)
@@ -234,13 +271,14 @@ def load_demo_buffer(
             columns[name] = parts
             continue
         arr = torch.as_tensor(np.concatenate(parts))
-        if name in ("next.success", "next.done", "next.truncated", "next.terminated", "success"):
+        flags = ("success", "done", "terminated", "truncated")
+        if name.removeprefix("next.") in flags:
             arr = arr.bool()
-        if name in ("success", "next.reward") or arr.ndim == 1 and name.startswith("next."):
+        if name.removeprefix("next.") in flags + ("reward", "step_count"):
             arr = arr.reshape(-1, 1)
         columns[name] = arr
     key_map = {name: tuple(name.split(".")) if name.startswith("next.") else name for name in columns}
     key_map.update({"episode_index": "episode", "frame_index": "frame", "task": "language_instruction"})
-    return LeRobotExperienceReplay.from_columns(
-        columns, repo_id=str(source), key_map=key_map, batch_size=batch_size, slice_len=slice_len
+    return _demo_buffer_class().from_columns(
+        columns, repo_id=str(source), key_map=key_map, batch_size=batch_size, slice_len=slice_len, transform=transform
     )

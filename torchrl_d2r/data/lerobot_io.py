@@ -146,6 +146,7 @@ def open_lerobot_dataset(source: str | Path):
 
     Raises:
         FileNotFoundError: a path that exists but is not a LeRobot dataset.
+        ValueError: a dataset with no episodes.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -156,6 +157,9 @@ def open_lerobot_dataset(source: str | Path):
                 f"{path} is not a LeRobot dataset: meta/info.json is missing. Pass the dataset's root folder "
                 "(the one holding meta/, data/ and videos/)."
             )
+        # lerobot falls back to the hub when a local dataset has no data files: catch the empty case first
+        if json.loads((path / "meta" / "info.json").read_text()).get("total_episodes", 0) == 0:
+            raise ValueError(f"{path}: the dataset is empty (0 episodes). Record demos first, e.g. `d2r collect`.")
         return LeRobotDataset(f"local/{path.name}", root=path, return_uint8=True)
     if str(source).count("/") != 1 or str(source).startswith((".", "/")):
         raise FileNotFoundError(f"{source} is neither an existing folder nor a hub repo id '<user>/<name>'.")

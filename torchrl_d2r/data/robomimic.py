@@ -87,7 +87,7 @@ def convert_robomimic(
     import h5py
 
     from torchrl_d2r.envs import CameraConfig
-    from torchrl_d2r.envs.robosuite import RobosuiteEnv
+    from torchrl_d2r.envs.robosuite import RobosuiteEnv, fresh_observations
     from torchrl_d2r.envs.tasks import ROBOSUITE_TASKS, get_task_info
 
     env_name = read_robomimic_env_name(hdf5)
@@ -125,7 +125,7 @@ def convert_robomimic(
             for t, state in enumerate(states):
                 sim_env.sim.set_state_from_flattened(state)
                 sim_env.sim.forward()
-                obs = sim_env._get_observations(force_update=True)
+                obs = fresh_observations(sim_env)
                 rows.setdefault(STATE_KEY, []).append(env._state(obs))
                 for role, img in env.render_cameras().items():
                     cam = env.cameras[role]

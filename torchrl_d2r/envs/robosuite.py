@@ -11,7 +11,7 @@ import torch
 
 from torchrl_d2r.envs._base import CameraConfig, FixedLengthSimEnv, RewardMode
 
-__all__ = ["RobosuiteEnv", "ensure_numba_kernels_compiled", "make_robosuite_sim"]
+__all__ = ["RobosuiteEnv", "ensure_numba_kernels_compiled", "fresh_observations", "make_robosuite_sim"]
 
 _WARM_MARKER = ".torchrl_d2r_numba_warm"
 
@@ -45,6 +45,17 @@ def make_robosuite_sim(scene: str, *, render: bool, **env_kwargs):
     )
     kwargs.update(env_kwargs)
     return robosuite.make(scene, **kwargs)
+
+
+def fresh_observations(sim_env) -> dict:
+    """robosuite's observations of the simulator's current state, after setting a state by hand.
+
+    Object observables relative to the gripper read the gripper pose from an observation cache that
+    the same pass refills, so a single forced pass after a state jump mixes in the previous state's
+    gripper pose. A second pass reads the refreshed cache.
+    """
+    sim_env._get_observations(force_update=True)
+    return sim_env._get_observations(force_update=True)
 
 
 def _numba_cache_dir() -> Path:
