@@ -76,8 +76,6 @@ def test_check_env_specs_single(task, pixels):
 @pytest.mark.parametrize("parallel", [False, True])
 @pytest.mark.parametrize("pixels", [False, True])
 def test_check_env_specs_batched(task, parallel, pixels):
-    if task == RS and parallel and not pixels:
-        pytest.skip("covered by the pixel variant; each spawned robosuite worker costs ~5 s")
     env = make_batched_env(task, 2, parallel=parallel, seed=0, critic_pixels=pixels, critic_size=64,
                            max_steps=4)
     try:
