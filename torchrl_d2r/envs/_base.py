@@ -19,12 +19,25 @@ __all__ = ["RewardMode", "REWARD_MODES", "CameraConfig", "FixedLengthSimEnv"]
 # Envs holding GL renderers. Closing them before interpreter teardown avoids EGL tracebacks from
 # renderers garbage-collected after the EGL display is gone (an env the user never closed).
 _LIVE_RENDERING_ENVS: weakref.WeakSet = weakref.WeakSet()
+_ATEXIT_REGISTERED = False
 
 
-@atexit.register
 def _close_live_renderers() -> None:
     for env in list(_LIVE_RENDERING_ENVS):
-        env._close_renderers()
+        try:
+            env._close_renderers()
+        except Exception:  # noqa: BLE001 - best effort at interpreter exit
+            pass
+
+
+def _track_renderers(env: FixedLengthSimEnv) -> None:
+    global _ATEXIT_REGISTERED
+    if not _ATEXIT_REGISTERED:
+        # Registered after mujoco's GL module (imported with the first renderer) registered its own
+        # teardown: atexit runs last-in first-out, so renderers close while the display still exists.
+        atexit.register(_close_live_renderers)
+        _ATEXIT_REGISTERED = True
+    _LIVE_RENDERING_ENVS.add(env)
 
 
 RewardMode = Literal["none", "gt_sparse", "gt_step"]
@@ -186,7 +199,7 @@ class FixedLengthSimEnv(EnvBase):
             if entry is not None:
                 entry[1].close()
             entry = self._renderers[size] = (model, mujoco.Renderer(model, height=size, width=size))
-            _LIVE_RENDERING_ENVS.add(self)
+            _track_renderers(self)
         renderer = entry[1]
         if segmentation:
             renderer.enable_segmentation_rendering()

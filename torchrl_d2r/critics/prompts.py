@@ -1,0 +1,64 @@
+"""The VLM-SD critic's prompts, verbatim from the official Demo2Reward code (``utils/prompts.py``).
+
+The paper's typeset boxes differ in line breaks from the code's strings; the code's wording produced
+the paper's numbers, so it is used here. The only variable part besides the instruction is the robot
+description: "a simulated robot" in simulation, "a robot" on a real robot (the paper drops the word
+"simulated" there).
+"""
+from __future__ import annotations
+
+__all__ = [
+    "CRITIC_SYSTEM_TEMPLATE",
+    "CRITIC_USER_TEMPLATE",
+    "critic_system_prompt",
+    "critic_user_prompt",
+    "generic_instruction",
+    "robot_description",
+]
+
+CRITIC_SYSTEM_TEMPLATE = (
+    "You are an expert roboticist tasked to decide whether {robot_desc} has completed a "
+    "given task using a short video and a task instruction.\n"
+    "\n"
+    "Output format:\n"
+    "Return a single character with no extra text:\n"
+    "\"1\" if the task is completed in this frame;\n"
+    "\"0\" otherwise.\n"
+    "Do not explain your answer."
+)
+
+# The episode prompt. In the message the clip's frames come first, then this text: every candidate
+# instruction shares the images and the text before "{instruction}".
+CRITIC_USER_TEMPLATE = (
+    "Here is a sequence of frames showing a robot policy attempting to solve a task. "
+    "I need your help determining whether the policy is successful.\n\n"
+    "Instruction: {instruction}\n"
+    "Output EXACTLY a single character, either 0 or 1, to denote task completion. "
+    "Use 1 if the task is completed; 0 otherwise. Use no other symbols or formatting."
+)
+
+
+def robot_description(real_robot: bool) -> str:
+    """ "a simulated robot", or "a robot" for a real one."""
+    return "a robot" if real_robot else "a simulated robot"
+
+
+def critic_system_prompt(real_robot: bool = False) -> str:
+    """The VLM-SD system prompt."""
+    return CRITIC_SYSTEM_TEMPLATE.format(robot_desc=robot_description(real_robot))
+
+
+def critic_user_prompt(instruction: str) -> str:
+    """The VLM-SD episode prompt around ``instruction`` (the text after the frames)."""
+    return CRITIC_USER_TEMPLATE.format(instruction=instruction)
+
+
+def generic_instruction(task: str, real_robot: bool = False) -> str:
+    """Demo2Reward's initial instruction ℓ for a task string.
+
+    Examples:
+        >>> generic_instruction("grasp the cover and close the box with it")
+        'Evaluate the behavior of this simulated robot. The robot was instructed with the task: grasp the cover and close the box with it.'
+    """
+    noun = "this robot" if real_robot else "this simulated robot"
+    return f"Evaluate the behavior of {noun}. The robot was instructed with the task: {task}."

@@ -1,0 +1,224 @@
+"""The VLM critic as a TorchRL reward transform."""
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Binary, Bounded, Composite, TensorSpec
+from torchrl.envs.transforms import Transform
+
+from torchrl_d2r.critics.success_detector import VLMSuccessDetector
+from torchrl_d2r.vlm.base import VLMError
+
+__all__ = ["VLMRewardTransform"]
+
+Mode = Literal["episode_end", "per_step"]
+
+
+class VLMRewardTransform(Transform):
+    """Makes a VLM critic the environment's reward.
+
+    The transform keeps the critic-camera frames of each running episode (one buffer per env of a
+    batched env). In ``"episode_end"`` mode (the paper's setting) it scores an episode's clip when
+    the episode ends (``done``) and writes the critic's decision as the reward of that last step, 0 on
+    the others; in ``"per_step"`` mode it scores the clip so far at every step (the paper's
+    motivating example). All envs that finish in the same step are scored in one backend call.
+
+    Besides the reward it writes ``p_success_key`` (P("1")), ``success_key`` (the decision) and
+    ``scored_key`` (whether the critic scored this step); the env's own GT ``"success"`` is left
+    untouched so the two can be compared. On replay-buffer samples of whole episodes (``[..., T]``,
+    time last, an episode ending at each ``("next", "done")``) it relabels ``("next", reward)``.
+
+    A clip the backend could not score (server errors after retries) raises :class:`VLMError` by
+    default; with ``on_unscored="mark"`` its reward and P("1") are ``nan`` and ``scored_key`` is
+    ``False`` instead — never a silent 0.
+
+    Args:
+        critic: a :class:`~torchrl_d2r.critics.VLMSuccessDetector`.
+        in_keys: the critic-camera frames, ``uint8 [..., H, W, 3]`` (default ``["critic_pixels"]``).
+        out_keys: the reward written (default ``["reward"]``).
+
+    Keyword Args:
+        instruction: the instruction (default: the critic's own).
+        mode: ``"episode_end"`` or ``"per_step"``.
+        done_key: what ends an episode.
+        p_success_key, success_key, scored_key: the extra outputs.
+        on_unscored: ``"raise"`` or ``"mark"``.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> env = TransformedEnv(make_env("metaworld/box-close", critic_pixels=True),  # doctest: +SKIP
+        ...                      VLMRewardTransform(critic, instruction=prompt))
+    """
+
+    def __init__(
+        self,
+        critic: VLMSuccessDetector,
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+        *,
+        instruction: str | None = None,
+        mode: Mode = "episode_end",
+        done_key: NestedKey = "done",
+        p_success_key: NestedKey = "vlm_p_success",
+        success_key: NestedKey = "vlm_success",
+        scored_key: NestedKey = "vlm_scored",
+        on_unscored: Literal["raise", "mark"] = "raise",
+    ) -> None:
+        in_keys = list(in_keys) if in_keys is not None else ["critic_pixels"]
+        out_keys = list(out_keys) if out_keys is not None else ["reward"]
+        if len(in_keys) != 1 or len(out_keys) != 1:
+            raise ValueError(f"{type(self).__name__} takes one frame key and one reward key, got {in_keys}, {out_keys}.")
+        if mode not in ("episode_end", "per_step"):
+            raise ValueError(f"{type(self).__name__}: mode must be 'episode_end' or 'per_step', got {mode!r}.")
+        if on_unscored not in ("raise", "mark"):
+            raise ValueError(f"{type(self).__name__}: on_unscored must be 'raise' or 'mark', got {on_unscored!r}.")
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.critic = critic
+        self.instruction = instruction if instruction is not None else critic.instruction
+        if not self.instruction:
+            raise ValueError(f"{type(self).__name__}: no instruction; pass instruction= or set it on the critic.")
+        self.mode = mode
+        self.done_key = done_key
+        self.p_success_key = p_success_key
+        self.success_key = success_key
+        self.scored_key = scored_key
+        self.on_unscored = on_unscored
+        self._episode_frames: list[list[np.ndarray]] = []
+        self.counters = {"calls": 0, "clips_scored": 0, "episodes_scored": 0, "unscored": 0, "seconds": 0.0}
+
+    # ---- counters -------------------------------------------------------------------------------
+    def stats(self) -> dict[str, float]:
+        """The transform's counters and its backend's (calls, clips, malformed answers, retries, time)."""
+        backend = {f"backend_{k}": v for k, v in self.critic.backend.stats.as_dict().items()}
+        return {**self.counters, **backend}
+
+    # ---- scoring --------------------------------------------------------------------------------
+    def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        start = time.perf_counter()
+        out = self.critic(clips, self.instruction)
+        self.counters["calls"] += 1
+        self.counters["clips_scored"] += int(out.scored.sum())
+        self.counters["seconds"] += time.perf_counter() - start
+        if not bool(out.scored.all()):
+            bad = [r.error for r in out.results if not r.scored]
+            self.counters["unscored"] += len(bad)
+            if self.on_unscored == "raise":
+                raise VLMError(
+                    f"{type(self).__name__}: {len(bad)} of {len(clips)} clips could not be scored: {bad[0]}. "
+                    "Fix the backend, or pass on_unscored='mark' to write nan rewards flagged by "
+                    f"{self.scored_key!r} instead."
+                )
+        reward = out.decision.float()
+        reward[~out.scored] = float("nan")
+        return reward, out.p_success, out.scored
+
+    def _flat(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(f"{self}: '{key}' not found in tensordict {td}")
+        return value.reshape(-1, *value.shape[td.ndim:])
+
+    def _write(self, td: TensorDictBase, reward, p, success, scored) -> TensorDictBase:
+        shape = (*td.batch_size, 1)
+        if reward is not None:  # no reward at reset
+            td.set(self.out_keys[0], reward.reshape(shape).to(td.device))
+        td.set(self.p_success_key, p.reshape(shape).to(td.device))
+        td.set(self.success_key, success.reshape(shape).to(td.device))
+        td.set(self.scored_key, scored.reshape(shape).to(td.device))
+        return td
+
+    # ---- env path -------------------------------------------------------------------------------
+    def _reset(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        frames = self._flat(tensordict_reset, self.in_keys[0])
+        n = frames.shape[0]
+        if len(self._episode_frames) != n:
+            self._episode_frames = [[] for _ in range(n)]
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        reset = torch.ones(n, dtype=torch.bool) if mask is None else mask.reshape(n, -1).any(-1).cpu()
+        for i in torch.nonzero(reset).flatten().tolist():
+            self._episode_frames[i] = [frames[i].cpu().numpy()]
+        zeros = torch.zeros(n)
+        return self._write(tensordict_reset, None, zeros, zeros.bool(), zeros.bool())
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        frames = self._flat(next_tensordict, self.in_keys[0])
+        n = frames.shape[0]
+        if len(self._episode_frames) != n:
+            raise RuntimeError(f"{type(self).__name__}: step before reset; reset the env first.")
+        done = self._flat(next_tensordict, self.done_key).reshape(n, -1).any(-1).cpu()
+        for i in range(n):
+            self._episode_frames[i].append(frames[i].cpu().numpy())
+        todo = torch.arange(n) if self.mode == "per_step" else torch.nonzero(done).flatten()
+        reward, p = torch.zeros(n), torch.zeros(n)
+        success, scored = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+        if len(todo):
+            clips = [np.stack(self._episode_frames[i]) for i in todo.tolist()]
+            r, pp, sc = self._score(clips)
+            reward[todo], p[todo], scored[todo] = r, pp, sc
+            success[todo] = (r > 0.5) & sc
+            self.counters["episodes_scored"] += int(done[todo].sum())
+        return self._write(next_tensordict, reward, p, success, scored)
+
+    # ---- replay-buffer path: relabel whole episodes --------------------------------------------
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Relabels ``("next", reward)`` of a ``[..., T]`` sample of whole episodes (time last)."""
+        if tensordict.ndim == 0:
+            raise ValueError(f"{type(self).__name__}: relabeling needs a time dimension ([..., T]).")
+        td = tensordict.reshape(-1, tensordict.shape[-1]) if tensordict.ndim > 1 else tensordict.unsqueeze(0)
+        first = td.get(self.in_keys[0])
+        nxt = td.get(("next", self.in_keys[0]))
+        done = td.get(("next", self.done_key)).reshape(*td.shape, -1).any(-1)
+        B, T = td.shape
+        reward, p = torch.zeros(B, T), torch.zeros(B, T)
+        success, scored = torch.zeros(B, T, dtype=torch.bool), torch.zeros(B, T, dtype=torch.bool)
+        where, clips = [], []
+        for b in range(B):
+            start = 0
+            for t in range(T):
+                if self.mode == "per_step" or done[b, t]:
+                    frames = torch.cat([first[b, start:start + 1], nxt[b, start:t + 1]]).cpu().numpy()
+                    where.append((b, t))
+                    clips.append(frames)
+                if done[b, t]:
+                    start = t + 1
+        if clips:
+            r, pp, sc = self._score(clips)
+            bs, ts = torch.tensor([w[0] for w in where]), torch.tensor([w[1] for w in where])
+            reward[bs, ts], p[bs, ts], scored[bs, ts] = r, pp, sc
+            success[bs, ts] = (r > 0.5) & sc
+            self.counters["episodes_scored"] += int(done[bs, ts].sum())
+        out = self._write(td.get("next"), reward, p, success, scored)
+        td.set("next", out)
+        result = td.reshape(tensordict.shape) if tensordict.ndim > 1 else td.squeeze(0)
+        tensordict.update(result)
+        return tensordict
+
+    # ---- specs ----------------------------------------------------------------------------------
+    def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
+        if isinstance(reward_spec, Composite):
+            reward_spec[self.out_keys[0]] = Bounded(
+                low=0.0, high=1.0, shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
+            )
+            return reward_spec
+        return Bounded(low=0.0, high=1.0, shape=reward_spec.shape, dtype=torch.float32, device=reward_spec.device)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = (*observation_spec.shape, 1)
+        device = observation_spec.device
+        observation_spec[self.p_success_key] = Bounded(low=0.0, high=1.0, shape=shape, dtype=torch.float32,
+                                                       device=device)
+        observation_spec[self.success_key] = Binary(n=1, shape=shape, dtype=torch.bool, device=device)
+        observation_spec[self.scored_key] = Binary(n=1, shape=shape, dtype=torch.bool, device=device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(in_keys={self.in_keys}, out_keys={self.out_keys}, mode={self.mode!r}, "
+            f"backend={self.critic.backend.name!r})"
+        )

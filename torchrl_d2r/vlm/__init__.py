@@ -1,0 +1,44 @@
+"""VLM backends: in-process transformers (default) and OpenAI-compatible servers (vLLM, SGLang)."""
+from __future__ import annotations
+
+from torchrl_d2r.vlm.base import (
+    INSTRUCTION_SLOT,
+    BackendStats,
+    Query,
+    SamplingParams,
+    ScoreResult,
+    VLMBackend,
+    VLMError,
+)
+from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl, is_random_weight_model
+
+__all__ = [
+    "INSTRUCTION_SLOT",
+    "BackendStats",
+    "OpenAIVLM",
+    "Query",
+    "SamplingParams",
+    "ScoreResult",
+    "TransformersVLM",
+    "VLMBackend",
+    "VLMError",
+    "build_tiny_qwen3_vl",
+    "is_random_weight_model",
+    "make_backend",
+]
+
+
+def __getattr__(name: str):  # the backends import heavy libraries: load them on first use
+    if name == "TransformersVLM":
+        from torchrl_d2r.vlm.transformers_backend import TransformersVLM
+
+        return TransformersVLM
+    if name == "OpenAIVLM":
+        from torchrl_d2r.vlm.openai_backend import OpenAIVLM
+
+        return OpenAIVLM
+    if name == "make_backend":
+        from torchrl_d2r.vlm.factory import make_backend
+
+        return make_backend
+    raise AttributeError(name)

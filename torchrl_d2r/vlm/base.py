@@ -1,0 +1,215 @@
+"""The backend protocol every VLM implementation offers: P("1") scoring, many instructions per clip,
+free-text generation, and counters."""
+from __future__ import annotations
+
+import abc
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from typing import Union
+
+import numpy as np
+
+__all__ = [
+    "Content",
+    "Query",
+    "ScoreResult",
+    "SamplingParams",
+    "BackendStats",
+    "VLMBackend",
+    "INSTRUCTION_SLOT",
+    "VLMError",
+]
+
+#: One item of a user message: an image (``uint8 [H, W, 3]``) or a piece of text.
+Content = Union[np.ndarray, str]
+
+#: Where :meth:`VLMBackend.score_instructions` puts each instruction in a query's last text.
+INSTRUCTION_SLOT = "{instruction}"
+
+
+class VLMError(RuntimeError):
+    """A backend could not produce an answer (after its retries)."""
+
+
+@dataclass(frozen=True)
+class Query:
+    """One single-turn prompt: a system prompt and a user message of images and text, in order.
+
+    Args:
+        system: the system prompt.
+        content: the user message, e.g. ``(frame_0, ..., frame_4, "Instruction: ...")``.
+    """
+
+    system: str
+    content: tuple[Content, ...]
+
+    @property
+    def images(self) -> list[np.ndarray]:
+        return [c for c in self.content if not isinstance(c, str)]
+
+    def with_instruction(self, instruction: str) -> Query:
+        """This query with :data:`INSTRUCTION_SLOT` in its last text replaced by ``instruction``."""
+        *head, last = self.content
+        if not isinstance(last, str) or last.count(INSTRUCTION_SLOT) != 1:
+            raise ValueError(
+                f"Query.with_instruction: the last content item must be text holding {INSTRUCTION_SLOT!r} once; "
+                f"got {last!r:.80}."
+            )
+        return Query(self.system, (*head, last.replace(INSTRUCTION_SLOT, instruction)))
+
+
+@dataclass
+class ScoreResult:
+    """The critic's answer to one query, read from the answer position's distribution.
+
+    Args:
+        p1: P("1") normalized over the two answers, ``p("1") / (p("0") + p("1"))``; ``nan`` if unscored.
+        p0_raw: p("0") under the full next-token distribution (``nan`` where unknown).
+        p1_raw: p("1") under the full next-token distribution (``nan`` where unknown).
+        answer: the greedy answer text (the most likely token, or the server's generated text).
+        error: why the query could not be scored (``None`` when it was).
+    """
+
+    p1: float
+    p0_raw: float = math.nan
+    p1_raw: float = math.nan
+    answer: str | None = None
+    error: str | None = None
+
+    @property
+    def scored(self) -> bool:
+        return self.error is None and not math.isnan(self.p1)
+
+    @property
+    def well_formed(self) -> bool:
+        """The greedy answer is exactly "0" or "1" (the official code counts anything else as wrong)."""
+        return self.answer is not None and self.answer.strip() in ("0", "1")
+
+    def decision(self, threshold: float = 0.5) -> bool:
+        """P("1") > threshold. 0.5 reproduces greedy decoding between the two answers."""
+        if not self.scored:
+            raise VLMError(f"cannot decide on an unscored query: {self.error}")
+        return self.p1 > threshold
+
+
+@dataclass(frozen=True)
+class SamplingParams:
+    """Free-text generation settings.
+
+    Args:
+        max_new_tokens: token budget of the answer.
+        temperature: 0 means greedy.
+        top_p: nucleus sampling.
+        top_k: top-k sampling (0 = off).
+        seed: makes sampling reproducible.
+    """
+
+    max_new_tokens: int = 256
+    temperature: float = 0.0
+    top_p: float = 1.0
+    top_k: int = 0
+    seed: int | None = None
+
+
+@dataclass
+class BackendStats:
+    """Counters a backend keeps; readable any time and logged by the reward transform.
+
+    Args:
+        calls: backend calls (score / score_instructions / generate).
+        queries_scored: queries scored successfully.
+        unscored: queries that could not be scored.
+        malformed: answers that were not exactly "0"/"1".
+        retries: retried requests (server backend).
+        generated: free-text answers generated.
+        seconds: wall time spent inside the backend.
+    """
+
+    calls: int = 0
+    queries_scored: int = 0
+    unscored: int = 0
+    malformed: int = 0
+    retries: int = 0
+    generated: int = 0
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class VLMBackend(abc.ABC):
+    """A VLM that scores binary answers and generates text.
+
+    Subclasses implement :meth:`_score` and :meth:`_generate`; the public methods count calls and time.
+    """
+
+    def __init__(self) -> None:
+        self.stats = BackendStats()
+
+    @property
+    @abc.abstractmethod
+    def name(self) -> str:
+        """The model's id (hub id, folder or served name)."""
+
+    @abc.abstractmethod
+    def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
+        ...
+
+    @abc.abstractmethod
+    def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
+        ...
+
+    def _score_instructions(self, query: Query, instructions: Sequence[str]) -> list[ScoreResult]:
+        # The plain path; backends that can share the clip's prefix override this.
+        return self._score([query.with_instruction(i) for i in instructions])
+
+    def _count(self, results: list[ScoreResult]) -> list[ScoreResult]:
+        for r in results:
+            if r.scored:
+                self.stats.queries_scored += 1
+                if not r.well_formed:
+                    self.stats.malformed += 1
+            else:
+                self.stats.unscored += 1
+        return results
+
+    def score(self, queries: Sequence[Query]) -> list[ScoreResult]:
+        """P("1") for each query (a batch; the answer must be one token, "0" or "1")."""
+        start = time.perf_counter()
+        self.stats.calls += 1
+        try:
+            return self._count(self._score(list(queries)) if queries else [])
+        finally:
+            self.stats.seconds += time.perf_counter() - start
+
+    def score_instructions(self, query: Query, instructions: Sequence[str]) -> list[ScoreResult]:
+        """P("1") for one clip under many instructions.
+
+        Args:
+            query: the clip's query; its last text holds :data:`INSTRUCTION_SLOT` where each
+                instruction goes. Everything before the slot (system prompt, images, text) is the
+                same for every instruction, which lets a backend compute it once.
+            instructions: the candidate instructions.
+        """
+        start = time.perf_counter()
+        self.stats.calls += 1
+        try:
+            return self._count(self._score_instructions(query, list(instructions)) if instructions else [])
+        finally:
+            self.stats.seconds += time.perf_counter() - start
+
+    def generate(self, queries: Sequence[Query], sampling: SamplingParams | None = None) -> list[str]:
+        """Free text for each query (meta-critic, reasoning ablations)."""
+        start = time.perf_counter()
+        self.stats.calls += 1
+        try:
+            out = self._generate(list(queries), sampling or SamplingParams()) if queries else []
+            self.stats.generated += len(out)
+            return out
+        finally:
+            self.stats.seconds += time.perf_counter() - start
+
+    def close(self) -> None:
+        """Releases what the backend holds (connections, model)."""
