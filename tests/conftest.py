@@ -35,3 +35,22 @@ def demo_episodes(demo_dataset):
     from torchrl_d2r.data import read_demo_episodes
 
     return read_demo_episodes(demo_dataset, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_vlm_path(tmp_path_factory):
+    """The tiny random-weight Qwen3-VL, built offline by the project (never downloaded)."""
+    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+
+    return build_tiny_qwen3_vl(tmp_path_factory.mktemp("models") / "tiny-qwen3-vl")
+
+
+@pytest.fixture(scope="session")
+def tiny_vlm(tiny_vlm_path):
+    import warnings
+
+    from torchrl_d2r.vlm import TransformersVLM
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return TransformersVLM(tiny_vlm_path, device="cpu")

@@ -66,6 +66,35 @@ def _cmd_convert_robomimic(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tiny_vlm(args: argparse.Namespace) -> int:
+    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+
+    path = build_tiny_qwen3_vl(args.out, seed=args.seed)
+    print(f"wrote a tiny Qwen3-VL with RANDOM WEIGHTS to {path} (real architecture and processor; its answers "
+          "are meaningless: for smoke runs and tests only)")
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import torch
+
+    from torchrl_d2r.vlm.server import make_server
+    from torchrl_d2r.vlm.transformers_backend import TransformersVLM
+
+    torch.set_num_threads(args.threads)
+    backend = TransformersVLM(args.model, device=args.device)
+    server = make_server(backend, host=args.host, port=args.port, model_name=args.served_model_name)
+    host, port = server.server_address[:2]
+    print(f"serving {backend.name} on http://{host}:{port}/v1", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``d2r`` (one subcommand per pipeline step)."""
     parser = argparse.ArgumentParser(
@@ -101,6 +130,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-demos", type=int, default=None)
     p.add_argument("--no-shadows", action="store_true")
     p.set_defaults(func=_cmd_convert_robomimic)
+
+    p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")
+    p.add_argument("--out", required=True, help="model folder")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_tiny_vlm)
+
+    p = sub.add_parser("serve", help="serve a transformers VLM over an OpenAI-compatible API (tests, smoke runs)")
+    p.add_argument("--model", required=True, help="hub id or folder")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000, help="0 picks a free port (printed)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--served-model-name", default=None)
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.set_defaults(func=_cmd_serve)
     return parser
 
 

@@ -69,6 +69,7 @@ class ScoreResult:
         p0_raw: p("0") under the full next-token distribution (``nan`` where unknown).
         p1_raw: p("1") under the full next-token distribution (``nan`` where unknown).
         answer: the greedy answer text (the most likely token, or the server's generated text).
+        answer_p_raw: the probability of ``answer`` under the full next-token distribution.
         error: why the query could not be scored (``None`` when it was).
     """
 
@@ -76,6 +77,7 @@ class ScoreResult:
     p0_raw: float = math.nan
     p1_raw: float = math.nan
     answer: str | None = None
+    answer_p_raw: float = math.nan
     error: str | None = None
 
     @property

@@ -140,6 +140,7 @@ class TransformersVLM(VLMBackend):
                         p0_raw=float(probs[i, self._answer_ids[0]]),
                         p1_raw=float(probs[i, self._answer_ids[1]]),
                         answer=self.tokenizer.decode([int(top[i])]),
+                        answer_p_raw=float(probs[i, top[i]]),
                     )
                 )
         return out

@@ -1,0 +1,243 @@
+"""The OpenAI-compatible client: against a real server process, and against scripted faults."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchrl_d2r.critics import VLMSuccessDetector
+from torchrl_d2r.vlm import OpenAIVLM, Query, SamplingParams, VLMError
+
+rng = np.random.default_rng(1)
+
+
+def _query(i=0):
+    frames = tuple(rng.integers(0, 256, (224, 224, 3), dtype=np.uint8) for _ in range(5))
+    return Query("You are an expert roboticist.", (*frames, f"Instruction: task {i}"))
+
+
+# ---- a real server process serving the tiny model --------------------------------------------
+
+@pytest.fixture(scope="module")
+def served_tiny(tiny_vlm_path):
+    d2r = str(Path(sys.executable).parent / "d2r")
+    proc = subprocess.Popen([d2r, "serve", "--model", str(tiny_vlm_path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "serving" in line, line
+        yield line.split(" on ")[1].strip()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+
+
+def test_server_decisions_equal_in_process(served_tiny, tiny_vlm):
+    remote = OpenAIVLM(served_tiny, concurrency=4)
+    queries = [_query(i) for i in range(8)]
+    a, b = remote.score(queries), tiny_vlm.score(queries)
+    for x, y in zip(a, b):
+        assert x.scored and x.p1 == pytest.approx(y.p1, abs=1e-5)
+        assert x.decision() == y.decision() and x.answer == y.answer
+    # through the critic too
+    clips = [np.stack(q.images) for q in queries[:3]]
+    remote_critic = VLMSuccessDetector(remote, instruction="close the box")
+    local_critic = VLMSuccessDetector(tiny_vlm, instruction="close the box")
+    assert remote_critic(clips).decision.tolist() == local_critic(clips).decision.tolist()
+    assert remote.generate([queries[0]], SamplingParams(max_new_tokens=4, temperature=1.0, seed=0))[0]
+    remote.close()
+
+
+def test_server_model_name_checked_at_construction(served_tiny):
+    with pytest.raises(ValueError, match="does not serve 'other-model'; it serves"):
+        OpenAIVLM(served_tiny, "other-model")
+
+
+def test_unreachable_server_is_a_clear_error_at_construction():
+    with pytest.raises(ValueError, match="cannot reach an OpenAI-compatible server at http://127.0.0.1:9/v1"):
+        OpenAIVLM("http://127.0.0.1:9/v1", timeout=2)
+
+
+# ---- scripted faults ------------------------------------------------------------------------
+
+def _good(p1: float, answer: str | None = None) -> dict:
+    answer = answer if answer is not None else ("1" if p1 > 0.5 else "0")
+    top = [{"token": "1", "logprob": math.log(p1)}, {"token": "0", "logprob": math.log(1 - p1)}]
+    return {"choices": [{"message": {"content": answer},
+                         "logprobs": {"content": [{"token": answer, "logprob": -0.1, "top_logprobs": top}]}}]}
+
+
+class FaultServer:
+    """A loopback HTTP server answering chat completions from a script, one behaviour per request."""
+
+    def __init__(self, script: list[str]):
+        self.script = list(script)
+        self.requests: list[dict] = []
+        self.auth: list[str | None] = []
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def _json(self, code, body):
+                data = json.dumps(body).encode()
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def do_GET(self):  # noqa: N802
+                self._json(200, {"data": [{"id": "fake-vlm"}]})
+
+            def do_POST(self):  # noqa: N802
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                outer.requests.append(body)
+                outer.auth.append(self.headers.get("Authorization"))
+                kind = outer.script.pop(0) if outer.script else "ok:0.9"
+                if kind.startswith("ok:"):
+                    self._json(200, _good(float(kind[3:])))
+                elif kind.startswith("http:"):
+                    self._json(int(kind[5:]), {"error": {"message": "scripted"}})
+                elif kind == "sleep":
+                    time.sleep(1.5)
+                    self._json(200, _good(0.9))
+                elif kind == "truncated":  # the body is cut off mid-JSON
+                    data = json.dumps(_good(0.9)).encode()[:25]
+                    self.send_response(200)
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
+                elif kind == "no_choices":
+                    self._json(200, {"choices": []})
+                elif kind == "no_logprobs":
+                    self._json(200, {"choices": [{"message": {"content": "1"}, "logprobs": None}]})
+                elif kind == "not01":  # a wordy answer with no 0/1 among the top tokens
+                    self._json(200, {"choices": [{"message": {"content": "Yes"}, "logprobs": {"content": [
+                        {"token": "Yes", "logprob": -0.01, "top_logprobs": [{"token": "Yes", "logprob": -0.01}]}]}}]})
+                elif kind == "answer2":  # a non-binary answer, but 0/1 present in the top logprobs
+                    self._json(200, _good(0.3, answer="2"))
+                elif kind == "empty":
+                    self._json(200, {"choices": [{"message": {"content": ""}, "logprobs": {"content": []}}]})
+                elif kind == "drop":  # the connection closes without an answer
+                    self.close_connection = True
+                    self.connection.shutdown(2)
+                elif kind == "gen":
+                    self._json(200, {"choices": [{"message": {"content": "Reasoning: x\nFinal Instruction: y"}}]})
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+@pytest.fixture
+def faults():
+    servers = []
+
+    def make(script, **kwargs):
+        srv = FaultServer(script)
+        servers.append(srv)
+        kwargs = {"retries": 2, "backoff": 0.01, "timeout": 1.0, "concurrency": 1, **kwargs}
+        return srv, OpenAIVLM(srv.url, **kwargs)
+
+    yield make
+    for s in servers:
+        s.close()
+
+
+@pytest.mark.parametrize("fault", ["http:500", "http:503", "http:429", "sleep", "truncated", "no_choices",
+                                   "no_logprobs", "not01", "empty", "drop"])
+def test_transient_faults_are_retried_then_succeed(faults, fault):
+    srv, vlm = faults([fault, "ok:0.8"])
+    r = vlm.score([_query()])[0]
+    assert r.scored and r.p1 == pytest.approx(0.8)
+    assert vlm.stats.retries == 1 and len(srv.requests) == 2
+
+
+@pytest.mark.parametrize("fault", ["http:500", "sleep", "truncated", "no_choices", "no_logprobs", "not01", "empty",
+                                   "drop"])
+def test_persistent_faults_give_an_explicit_unscored_marker(faults, fault):
+    srv, vlm = faults([fault] * 3)
+    r = vlm.score([_query()])[0]
+    assert not r.scored and math.isnan(r.p1) and "after 3 tries" in r.error
+    assert vlm.stats.unscored == 1 and vlm.stats.retries == 2
+    with pytest.raises(VLMError, match="unscored"):
+        r.decision()
+
+
+def test_a_non_binary_answer_is_scored_from_logprobs_and_counted_malformed(faults):
+    _, vlm = faults(["answer2"])
+    r = vlm.score([_query()])[0]
+    assert r.scored and r.p1 == pytest.approx(0.3) and r.answer == "2" and not r.well_formed
+    assert vlm.stats.malformed == 1 and vlm.stats.retries == 0
+
+
+@pytest.mark.parametrize("code", [400, 401, 404])
+def test_errors_a_retry_cannot_fix_raise_at_once(faults, code, monkeypatch):
+    monkeypatch.setenv("D2R_TEST_KEY", "sk-secret-123")
+    srv, vlm = faults([f"http:{code}"], api_key_env="D2R_TEST_KEY")
+    with pytest.raises(VLMError) as err:
+        vlm.score([_query()])
+    assert len(srv.requests) == 1 and vlm.stats.retries == 0
+    assert "sk-secret-123" not in str(err.value) and "sk-secret-123" not in repr(vlm)
+    if code == 401:
+        assert "$D2R_TEST_KEY" in str(err.value)
+    assert srv.auth[0] == "Bearer sk-secret-123"  # the key is sent, not logged
+
+
+def test_requests_carry_images_as_data_urls_before_the_text(faults):
+    srv, vlm = faults(["ok:0.6"])
+    vlm.score([_query()])
+    req = srv.requests[0]
+    assert req["max_tokens"] == 1 and req["temperature"] == 0.0 and req["logprobs"] is True
+    user = req["messages"][1]["content"]
+    assert [c["type"] for c in user] == ["image_url"] * 5 + ["text"]
+    assert user[0]["image_url"]["url"].startswith("data:image/png;base64,")
+    # the same frame is the same bytes every time (server-side prefix caching keys on it)
+    srv.script = ["ok:0.6"]
+    q = _query()
+    vlm.score([q])
+    vlm.score([q])
+    assert srv.requests[-1]["messages"] == srv.requests[-2]["messages"]
+
+
+def test_generation_path_and_concurrency(faults):
+    srv, vlm = faults(["gen", "gen"], concurrency=2)
+    out = vlm.generate([_query(), _query()], SamplingParams(max_new_tokens=50, temperature=1.3, top_p=0.97,
+                                                           top_k=50, seed=0))
+    assert out == ["Reasoning: x\nFinal Instruction: y"] * 2
+    assert srv.requests[0]["top_k"] == 50 and srv.requests[0]["seed"] == 0
+
+
+def test_many_queries_run_concurrently(faults):
+    srv, vlm = faults(["sleep"] * 4, concurrency=4, timeout=5.0)
+    start = time.perf_counter()
+    results = vlm.score([_query(i) for i in range(4)])
+    assert all(r.scored for r in results)
+    assert time.perf_counter() - start < 4 * 1.5  # not one after another
+
+
+def test_api_key_is_never_in_the_environment_dump(monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-xyz")
+    srv = FaultServer([])
+    try:
+        vlm = OpenAIVLM(srv.url)
+        assert "sk-xyz" not in repr(vlm) and "sk-xyz" not in vlm.name
+    finally:
+        srv.close()
+    assert os.environ["OPENAI_API_KEY"] == "sk-xyz"

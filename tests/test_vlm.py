@@ -1,0 +1,139 @@
+"""The in-process transformers backend on the tiny random-weight Qwen3-VL (real architecture)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchrl_d2r.vlm import INSTRUCTION_SLOT, Query, SamplingParams, TransformersVLM
+from torchrl_d2r.vlm.tiny import RANDOM_WEIGHTS_MARKER
+
+rng = np.random.default_rng(0)
+
+
+def _frames(n, size=224):
+    return tuple(rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for _ in range(n))
+
+
+def _query(n_images, text="Instruction: close the box"):
+    return Query("You are an expert roboticist.", (*_frames(n_images), text))
+
+
+def test_tiny_model_is_a_real_qwen3_vl_loaded_through_from_pretrained(tiny_vlm_path):
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    model = AutoModelForImageTextToText.from_pretrained(tiny_vlm_path)
+    processor = AutoProcessor.from_pretrained(tiny_vlm_path)
+    assert type(model).__name__ == "Qwen3VLForConditionalGeneration"
+    assert type(processor).__name__ == "Qwen3VLProcessor"
+    assert sum(p.numel() for p in model.parameters()) < 1_000_000
+    assert "RANDOM WEIGHTS" in (Path(tiny_vlm_path) / RANDOM_WEIGHTS_MARKER).read_text()
+    # five 224 px frames become 64 image tokens each, as for Qwen3-VL-8B's processor settings
+    text = processor.apply_chat_template(
+        [{"role": "user", "content": [{"type": "image"}] * 5 + [{"type": "text", "text": "hi"}]}],
+        add_generation_prompt=True, tokenize=False)
+    inputs = processor(text=[text], images=[list(_frames(5))], return_tensors="pt")
+    assert int((inputs["input_ids"] == model.config.image_token_id).sum()) == 5 * 64
+
+
+def test_loading_warns_that_weights_are_random(tiny_vlm_path):
+    with pytest.warns(UserWarning, match="RANDOM-WEIGHT"):
+        vlm = TransformersVLM(tiny_vlm_path, device="cpu")
+    assert vlm.random_weights
+
+
+def test_the_same_seed_builds_the_same_model(tmp_path):
+    from torchrl_d2r.vlm import build_tiny_qwen3_vl
+
+    a = build_tiny_qwen3_vl(tmp_path / "a", seed=3)
+    b = build_tiny_qwen3_vl(tmp_path / "b", seed=3)
+    assert (a / "model.safetensors").read_bytes() == (b / "model.safetensors").read_bytes()
+
+
+def test_tiny_vlm_cli(tmp_path):
+    d2r = str(Path(sys.executable).parent / "d2r")
+    res = subprocess.run([d2r, "tiny-vlm", "--out", str(tmp_path / "m")], capture_output=True, text=True)
+    assert res.returncode == 0 and "RANDOM WEIGHTS" in res.stdout
+    assert (tmp_path / "m" / "config.json").is_file()
+
+
+def test_p1_is_the_answer_position_softmax_over_0_and_1(tiny_vlm):
+    """Checked against a direct forward of the model: P("1") = softmax(logit0, logit1)[1], and the
+    decision P("1") > 0.5 equals greedy decoding restricted to the two answers."""
+    q = _query(5)
+    result = tiny_vlm.score([q])[0]
+    inputs = tiny_vlm._inputs([q])
+    with torch.no_grad():
+        logits = tiny_vlm.model(**inputs).logits[0, -1]
+    ids = [tiny_vlm.tokenizer.convert_tokens_to_ids(t) for t in "01"]
+    want = torch.softmax(logits[ids], -1)[1].item()
+    assert result.p1 == pytest.approx(want, abs=1e-6)
+    assert result.decision() == bool(logits[ids[1]] > logits[ids[0]])
+    assert result.answer == tiny_vlm.tokenizer.decode([int(logits.argmax())])
+    # the greedy one-token answer from generate() is the reported answer
+    top = int(logits.argmax())
+    want_text = "" if top in tiny_vlm.tokenizer.all_special_ids else result.answer
+    assert tiny_vlm.generate([q], SamplingParams(max_new_tokens=1))[0] == want_text
+
+
+def test_batched_equals_one_by_one_with_clips_of_different_lengths(tiny_vlm):
+    queries = [_query(n, f"Instruction: task {i} " * (1 + i)) for i, n in enumerate([5, 2, 3, 5, 1])]
+    batched = tiny_vlm.score(queries)
+    single = [tiny_vlm.score([q])[0] for q in queries]
+    for b, s in zip(batched, single):
+        assert b.p1 == pytest.approx(s.p1, abs=1e-5)
+        assert b.answer == s.answer and b.decision() == s.decision()
+
+
+def test_save_and_reload_reproduces_scores(tiny_vlm, tiny_vlm_path, tmp_path):
+    q = _query(3)
+    before = tiny_vlm.score([q])[0].p1
+    tiny_vlm.model.save_pretrained(tmp_path / "copy")
+    tiny_vlm.processor.save_pretrained(tmp_path / "copy")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        again = TransformersVLM(tmp_path / "copy", device="cpu")
+    assert again.score([q])[0].p1 == pytest.approx(before, abs=1e-7)
+
+
+def test_score_instructions_equals_scoring_each_instruction(tiny_vlm):
+    q = Query("sys", (*_frames(5), f"Instruction: {INSTRUCTION_SLOT}\nAnswer 0 or 1."))
+    instructions = ["close the box", "push the mug under the machine", "x"]
+    many = tiny_vlm.score_instructions(q, instructions)
+    each = tiny_vlm.score([q.with_instruction(i) for i in instructions])
+    assert [r.p1 for r in many] == pytest.approx([r.p1 for r in each], abs=1e-6)
+    with pytest.raises(ValueError, match="must be text holding"):
+        Query("sys", (*_frames(1), "no slot")).with_instruction("a")
+
+
+def test_generate_is_seeded(tiny_vlm):
+    q = _query(2)
+    s = SamplingParams(max_new_tokens=6, temperature=1.3, top_p=0.97, top_k=50, seed=7)
+    assert tiny_vlm.generate([q], s) == tiny_vlm.generate([q], s)
+    assert isinstance(tiny_vlm.generate([q, q], SamplingParams(max_new_tokens=3))[1], str)
+
+
+def test_counters(tiny_vlm):
+    before = tiny_vlm.stats.as_dict()
+    tiny_vlm.score([_query(1), _query(1)])
+    after = tiny_vlm.stats.as_dict()
+    assert after["calls"] == before["calls"] + 1
+    assert after["queries_scored"] == before["queries_scored"] + 2
+    assert after["seconds"] > before["seconds"]
+
+
+def test_unknown_model_is_a_clear_error_at_construction(tmp_path):
+    with pytest.raises(ValueError, match="could not load the model 'no-such-org/no-such-model'"):
+        TransformersVLM("no-such-org/no-such-model", device="cpu")
+    with pytest.raises(ValueError, match="tiny-vlm"):
+        TransformersVLM(tmp_path, device="cpu")
+
+
+def test_bad_images_are_refused(tiny_vlm):
+    with pytest.raises(ValueError, match=r"uint8 \[H, W, 3\]"):
+        tiny_vlm.score([Query("s", (np.zeros((8, 8), np.uint8), "t"))])

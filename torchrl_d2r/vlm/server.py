@@ -1,0 +1,130 @@
+"""A minimal OpenAI-compatible server over any in-process backend (``d2r serve``).
+
+For smoke runs and tests of the server path without vLLM: it answers ``GET /v1/models`` and
+``POST /v1/chat/completions`` (system + user messages with base64 data-URL images and text). A one-token
+request with ``logprobs`` is answered from the backend's next-token distribution (the "0"/"1" logprobs and
+the greedy token); longer requests generate text. For real throughput serve Qwen3-VL with vLLM or SGLang.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import threading
+import time
+import uuid
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import numpy as np
+
+from torchrl_d2r.vlm.base import Query, SamplingParams, VLMBackend
+
+__all__ = ["make_server", "decode_image", "payload_query"]
+
+
+def decode_image(url: str) -> np.ndarray:
+    """A ``data:image/...;base64,`` URL as a ``uint8 [H, W, 3]`` RGB array."""
+    import cv2
+
+    if not url.startswith("data:image/") or ";base64," not in url:
+        raise ValueError("only base64 data URLs are supported for images")
+    raw = np.frombuffer(base64.b64decode(url.split(";base64,", 1)[1]), dtype=np.uint8)
+    img = cv2.imdecode(raw, cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError("could not decode an image")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def payload_query(messages: list[dict]) -> Query:
+    """OpenAI chat messages (one system, one user turn) as a :class:`Query`."""
+    system, content = "", []
+    for message in messages:
+        parts = message.get("content")
+        if isinstance(parts, str):
+            parts = [{"type": "text", "text": parts}]
+        if message.get("role") == "system":
+            system += "".join(p.get("text", "") for p in parts)
+        elif message.get("role") == "user":
+            for p in parts:
+                if p.get("type") == "text":
+                    content.append(p["text"])
+                elif p.get("type") == "image_url":
+                    content.append(decode_image(p["image_url"]["url"]))
+        else:
+            raise ValueError(f"unsupported message role {message.get('role')!r}")
+    return Query(system, tuple(content))
+
+
+def make_server(backend: VLMBackend, *, host: str = "127.0.0.1", port: int = 0, model_name: str | None = None):
+    """A ``ThreadingHTTPServer`` serving ``backend``; call ``serve_forever()`` on it.
+
+    Args:
+        backend: the in-process backend to serve.
+
+    Keyword Args:
+        host: interface to bind (loopback by default).
+        port: 0 picks a free port (read it from ``server.server_address``).
+        model_name: the name ``/v1/models`` lists (default: the backend's).
+    """
+    name = model_name or backend.name
+    lock = threading.Lock()  # one forward at a time: the model is not thread-safe
+
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args):  # quiet
+            pass
+
+        def _send(self, code: int, body: dict) -> None:
+            data = json.dumps(body).encode()
+            self.send_response(code)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+
+        def do_GET(self):  # noqa: N802
+            if self.path.rstrip("/") == "/v1/models":
+                self._send(200, {"object": "list", "data": [{"id": name, "object": "model"}]})
+            else:
+                self._send(404, {"error": {"message": f"no route {self.path}"}})
+
+        def do_POST(self):  # noqa: N802
+            if self.path.rstrip("/") != "/v1/chat/completions":
+                self._send(404, {"error": {"message": f"no route {self.path}"}})
+                return
+            try:
+                req = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
+                if req.get("model") not in (None, name):
+                    self._send(404, {"error": {"message": f"model {req.get('model')!r} not served; {name!r} is"}})
+                    return
+                query = payload_query(req["messages"])
+            except (ValueError, KeyError, TypeError) as err:
+                self._send(400, {"error": {"message": f"bad request: {err}"}})
+                return
+            max_tokens = int(req.get("max_tokens") or 16)
+            with lock:
+                if max_tokens == 1 and req.get("logprobs"):
+                    r = backend.score([query])[0]
+                    top = [{"token": "0", "logprob": math.log(max(r.p0_raw, 1e-45))},
+                           {"token": "1", "logprob": math.log(max(r.p1_raw, 1e-45))}]
+                    if r.answer not in ("0", "1"):
+                        top.insert(0, {"token": r.answer, "logprob": math.log(max(r.answer_p_raw, 1e-45))})
+                    top.sort(key=lambda e: -e["logprob"])
+                    text = r.answer
+                    logprobs = {"content": [{"token": text, "logprob": top[0]["logprob"], "top_logprobs": top}]}
+                else:
+                    sampling = SamplingParams(
+                        max_new_tokens=max_tokens, temperature=float(req.get("temperature", 1.0)),
+                        top_p=float(req.get("top_p", 1.0)), top_k=int(req.get("top_k", 0)), seed=req.get("seed"),
+                    )
+                    text = backend.generate([query], sampling)[0]
+                    logprobs = None
+            self._send(200, {
+                "id": f"chatcmpl-{uuid.uuid4().hex[:12]}",
+                "object": "chat.completion",
+                "created": int(time.time()),
+                "model": name,
+                "choices": [{"index": 0, "message": {"role": "assistant", "content": text},
+                             "logprobs": logprobs, "finish_reason": "length"}],
+            })
+
+    return ThreadingHTTPServer((host, port), Handler)
