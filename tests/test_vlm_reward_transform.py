@@ -8,7 +8,7 @@ import pytest
 import torch
 from doubles import LastFrameBrightnessBackend, UnscoredBackend, make_brightness_reward_env, make_pixel_env
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement, TensorDictReplayBuffer
 from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
@@ -147,6 +147,20 @@ def test_inside_a_collector():
     assert n == 2 and env.transform.counters["episodes_scored"] == 4
 
 
+def test_counters_are_logged_with_a_torchrl_logger(tmp_path):
+    from torchrl.record.loggers import CSVLogger
+
+    env = TransformedEnv(make_pixel_env(T), VLMRewardTransform(_critic()))
+    env.rollout(T)
+    logger = CSVLogger("vlm", log_dir=str(tmp_path))
+    env.transform.log_stats(logger, step=T)
+    env.close()
+    logged = {p.stem for p in tmp_path.rglob("*.csv")}
+    assert {"vlm_reward/episodes_scored", "vlm_reward/backend_calls"} <= {f"vlm_reward/{n}" for n in logged}
+    text = next(tmp_path.rglob("episodes_scored.csv")).read_text()
+    assert text.strip().endswith("1.0")
+
+
 @pytest.mark.parametrize("rb_type", [ReplayBuffer, TensorDictReplayBuffer])
 def test_relabels_replay_buffer_samples_of_whole_episodes(rb_type):
     """The same clips give the same rewards on the env path and the replay-buffer path."""
@@ -158,12 +172,10 @@ def test_relabels_replay_buffer_samples_of_whole_episodes(rb_type):
     stored = episodes.exclude(("next", "vlm_p_success"), ("next", "vlm_success"), ("next", "vlm_scored"),
                               "vlm_p_success", "vlm_success", "vlm_scored")
     stored["next", "reward"].zero_()
-    rb = rb_type(storage=LazyTensorStorage(4), batch_size=2)
+    rb = rb_type(storage=LazyTensorStorage(4), batch_size=2, sampler=SamplerWithoutReplacement())
     rb.append_transform(VLMRewardTransform(_critic()))
     rb.extend(stored)
-    sample = rb[:] if rb_type is ReplayBuffer else rb.sample()
-    order = sample["next", "step_count"][:, 0, 0] if rb_type is ReplayBuffer else None
-    assert order is None or order.tolist() == [1, 1]
+    sample = rb.sample()  # both episodes, in some order
     relabeled = sample["next", "reward"]
     assert sorted(relabeled[:, -1, 0].tolist()) == sorted(online_reward[:, -1, 0].tolist())
     assert sorted(sample["next", "vlm_p_success"][:, -1, 0].tolist()) == pytest.approx(

@@ -98,6 +98,11 @@ class VLMRewardTransform(Transform):
         backend = {f"backend_{k}": v for k, v in self.critic.backend.stats.as_dict().items()}
         return {**self.counters, **backend}
 
+    def log_stats(self, logger, step: int, prefix: str = "vlm_reward") -> None:
+        """Writes :meth:`stats` to a TorchRL logger (``torchrl.record.loggers``) as ``<prefix>/<name>``."""
+        for key, value in self.stats().items():
+            logger.log_scalar(f"{prefix}/{key}", float(value), step=step)
+
     # ---- scoring --------------------------------------------------------------------------------
     def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         start = time.perf_counter()
