@@ -67,3 +67,92 @@ def make_pixel_env(max_steps: int = 4, seed: int = 0):
     from torchrl_d2r.envs import make_env
 
     return make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=max_steps, seed=seed)
+
+
+KEYWORDS = ("lid", "closed", "fully", "never")
+
+
+class KeywordThresholdCritic(VLMBackend):
+    """A critic whose errors depend on the instruction text and on the clip's state.
+
+    The clip's state is the brightness of its last frame (synthetic demos encode task progress in it).
+    The instruction sets how strict the critic is: each of the words ``lid``, ``closed``, ``fully``,
+    ``never`` in the "Instruction:" line raises the brightness it needs to say "1" by 0.2, from 0.3. So a
+    vague instruction gives false positives on almost-done clips, two keywords match a success threshold
+    of 0.7 exactly, and more make it miss successes (all four: it never fires, the degenerate prompt).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.instructions_seen: list[str] = []
+
+    @property
+    def name(self) -> str:
+        return "keyword-threshold critic (test double)"
+
+    @staticmethod
+    def threshold(instruction: str) -> float:
+        words = instruction.lower().replace(".", " ").split()
+        return 0.3 + 0.2 * sum(k in words for k in KEYWORDS)
+
+    def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
+        out = []
+        for q in queries:
+            text = q.content[-1]
+            instruction = text.split("Instruction: ", 1)[1].split("\n", 1)[0]
+            self.instructions_seen.append(instruction)
+            state = float(np.asarray(q.images[-1], dtype=np.float64).mean() / 255.0)
+            p = 1.0 if state > self.threshold(instruction) else 0.0
+            p = 0.02 + 0.96 * p
+            out.append(ScoreResult(p1=p, p0_raw=1 - p, p1_raw=p, answer="1" if p > 0.5 else "0"))
+        return out
+
+    def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
+        raise NotImplementedError
+
+
+class ListMetaCritic(VLMBackend):
+    """A meta-critic that proposes instructions from a fixed list, in order (cycling), as well-formed replies.
+
+    An entry starting with ``"RAW:"`` is sent as-is (to test replies that do not parse). ``fail_after``
+    raises after that many proposals, like a process killed mid-run. It records the queries it receives.
+    """
+
+    def __init__(self, proposals: Sequence[str], *, name: str = "list meta-critic (test double)",
+                 fail_after: int | None = None) -> None:
+        super().__init__()
+        self.proposals = list(proposals)
+        self._name = name
+        self.fail_after = fail_after
+        self.queries: list[Query] = []
+        self.count = 0
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
+        raise NotImplementedError
+
+    def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
+        out = []
+        for q in queries:
+            if self.fail_after is not None and self.count >= self.fail_after:
+                raise KeyboardInterrupt("scripted kill")
+            self.queries.append(q)
+            p = self.proposals[self.count % len(self.proposals)]
+            self.count += 1
+            out.append(p[4:] if p.startswith("RAW:") else f"Reasoning: try this.\nFinal Instruction: {p}")
+        return out
+
+
+def progress_demos(n: int = 3, T: int = 20, success_from: float = 0.7, size: int = 8):
+    """Synthetic demos whose frame brightness is task progress t / (T - 1); success once progress >= 0.7."""
+    from torchrl_d2r.data import DemoEpisode
+
+    demos = []
+    for e in range(n):
+        progress = np.arange(T) / (T - 1)
+        frames = np.stack([np.full((size, size, 3), int(round(255 * x)), np.uint8) for x in progress])
+        demos.append(DemoEpisode(e, progress >= success_from, {"cam": frames}))
+    return demos

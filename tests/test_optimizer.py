@@ -1,0 +1,208 @@
+"""The Demo2Reward optimizer's mechanics, with clearly named test doubles (tests/doubles.py)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from doubles import KeywordThresholdCritic, ListMetaCritic, progress_demos
+
+from torchrl_d2r.critics import VLMSuccessDetector
+from torchrl_d2r.data import PrefixClipDataset
+from torchrl_d2r.optim import (
+    Confusion,
+    Demo2RewardOptimizer,
+    OptimizerSettings,
+    evaluate_instruction,
+    objective,
+    parse_meta_answer,
+)
+
+VAGUE = "Evaluate the behavior of this simulated robot."       # threshold 0.3: false positives
+GOOD = "Say 1 only if the lid is closed."                       # 0.7: matches the labels
+STRICT = "Say 1 only if the lid is fully closed."               # 0.9: misses successes
+NEVER = "Never say 1 unless the lid is fully closed."           # 1.1: the degenerate always-0 prompt
+
+
+def _setup(tmp_path, proposals, *, steps=4, restarts=1, metas=None, num_test=0, **settings):
+    critic = VLMSuccessDetector(KeywordThresholdCritic(), image_size=8)
+    d_sub = PrefixClipDataset(progress_demos(3 + num_test), camera="cam", num_demos=3, num_test=num_test)
+    metas = metas or [ListMetaCritic(proposals)]
+    opt = Demo2RewardOptimizer(critic, metas, d_sub, VAGUE, tmp_path / "run", progress=False,
+                               settings=OptimizerSettings(steps=steps, restarts=restarts, **settings))
+    return opt, metas
+
+
+def _steps(opt, run="meta0_restart0"):
+    return [json.loads(x) for x in (opt.run_dir / "runs" / run / "steps.jsonl").read_text().splitlines()]
+
+
+def test_objective_arithmetic():
+    c = Confusion.from_decisions([1, 1, 0, 0, 1, 0], [1, 0, 0, 1, 1, 0])
+    assert (c.tp, c.fp, c.tn, c.fn) == (2, 1, 2, 1)
+    assert c.tpr == pytest.approx(2 / 3) and c.tnr == pytest.approx(2 / 3)
+    assert c.fpr == pytest.approx(1 / 3) and c.fnr == pytest.approx(1 / 3)
+    assert objective(c) == pytest.approx(2 / 3 + 0.01 * 2 / 3)
+    assert objective(c, lam=1.0) == pytest.approx(4 / 3)
+    assert c.summary().splitlines() == ["True Positive Rate 66.7%", "True Negative Rate 66.7%",
+                                        "False Positive Rate 33.3%", "False Negative Rate 33.3%"]
+    assert Confusion(0, 0, 0, 0).tpr == 0.0  # no positives: defined as 0, not a crash
+
+
+def test_evaluation_on_d_sub_matches_the_double(tmp_path):
+    opt, _ = _setup(tmp_path, [GOOD])
+    ev = evaluate_instruction(opt.critic, opt.d_sub, VAGUE)
+    # 20 frames per demo, labels from t >= 14; the vague prompt fires for progress > 0.3 (t >= 6)
+    assert ev.confusion.as_dict()["positives"] == 3 * 6 and ev.confusion.negatives == 3 * 14
+    assert ev.confusion.fp == 3 * 8 and ev.confusion.tp == 18
+    good = evaluate_instruction(opt.critic, opt.d_sub, GOOD).confusion
+    assert (good.fp, good.fn) == (0, 0)
+
+
+def test_acceptance_is_strict_improvement_only(tmp_path):
+    # equal (the same vague idea reworded), worse-TPR strict, better, equal-objective again, then STRICT
+    opt, _ = _setup(tmp_path, ["Evaluate the robot.", STRICT, GOOD, "Check if the lid is closed.", NEVER],
+                    steps=5)
+    result = opt.run()
+    steps = _steps(opt)
+    assert [s["accepted"] for s in steps[1:]] == [False, True, True, False, False]
+    assert result.instruction == GOOD and result.runs[0].accepted_steps == [2, 3]
+    # each logged step carries the candidate's full confusion matrix and objective
+    assert steps[2]["confusion"]["FN"] > 0 and steps[2]["confusion"]["FP"] == 0
+    assert steps[3]["objective"] == pytest.approx(1.01)
+    assert steps[4]["objective"] == pytest.approx(steps[3]["objective"])  # a tie is not accepted
+
+
+def test_failure_examples_are_real_mistakes_at_most_five(tmp_path):
+    opt, (meta,) = _setup(tmp_path, [STRICT, STRICT], steps=2)
+    opt.run()
+    steps = _steps(opt)
+    ev0 = evaluate_instruction(opt.critic, opt.d_sub, VAGUE)
+    wrong0 = {(c.episode_index, c.t) for c, d in zip(ev0.clips, ev0.decisions) if d != c.label}
+    shown = steps[1]["failures_shown"]
+    assert len(shown) == 5 and {tuple(x) for x in shown} <= wrong0
+    # step 2 shows the (new) incumbent's mistakes: false negatives of the strict prompt
+    ev1 = evaluate_instruction(opt.critic, opt.d_sub, STRICT)
+    wrong1 = {(c.episode_index, c.t) for c, d in zip(ev1.clips, ev1.decisions) if d != c.label}
+    assert {tuple(x) for x in steps[2]["failures_shown"]} <= wrong1
+    # in the query: each failure's frames, then "Incorrect Critic output: <answer>"
+    texts = [c for c in meta.queries[0].content if isinstance(c, str)]
+    outputs = [t for t in texts if t.startswith("Incorrect Critic output:")]
+    assert outputs == ["Incorrect Critic output: 1"] * 5  # the vague prompt's mistakes are false positives
+
+
+def test_meta_query_has_reference_demo_summary_and_instruction(tmp_path):
+    opt, (meta,) = _setup(tmp_path, [GOOD], steps=1)
+    opt.run()
+    q = meta.queries[0]
+    assert "You are the Meta-Critic" in q.system and "a simulated robot" in q.system
+    texts = [c for c in q.content if isinstance(c, str)]
+    assert texts[0].startswith("Rewrite the instruction that will be given to a separate AI model")
+    assert f"Current Critic instruction:\n{VAGUE}" in texts
+    summary = next(t for t in texts if t.startswith("Performance summary"))
+    assert "False Positive Rate 57.1%" in summary and "False Negative Rate 0.0%" in summary
+    # the reference demo: every 3rd frame from the logged offset, each image followed by its label
+    offset = _steps(opt)[1]["offset"]
+    start = q.content.index("Ground-truth reference demonstration (each is an image followed by its ground-truth "
+                            "labels):") + 1
+    n = len(range(offset, 20, 3))
+    pairs = q.content[start:start + 2 * n]
+    labels = [int(p) for p in pairs[1::2]]
+    assert labels == [int(t >= 14) for t in range(offset, 20, 3)]
+    assert all(not isinstance(img, str) for img in pairs[0::2])
+
+
+def test_parse_failures_are_counted_and_the_step_continues(tmp_path):
+    opt, _ = _setup(tmp_path, ["RAW:\n\nI think it matters", "RAW:   ", GOOD], steps=3)
+    result = opt.run()
+    steps = _steps(opt)
+    assert [s["parsed"] for s in steps[1:]] == [False, False, True]
+    assert steps[1]["candidate"] == "I think it matters"  # the official fallback: first line
+    assert steps[2]["candidate"] == "" and steps[2]["accepted"] is False and steps[2]["objective"] is None
+    assert result.runs[0].parse_failures == 2 and result.instruction == GOOD
+    assert parse_meta_answer("Reasoning: a\nFinal Instruction: b\nFinal Instruction: c").instruction == "c"
+
+
+def test_restarts_and_several_meta_critics_keep_the_best(tmp_path):
+    metas = [ListMetaCritic([STRICT], name="meta-A"), ListMetaCritic([GOOD], name="meta-B")]
+    opt, _ = _setup(tmp_path, None, metas=metas, steps=2, restarts=2)
+    result = opt.run()
+    assert [r.run for r in result.runs] == ["meta0_restart0", "meta0_restart1", "meta1_restart0", "meta1_restart1"]
+    assert result.instruction == GOOD and result.best_run == "meta1_restart0"
+    best = json.loads((opt.run_dir / "best.json").read_text())
+    assert best["instruction"] == GOOD and best["confusion"]["FP"] == 0
+    assert best["initial"]["confusion"]["FP"] == 24 and best["settings"]["restarts"] == 2
+    assert metas[0].count == 4 and metas[1].count == 4
+
+
+def test_degenerate_always_zero_prompt_is_detected(tmp_path):
+    opt, _ = _setup(tmp_path, [NEVER, GOOD], steps=2)
+    result = opt.run()
+    # NEVER removes every false positive, so it is accepted (TNR 1, TPR 0) and GOOD then beats it
+    assert result.runs[0].accepted_steps == [1, 2] and not result.degenerate
+    opt2, _ = _setup(tmp_path / "b", [NEVER], steps=1)
+    result2 = opt2.run()
+    assert result2.degenerate and result2.confusion["TPR"] == 0.0
+
+
+def test_held_out_test_split_is_scored_every_20_steps_and_at_the_end(tmp_path):
+    opt, _ = _setup(tmp_path, [STRICT] + [VAGUE] * 20 + [GOOD] + [VAGUE] * 30, steps=45, num_test=2)
+    result = opt.run()
+    tested = [s["step"] for s in _steps(opt) if "test_objective" in s]
+    # step 0, step 20 (the incumbent changed at step 1), step 40 (changed at step 22), not step 45 (same)
+    assert tested == [0, 20, 40]
+    assert result.test_confusion["FP"] == 0 and result.test_confusion["positives"] == 2 * 6
+
+
+def test_select_by_test_objective(tmp_path):
+    with pytest.raises(ValueError, match="needs a held-out test split"):
+        _setup(tmp_path, [GOOD], select_by="test")
+    metas = [ListMetaCritic([GOOD], name="A"), ListMetaCritic([STRICT], name="B")]
+    opt, _ = _setup(tmp_path / "t", None, metas=metas, steps=1, num_test=1, select_by="test")
+    assert opt.run().instruction == GOOD
+
+
+def test_resume_reaches_the_same_result(tmp_path):
+    proposals = [STRICT, VAGUE, GOOD, NEVER, "Check if the lid is closed."]
+    full, _ = _setup(tmp_path / "full", proposals, steps=5, restarts=2, reference="random")
+    want = full.run()
+    killed, (meta,) = _setup(tmp_path / "resumed", proposals, steps=5, restarts=2, reference="random")
+    meta.fail_after = 7  # dies in the second run's third step
+    with pytest.raises(KeyboardInterrupt):
+        killed.run()
+    # a fresh process: new optimizer, new meta-critic whose list continues where it stopped
+    resumed, (meta2,) = _setup(tmp_path / "resumed", proposals, steps=5, restarts=2, reference="random")
+    meta2.count = 7
+    got = resumed.run()
+    assert got.instruction == want.instruction and got.objective == want.objective
+    for run in ("meta0_restart0", "meta0_restart1"):
+        a = [{k: v for k, v in s.items() if k != "seconds"} for s in _steps(full, run)]
+        b = [{k: v for k, v in s.items() if k != "seconds"} for s in _steps(resumed, run)]
+        assert a == b
+
+
+def test_same_seeds_same_run_different_seeds_differ(tmp_path):
+    a, _ = _setup(tmp_path / "a", [STRICT, GOOD], steps=2, reference="random", seed=1)
+    b, _ = _setup(tmp_path / "b", [STRICT, GOOD], steps=2, reference="random", seed=1)
+    c, _ = _setup(tmp_path / "c", [STRICT, GOOD], steps=2, reference="random", seed=2)
+    for o in (a, b, c):
+        o.run()
+    key = lambda o: [(s.get("offset"), s.get("failures_shown")) for s in _steps(o)]  # noqa: E731
+    assert key(a) == key(b) and key(a) != key(c)
+
+
+def test_a_run_directory_refuses_other_settings(tmp_path):
+    opt, _ = _setup(tmp_path, [GOOD], steps=1)
+    opt.run()
+    other, _ = _setup(tmp_path, [GOOD], steps=2)
+    with pytest.raises(ValueError, match="other settings"):
+        other.run()
+
+
+def test_evaluation_cost_is_counted(tmp_path):
+    opt, _ = _setup(tmp_path, [STRICT, GOOD], steps=2)
+    opt.run()
+    backend = opt.critic.backend
+    n_clips = len(opt.d_sub.split("optimize"))
+    assert backend.stats.queries_scored == 3 * n_clips  # initial + two distinct candidates, each once
+    assert np.isclose(objective(Confusion(1, 0, 1, 0)), 1.01)

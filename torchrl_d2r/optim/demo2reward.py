@@ -1,0 +1,292 @@
+"""The Demo2Reward instruction optimizer: meta-critic proposals accepted when TNR + λ·TPR improves."""
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from torchrl_d2r.critics.success_detector import VLMSuccessDetector
+from torchrl_d2r.data.prefix_clips import PrefixClipDataset, sticky_labels
+from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction
+from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
+from torchrl_d2r.vlm.base import SamplingParams, VLMBackend
+
+__all__ = ["OptimizerSettings", "RunResult", "OptimizationResult", "Demo2RewardOptimizer"]
+
+
+@dataclass
+class OptimizerSettings:
+    """Hyperparameters of Demo2Reward (defaults: the paper's and the official code's).
+
+    Args:
+        steps: refinement steps per run (I = 100).
+        restarts: runs per meta-critic model, each with its own seed (K = 5).
+        lam: λ of the objective TNR + λ·TPR.
+        num_failures: failure cases shown to the meta-critic per step.
+        nth_frame: the reference demo is shown every ``nth_frame``-th frame from a random offset in
+            ``[0, nth_frame]``.
+        reference: ``"first"`` (the official code: always the first optimization demo) or ``"random"``
+            (a random optimization demo each step, as the paper's text describes).
+        test_every: score the incumbent on the held-out test split every this many steps (and at the end).
+        select_by: pick the final prompt by its ``"optimize"`` objective (the paper) or its held-out
+            ``"test"`` objective (guards against overfitting to few demos; needs a test split).
+        sampling: the meta-critic's sampling ("explore": temperature 1.3, top-p 0.97, top-k 50, 1000 tokens).
+        seed: base seed; run ``r`` of meta-critic ``m`` uses ``(seed, m, r)``.
+        real_robot: drop "simulated" from the prompts.
+    """
+
+    steps: int = 100
+    restarts: int = 5
+    lam: float = 0.01
+    num_failures: int = 5
+    nth_frame: int = 3
+    reference: Literal["first", "random"] = "first"
+    test_every: int = 20
+    select_by: Literal["optimize", "test"] = "optimize"
+    sampling: SamplingParams = field(
+        default_factory=lambda: SamplingParams(max_new_tokens=1000, temperature=1.3, top_p=0.97, top_k=50)
+    )
+    seed: int = 0
+    real_robot: bool = False
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class RunResult:
+    """One run (one meta-critic model, one restart)."""
+
+    run: str
+    meta_model: str
+    restart: int
+    instruction: str
+    objective: float
+    confusion: dict
+    test_objective: float | None
+    test_confusion: dict | None
+    accepted_steps: list[int]
+    parse_failures: int
+    degenerate: bool
+
+
+@dataclass
+class OptimizationResult:
+    """The best instruction over all runs, and every run."""
+
+    instruction: str
+    best_run: str
+    objective: float
+    confusion: dict
+    test_objective: float | None
+    test_confusion: dict | None
+    initial: dict
+    runs: list[RunResult]
+    degenerate: bool
+
+
+class Demo2RewardOptimizer:
+    """Optimizes the critic's instruction on demonstrations (Demo2Reward, Method §3.3).
+
+    Each step the meta-critic sees the current best instruction, a reference demonstration (frames with
+    their labels), the confusion summary on the optimization set and up to 5 clips the critic got wrong,
+    and proposes a rewrite; it is kept only if it strictly improves TNR + λ·TPR. Runs are repeated with
+    several seeds and meta-critic models and the best instruction over all is the result. Every step is
+    appended to ``run_dir/runs/<run>/steps.jsonl``; a killed run resumes from its directory to the same
+    result (per-step random streams are derived from the seed, the run and the step).
+
+    Args:
+        critic: the critic whose instruction is optimized.
+        meta_critics: one or more meta-critic backends.
+        d_sub: the prefix clips (optimization split, and optionally a test split).
+        initial_instruction: ℓ, e.g. ``generic_instruction(task)``.
+        run_dir: where logs and ``best.json`` go.
+
+    Keyword Args:
+        settings: :class:`OptimizerSettings`.
+        progress: progress bar.
+    """
+
+    def __init__(
+        self,
+        critic: VLMSuccessDetector,
+        meta_critics: Sequence[VLMBackend],
+        d_sub: PrefixClipDataset,
+        initial_instruction: str,
+        run_dir: str | Path,
+        *,
+        settings: OptimizerSettings | None = None,
+        progress: bool = True,
+    ) -> None:
+        if not meta_critics:
+            raise ValueError("Demo2RewardOptimizer: give at least one meta-critic backend.")
+        self.critic = critic
+        self.meta_critics = list(meta_critics)
+        self.d_sub = d_sub
+        self.initial_instruction = initial_instruction
+        self.run_dir = Path(run_dir)
+        self.settings = settings or OptimizerSettings()
+        self.progress = progress
+        self.has_test = bool(d_sub.split("test"))
+        if self.settings.select_by == "test" and not self.has_test:
+            raise ValueError("Demo2RewardOptimizer: select_by='test' needs a held-out test split (num_test > 0).")
+        self._cache: dict[tuple[str, str], Evaluation] = {}
+        self._best_so_far = -np.inf
+
+    # ---- evaluation ---------------------------------------------------------------------------
+    def evaluate(self, instruction: str, split: str = "optimize") -> Evaluation:
+        """The instruction's evaluation (each (instruction, split) is scored once per optimizer)."""
+        key = (instruction, split)
+        if key not in self._cache:
+            self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split)  # type: ignore[arg-type]
+        return self._cache[key]
+
+    # ---- one step -----------------------------------------------------------------------------
+    def _reference(self, rng: np.random.Generator):
+        opt_demos = sorted({c.demo for c in self.d_sub.split("optimize")})
+        demo = opt_demos[0] if self.settings.reference == "first" else int(rng.choice(opt_demos))
+        episode = self.d_sub.demos[demo]
+        labels = sticky_labels(episode.success) if self.d_sub.success_once_is_enough else episode.success
+        offset = int(rng.integers(0, self.settings.nth_frame + 1))
+        frames = episode.images[self.d_sub.camera][offset::self.settings.nth_frame]
+        return frames, labels[offset::self.settings.nth_frame], demo, offset
+
+    def _propose(self, meta: VLMBackend, best: Evaluation, rng: np.random.Generator):
+        fails = best.failure_indices()
+        rng.shuffle(fails)
+        failures = [best.failure_case(self.d_sub, i) for i in fails[: self.settings.num_failures]]
+        frames, labels, demo, offset = self._reference(rng)
+        query = build_meta_query(instruction=best.instruction, confusion=best.confusion, reference_frames=frames,
+                                 reference_labels=labels, failures=failures, real_robot=self.settings.real_robot)
+        sampling = SamplingParams(**{**asdict(self.settings.sampling), "seed": int(rng.integers(2**31 - 1))})
+        text = meta.generate([query], sampling)[0]
+        return text, parse_meta_answer(text), {"reference_demo": demo, "offset": offset,
+                                               "failures_shown": [self._clip_id(best, i) for i in fails[:len(failures)]]}
+
+    @staticmethod
+    def _clip_id(ev: Evaluation, i: int) -> list[int]:
+        c = ev.clips[i]
+        return [c.episode_index, c.t]
+
+    # ---- runs ---------------------------------------------------------------------------------
+    def _run_name(self, m: int, r: int) -> str:
+        return f"meta{m}_restart{r}"
+
+    def _load_log(self, path: Path) -> list[dict]:
+        if not path.is_file():
+            return []
+        lines = []
+        for line in path.read_text().splitlines():
+            try:
+                lines.append(json.loads(line))
+            except json.JSONDecodeError:  # a line cut by a kill: drop it and everything after
+                break
+        path.write_text("".join(json.dumps(x) + "\n" for x in lines))
+        return lines
+
+    def _test_entry(self, instruction: str) -> dict:
+        ev = self.evaluate(instruction, "test")
+        return {"test_objective": ev.objective(self.settings.lam), "test_confusion": ev.confusion.as_dict()}
+
+    def run_one(self, m: int, r: int, bar=None) -> RunResult:
+        """Runs (or resumes) restart ``r`` of meta-critic ``m``."""
+        s = self.settings
+        meta = self.meta_critics[m]
+        name = self._run_name(m, r)
+        log_path = self.run_dir / "runs" / name / "steps.jsonl"
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        done = self._load_log(log_path)
+        best = self.evaluate(self.initial_instruction)
+        accepted, parse_failures, tested = [], 0, None
+        for entry in done:  # replay the log: the incumbent is the last accepted candidate
+            if entry.get("accepted"):
+                best = self.evaluate(entry["candidate"])
+                accepted.append(entry["step"])
+            parse_failures += int(not entry.get("parsed", True))
+            tested = entry.get("tested_instruction", tested)
+        with log_path.open("a") as log:
+            if not done:
+                entry = {"step": 0, "candidate": best.instruction, "accepted": True, "parsed": True,
+                         "objective": best.objective(s.lam), "confusion": best.confusion.as_dict(), "seconds": 0.0}
+                if self.has_test:
+                    entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
+                    tested = best.instruction
+                log.write(json.dumps(entry) + "\n")
+                log.flush()
+            start = done[-1]["step"] + 1 if done else 1
+            if bar is not None:
+                bar.update(start - 1)
+            for step in range(start, s.steps + 1):
+                t0 = time.perf_counter()
+                rng = np.random.default_rng([s.seed, m, r, step])
+                calls_before = meta.stats.generated
+                text, answer, shown = self._propose(meta, best, rng)
+                entry = {"step": step, "candidate": answer.instruction, "reasoning": answer.reasoning,
+                         "parsed": answer.parsed, "raw_answer": text, **shown,
+                         "meta_generated": meta.stats.generated - calls_before}
+                parse_failures += int(not answer.parsed)
+                if answer.instruction:
+                    cand = self.evaluate(answer.instruction)
+                    entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
+                                 accepted=cand.objective(s.lam) > best.objective(s.lam))
+                    if entry["accepted"]:
+                        best = cand
+                        accepted.append(step)
+                else:
+                    entry.update(objective=None, confusion=None, accepted=False)
+                entry["incumbent_objective"] = best.objective(s.lam)
+                if self.has_test and (step % s.test_every == 0 or step == s.steps) and tested != best.instruction:
+                    entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
+                    tested = best.instruction
+                entry["seconds"] = time.perf_counter() - t0
+                log.write(json.dumps(entry) + "\n")
+                log.flush()
+                self._best_so_far = max(self._best_so_far, best.objective(s.lam))
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(best=f"{self._best_so_far:.4f}", run=name)
+        test = self._test_entry(best.instruction) if self.has_test else {}
+        return RunResult(
+            run=name, meta_model=meta.name, restart=r, instruction=best.instruction,
+            objective=best.objective(s.lam), confusion=best.confusion.as_dict(),
+            test_objective=test.get("test_objective"), test_confusion=test.get("test_confusion"),
+            accepted_steps=accepted, parse_failures=parse_failures, degenerate=best.confusion.tpr == 0.0,
+        )
+
+    def run(self) -> OptimizationResult:
+        """All runs (resuming any that are partly done), then ``best.json``."""
+        s = self.settings
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        settings_path = self.run_dir / "settings.json"
+        meta_names = [m.name for m in self.meta_critics]
+        config = {"settings": s.to_json(), "critic": self.critic.backend.name, "meta_critics": meta_names,
+                  "initial_instruction": self.initial_instruction, "d_sub": repr(self.d_sub)}
+        if settings_path.is_file():
+            old = json.loads(settings_path.read_text())
+            if old != config:
+                raise ValueError(f"{self.run_dir} holds a run with other settings; use a new run directory.")
+        else:
+            settings_path.write_text(json.dumps(config, indent=2))
+        total = len(self.meta_critics) * s.restarts * s.steps
+        with tqdm(total=total, desc="Demo2Reward", disable=not self.progress) as bar:
+            runs = [self.run_one(m, r, bar) for m in range(len(self.meta_critics)) for r in range(s.restarts)]
+        key = (lambda x: x.test_objective) if s.select_by == "test" else (lambda x: x.objective)
+        best = max(runs, key=key)  # ties: the first run
+        initial = self.evaluate(self.initial_instruction)
+        init = {"instruction": initial.instruction, "objective": initial.objective(s.lam),
+                "confusion": initial.confusion.as_dict()}
+        if self.has_test:
+            init.update(self._test_entry(initial.instruction))
+        result = OptimizationResult(
+            instruction=best.instruction, best_run=best.run, objective=best.objective, confusion=best.confusion,
+            test_objective=best.test_objective, test_confusion=best.test_confusion, initial=init, runs=runs,
+            degenerate=best.degenerate,
+        )
+        (self.run_dir / "best.json").write_text(json.dumps({**asdict(result), **config}, indent=2))
+        return result
