@@ -1,10 +1,32 @@
 #!/usr/bin/env bash
-# The main job: sets up .venv (see setup.sh), then records scripted demos of one MetaWorld task as a
-# LeRobot v3 dataset in outputs/. TASK, EPISODES and SEED may be set in the environment.
+# The main job: sets up .venv (see setup.sh), then the Demo2Reward pipeline on one MetaWorld task:
+#   1. record scripted demos as a LeRobot v3 dataset (outputs/demos/<task>, reused if present),
+#   2. optimize the critic's instruction on them with the in-process backend (outputs/runs/<task>),
+#   3. print the confusion matrix before and after.
+# Environment: TASK (metaworld/box-close), EPISODES (3), SEED (0), STEPS (3), RESTARTS (1),
+# CRITIC and META (model ids, folders or server URLs). Without CRITIC/META it builds and uses the tiny
+# RANDOM-WEIGHT Qwen3-VL (these machines have no real weights): the numbers then mean nothing. With
+# CRITIC=Qwen/Qwen3-VL-8B-Instruct META=Qwen/Qwen3-VL-8B-Instruct STEPS=100 RESTARTS=5 it is the real job.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup.sh"
 cd "$ROOT"
+D2R=.venv/bin/d2r
 TASK="${TASK:-metaworld/box-close}"
-OUT="outputs/demos/${TASK//\//_}"
-exec .venv/bin/d2r collect --task "$TASK" --episodes "${EPISODES:-3}" --seed "${SEED:-0}" --out "$OUT" --overwrite
+NAME="${TASK//\//_}"
+DEMOS="outputs/demos/$NAME"
+if [ ! -f "$DEMOS/meta/d2r.json" ]; then
+  "$D2R" collect --task "$TASK" --episodes "${EPISODES:-3}" --seed "${SEED:-0}" --out "$DEMOS" --overwrite
+else
+  echo "reusing the demos in $DEMOS"
+fi
+if [ -z "${CRITIC:-}" ] || [ -z "${META:-}" ]; then
+  TINY=outputs/models/tiny-qwen3-vl
+  [ -f "$TINY/config.json" ] || "$D2R" tiny-vlm --out "$TINY"
+  CRITIC="${CRITIC:-$TINY}"
+  META="${META:-$TINY}"
+  MAX_TOKENS="${MAX_TOKENS:-64}"
+fi
+RUN="outputs/runs/${NAME}_$(date +%Y%m%d-%H%M%S)"
+exec "$D2R" optimize --demos "$DEMOS" --critic "$CRITIC" --meta "$META" --steps "${STEPS:-3}" \
+  --restarts "${RESTARTS:-1}" --seed "${SEED:-0}" --max-new-tokens "${MAX_TOKENS:-1000}" --out "$RUN"

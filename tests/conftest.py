@@ -54,3 +54,22 @@ def tiny_vlm(tiny_vlm_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return TransformersVLM(tiny_vlm_path, device="cpu")
+
+
+@pytest.fixture(scope="session")
+def served_tiny(tiny_vlm_path):
+    """A real HTTP server process (`d2r serve`) serving the tiny model; yields its /v1 URL."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    d2r = str(Path(sys.executable).parent / "d2r")
+    proc = subprocess.Popen([d2r, "serve", "--model", str(tiny_vlm_path), "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "serving" in line, line
+        yield line.split(" on ")[1].strip()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)

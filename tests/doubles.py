@@ -142,7 +142,9 @@ class ListMetaCritic(VLMBackend):
             self.queries.append(q)
             p = self.proposals[self.count % len(self.proposals)]
             self.count += 1
-            out.append(p[4:] if p.startswith("RAW:") else f"Reasoning: try this.\nFinal Instruction: {p}")
+            text = p[4:] if p.startswith("RAW:") else f"Reasoning: try this.\nFinal Instruction: {p}"
+            self.stats.tokens_generated += len(text.split())  # whitespace words stand in for tokens
+            out.append(text)
         return out
 
 

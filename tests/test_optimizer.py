@@ -70,6 +70,7 @@ def test_acceptance_is_strict_improvement_only(tmp_path):
     # each logged step carries the candidate's full confusion matrix and objective
     assert steps[2]["confusion"]["FN"] > 0 and steps[2]["confusion"]["FP"] == 0
     assert steps[3]["objective"] == pytest.approx(1.01)
+    assert all(s["meta_tokens"] > 0 and s["seconds"] >= 0 for s in steps[1:])
     assert steps[4]["objective"] == pytest.approx(steps[3]["objective"])  # a tie is not accepted
 
 

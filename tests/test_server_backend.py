@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
 import sys
 import threading
 import time
@@ -26,20 +25,6 @@ def _query(i=0):
 
 
 # ---- a real server process serving the tiny model --------------------------------------------
-
-@pytest.fixture(scope="module")
-def served_tiny(tiny_vlm_path):
-    d2r = str(Path(sys.executable).parent / "d2r")
-    proc = subprocess.Popen([d2r, "serve", "--model", str(tiny_vlm_path), "--port", "0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        line = proc.stdout.readline()
-        assert "serving" in line, line
-        yield line.split(" on ")[1].strip()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
-
 
 def test_server_decisions_equal_in_process(served_tiny, tiny_vlm):
     remote = OpenAIVLM(served_tiny, concurrency=4)

@@ -95,6 +95,126 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_d_sub(args: argparse.Namespace):
+    """D_sub and the task instruction from a demo dataset (its d2r.json sidecar gives the defaults)."""
+    from torchrl_d2r.data import PrefixClipDataset, read_demo_episodes
+    from torchrl_d2r.data.lerobot_io import read_sidecar
+    from torchrl_d2r.envs.tasks import get_task_info
+
+    side = read_sidecar(args.demos) if Path(args.demos).exists() else {}
+    camera = args.camera or side.get("critic_camera")
+    if camera is None:
+        raise ValueError(f"{args.demos}: no d2r.json says which camera the critic reads; pass --camera.")
+    num_test = args.num_test
+    if num_test is None:
+        num_test = get_task_info(side["task"]).num_test_demos if "task" in side else 0
+    wanted = list(range(args.num_demos + num_test))
+    from torchrl_d2r.data import open_lerobot_dataset
+
+    available = open_lerobot_dataset(args.demos).meta.total_episodes
+    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted[:available])
+    d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,
+                              success_once_is_enough=not args.raw_labels)
+    task = side.get("instruction") or demos[0].task
+    return d_sub, task
+
+
+def _critic(args: argparse.Namespace):
+    import torch
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.vlm import make_backend
+
+    torch.set_num_threads(args.threads)
+    backend = make_backend(args.critic)
+    return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold)
+
+
+def _random_weights_notice(*backends) -> None:
+    if any(getattr(b, "random_weights", False) for b in backends):
+        print("NOTE: a tiny RANDOM-WEIGHT model is in use: the numbers below exercise the pipeline and mean "
+              "nothing. Pass --critic/--meta Qwen/Qwen3-VL-8B-Instruct (or a vLLM URL) for the real job.")
+
+
+def _print_confusion(title: str, c: dict) -> None:
+    print(f"{title}: TPR {100 * c['TPR']:.1f}%  TNR {100 * c['TNR']:.1f}%  FPR {100 * c['FPR']:.1f}%  "
+          f"FNR {100 * c['FNR']:.1f}%  (TP {c['TP']}, FP {c['FP']}, TN {c['TN']}, FN {c['FN']})")
+
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
+    from torchrl_d2r.optim.plots import write_run_plots
+    from torchrl_d2r.vlm import SamplingParams, make_backend
+
+    d_sub, task = _load_d_sub(args)
+    critic = _critic(args)
+    metas = [critic.backend if m == args.critic else make_backend(m) for m in args.meta]
+    _random_weights_notice(critic.backend, *metas)
+    print(d_sub)
+    settings = OptimizerSettings(
+        steps=args.steps, restarts=args.restarts, lam=args.lam, seed=args.seed, select_by=args.select_by,
+        reference=args.reference, real_robot=args.real_robot,
+        sampling=SamplingParams(max_new_tokens=args.max_new_tokens, temperature=1.3, top_p=0.97, top_k=50),
+    )
+    initial = args.initial_instruction or generic_instruction(task, real_robot=args.real_robot)
+    opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings)
+    result = opt.run()
+    plots = write_run_plots(opt, result)
+    _print_confusion("before (optimization set)", result.initial["confusion"])
+    _print_confusion("after  (optimization set)", result.confusion)
+    if result.test_confusion is not None:
+        _print_confusion("before (held-out test)  ", result.initial["test_confusion"])
+        _print_confusion("after  (held-out test)  ", result.test_confusion)
+    if result.degenerate:
+        print("WARNING: the best instruction never says 1 on the demos (TPR = 0): a degenerate always-0 prompt.")
+    print(f"best instruction ({result.best_run}, objective {result.objective:.4f}):\n{result.instruction}")
+    print(f"wrote {Path(args.out) / 'best.json'} and plots {', '.join(str(p) for p in plots)}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.optim import evaluate_instruction
+
+    if (args.instruction is None) == (args.run is None):
+        raise ValueError("give exactly one of --instruction TEXT or --run RUN_DIR (got both or neither).")
+    d_sub, task = _load_d_sub(args)
+    instruction = args.instruction
+    if args.run is not None:
+        instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
+    if instruction == "generic":
+        instruction = generic_instruction(task, real_robot=args.real_robot)
+    critic = _critic(args)
+    _random_weights_notice(critic.backend)
+    report = {"instruction": instruction, "critic": critic.backend.name}
+    for split in ("optimize", "test"):
+        if d_sub.split(split):
+            ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True)
+            report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict()}
+            _print_confusion(f"{split:<8}", report[split]["confusion"])
+    out = Path(args.json) if args.json else None
+    if out is not None:
+        out.write_text(json.dumps(report, indent=2))
+        print(f"wrote {out}")
+    return 0
+
+
+def _add_dsub_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--demos", required=True, help="LeRobot demo dataset (folder or hub repo id)")
+    p.add_argument("--critic", required=True, help="critic model (hub id or folder) or server URL (http://.../v1)")
+    p.add_argument("--camera", default=None, help="image feature the critic reads (default: from d2r.json)")
+    p.add_argument("--num-demos", type=int, default=3, help="optimization demos (default 3)")
+    p.add_argument("--num-test", type=int, default=None, help="held-out demos after them (default: the task's)")
+    p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
+    p.add_argument("--threshold", type=float, default=0.5, help="decision threshold on P(1)")
+    p.add_argument("--lam", type=float, default=0.01, help="λ of TNR + λ·TPR")
+    p.add_argument("--real-robot", action="store_true", help="drop 'simulated' from the prompts")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for in-process models")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``d2r`` (one subcommand per pipeline step)."""
     parser = argparse.ArgumentParser(
@@ -130,6 +250,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-demos", type=int, default=None)
     p.add_argument("--no-shadows", action="store_true")
     p.set_defaults(func=_cmd_convert_robomimic)
+
+    p = sub.add_parser("optimize", help="optimize the critic's instruction on demos (Demo2Reward)")
+    _add_dsub_args(p)
+    p.add_argument("--meta", action="append", required=True, help="meta-critic model or URL (repeatable)")
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--restarts", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--select-by", choices=["optimize", "test"], default="optimize")
+    p.add_argument("--reference", choices=["first", "random"], default="first",
+                   help="reference demo shown to the meta-critic (official code: the first)")
+    p.add_argument("--max-new-tokens", type=int, default=1000, help="meta-critic token budget")
+    p.add_argument("--initial-instruction", default=None, help="default: the paper's generic instruction")
+    p.add_argument("--out", required=True, help="run directory (an existing one is resumed)")
+    p.set_defaults(func=_cmd_optimize)
+
+    p = sub.add_parser("evaluate", help="confusion matrix of an instruction on D_sub")
+    _add_dsub_args(p)
+    p.add_argument("--instruction", default=None, help="instruction text ('generic' = the paper's initial one)")
+    p.add_argument("--run", default=None, help="an optimize run directory (uses its best.json)")
+    p.add_argument("--json", default=None, help="write the report here")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")
     p.add_argument("--out", required=True, help="model folder")

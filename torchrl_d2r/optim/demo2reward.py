@@ -225,11 +225,11 @@ class Demo2RewardOptimizer:
             for step in range(start, s.steps + 1):
                 t0 = time.perf_counter()
                 rng = np.random.default_rng([s.seed, m, r, step])
-                calls_before = meta.stats.generated
+                tokens_before = meta.stats.tokens_generated
                 text, answer, shown = self._propose(meta, best, rng)
                 entry = {"step": step, "candidate": answer.instruction, "reasoning": answer.reasoning,
                          "parsed": answer.parsed, "raw_answer": text, **shown,
-                         "meta_generated": meta.stats.generated - calls_before}
+                         "meta_tokens": meta.stats.tokens_generated - tokens_before}
                 parse_failures += int(not answer.parsed)
                 if answer.instruction:
                     cand = self.evaluate(answer.instruction)

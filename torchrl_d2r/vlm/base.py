@@ -126,6 +126,7 @@ class BackendStats:
         malformed: answers that were not exactly "0"/"1".
         retries: retried requests (server backend).
         generated: free-text answers generated.
+        tokens_generated: tokens in those answers (as the backend counts them).
         seconds: wall time spent inside the backend.
     """
 
@@ -135,6 +136,7 @@ class BackendStats:
     malformed: int = 0
     retries: int = 0
     generated: int = 0
+    tokens_generated: int = 0
     seconds: float = 0.0
 
     def as_dict(self) -> dict[str, float]:

@@ -158,6 +158,9 @@ class OpenAIVLM(VLMBackend):
             choice = body["choices"][0]
         except (ValueError, KeyError, IndexError, TypeError) as err:
             raise TransientError(f"a broken or incomplete answer from {self.base_url}: {resp.text[:120]!r}") from err
+        usage = body.get("usage") or {}
+        with self._lock:
+            self.stats.tokens_generated += int(usage.get("completion_tokens") or 0)
         return choice
 
     def _post(self, payload: dict, parse):

@@ -111,13 +111,16 @@ def make_server(backend: VLMBackend, *, host: str = "127.0.0.1", port: int = 0, 
                     top.sort(key=lambda e: -e["logprob"])
                     text = r.answer
                     logprobs = {"content": [{"token": text, "logprob": top[0]["logprob"], "top_logprobs": top}]}
+                    completion_tokens = 1
                 else:
                     sampling = SamplingParams(
                         max_new_tokens=max_tokens, temperature=float(req.get("temperature", 1.0)),
                         top_p=float(req.get("top_p", 1.0)), top_k=int(req.get("top_k", 0)), seed=req.get("seed"),
                     )
+                    before = backend.stats.tokens_generated
                     text = backend.generate([query], sampling)[0]
                     logprobs = None
+                    completion_tokens = backend.stats.tokens_generated - before
             self._send(200, {
                 "id": f"chatcmpl-{uuid.uuid4().hex[:12]}",
                 "object": "chat.completion",
@@ -125,6 +128,7 @@ def make_server(backend: VLMBackend, *, host: str = "127.0.0.1", port: int = 0, 
                 "model": name,
                 "choices": [{"index": 0, "message": {"role": "assistant", "content": text},
                              "logprobs": logprobs, "finish_reason": "length"}],
+                "usage": {"completion_tokens": completion_tokens},
             })
 
     return ThreadingHTTPServer((host, port), Handler)

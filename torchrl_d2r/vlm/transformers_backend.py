@@ -161,6 +161,8 @@ class TransformersVLM(VLMBackend):
                 inputs = self._inputs(queries[start:start + self.batch_size])
                 ids = self.model.generate(**inputs, **kwargs)
                 new = ids[:, inputs["input_ids"].shape[1]:]
+                pad = self.tokenizer.pad_token_id
+                self.stats.tokens_generated += int((new != pad).sum()) if pad is not None else new.numel()
                 out.extend(self.tokenizer.batch_decode(new, skip_special_tokens=True))
         finally:
             if generator_state is not None:
