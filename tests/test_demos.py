@@ -80,6 +80,11 @@ def test_demo_buffer_holds_ted_transitions(demo_dataset, demo_episodes):
     rb = load_demo_buffer(demo_dataset, batch_size=40, slice_len=10, critic_camera="corner2",
                           policy_camera="corner2_84", progress=False)
     assert len(rb) == 3 * T
+    from torchrl.data.datasets import LeRobotExperienceReplay
+
+    from torchrl_d2r.data.demos import DemoReplayBuffer
+
+    assert isinstance(rb, DemoReplayBuffer) and isinstance(rb, LeRobotExperienceReplay)
     torch.manual_seed(0)
     s = rb.sample()
     assert s["observation"].shape == (40, 39) and s["pixels"].shape == (40, 84, 84, 3)

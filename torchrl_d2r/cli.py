@@ -97,7 +97,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 def _load_d_sub(args: argparse.Namespace):
     """D_sub and the task instruction from a demo dataset (its d2r.json sidecar gives the defaults)."""
-    from torchrl_d2r.data import PrefixClipDataset, read_demo_episodes
+    from torchrl_d2r.data import PrefixClipDataset, open_lerobot_dataset, read_demo_episodes
     from torchrl_d2r.data.lerobot_io import read_sidecar
     from torchrl_d2r.envs.tasks import get_task_info
 
@@ -109,8 +109,6 @@ def _load_d_sub(args: argparse.Namespace):
     if num_test is None:
         num_test = get_task_info(side["task"]).num_test_demos if "task" in side else 0
     wanted = list(range(args.num_demos + num_test))
-    from torchrl_d2r.data import open_lerobot_dataset
-
     available = open_lerobot_dataset(args.demos).meta.total_episodes
     demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted[:available])
     d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,

@@ -1,6 +1,7 @@
 """Demonstrations read from a LeRobot v3 dataset: decoded episodes and a TorchRL demo replay buffer."""
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,6 +154,7 @@ def read_demo_episodes(
 DEFAULT_BUFFER_KEY_MAP = {"state": "observation", "critic": "critic_pixels", "policy": "pixels"}
 
 
+@functools.cache  # one class, so isinstance checks hold across calls
 def _demo_buffer_class():
     from torchrl.data.datasets import LeRobotExperienceReplay
 
