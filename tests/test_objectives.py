@@ -1,0 +1,296 @@
+"""IBRLLoss, RLPDLoss, the IBRL acting rule and the network factories, in TorchRL's loss-test style."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SoftUpdate
+
+from torchrl_d2r.objectives import (
+    DrQEncoder,
+    EnsembleQMLP,
+    IBRLActor,
+    IBRLLoss,
+    RandomShift,
+    RLPDLoss,
+    make_deterministic_actor,
+    make_ensemble_qvalue,
+    make_tanh_normal_actor,
+)
+
+OBS, ACT, B, H = 6, 3, 16, 4
+SPEC = Bounded(-torch.ones(ACT), torch.ones(ACT))
+
+
+def _data(seed=0, reward_key="reward"):
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict({
+        "observation": torch.randn(B, OBS, generator=g),
+        "action": torch.rand(B, ACT, generator=g) * 2 - 1,
+        "next": {"observation": torch.randn(B, OBS, generator=g), reward_key: torch.rand(B, 1, generator=g),
+                 "done": torch.rand(B, 1, generator=g) > 0.7,
+                 "terminated": torch.zeros(B, 1, dtype=torch.bool)},
+    }, [B])
+
+
+def _ibrl(**kwargs):
+    torch.manual_seed(0)
+    actor = make_deterministic_actor(OBS, SPEC, hidden=(32, 32))
+    bc = make_deterministic_actor(OBS, SPEC, hidden=(32, 32))
+    q = make_ensemble_qvalue(OBS, ACT, num_heads=H, hidden=(32, 32))
+    return IBRLLoss(actor, q, bc, action_spec=SPEC, **kwargs).make_value_estimator(gamma=0.9)
+
+
+def _rlpd(**kwargs):
+    torch.manual_seed(0)
+    actor = make_tanh_normal_actor(OBS, SPEC, hidden=(32, 32))
+    q = make_ensemble_qvalue(OBS, ACT, num_heads=10, hidden=(32, 32))
+    return RLPDLoss(actor, q, action_spec=SPEC, **kwargs).make_value_estimator(gamma=0.9)
+
+
+def _grads(params):
+    return [p.grad for p in params.values(True, True) if isinstance(p, torch.Tensor)]
+
+
+def _zero(loss):
+    for p in loss.parameters():
+        p.grad = None
+
+
+# ---- IBRL ------------------------------------------------------------------------------------
+
+def test_ibrl_gradients_go_only_to_their_own_network():
+    loss = _ibrl()
+    out = loss(_data())
+    out["loss_actor"].backward()
+    assert all(g is not None and g.abs().sum() > 0 for g in _grads(loss.actor_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.qvalue_network_params))
+    _zero(loss)
+    loss(_data())["loss_qvalue"].backward()
+    assert all(g is not None for g in _grads(loss.qvalue_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.actor_network_params))
+    assert all(p.grad is None and not p.requires_grad for p in loss.bc_actor_network.parameters())
+
+
+def test_ibrl_leaves_the_input_unchanged():
+    loss = _ibrl()
+    td = _data()
+    before = td.clone()
+    loss(td)
+    assert (td == before).all() and set(td.keys(True)) == set(before.keys(True))
+
+
+def test_ibrl_target_matches_a_direct_computation():
+    """y = r + γ(1 - terminated)·max(min_h Q̄(s', π̄(s')), min_h Q̄(s', bc(s'))) with no target noise."""
+    loss = _ibrl(policy_noise=0.0, actor_noise=False)
+    td = _data()
+    out = loss(td)
+    nxt = td["next"].select("observation")
+    with loss.target_actor_network_params.to_module(loss.actor_network):
+        a_rl = loss.actor_network(nxt.clone())["action"]
+    a_il = loss.bc_actor_network(nxt.clone())["action"]
+    with loss.target_qvalue_network_params.to_module(loss.qvalue_network):
+        q_rl = loss.qvalue_network(nxt.clone().set("action", a_rl))["state_action_value"].min(-1).values
+        q_il = loss.qvalue_network(nxt.clone().set("action", a_il))["state_action_value"].min(-1).values
+    r = td["next", "reward"].squeeze(-1)
+    want = r + 0.9 * torch.maximum(q_rl, q_il)  # never terminated here; TD0 ignores done for bootstrapping
+    assert torch.allclose(out["target_value"], want, atol=1e-6)
+    assert out["bc_action_chosen"] == pytest.approx((q_il > q_rl).float().mean().item())
+    with loss.qvalue_network_params.to_module(loss.qvalue_network):
+        pred = loss.qvalue_network(td.select("observation", "action").clone())["state_action_value"]
+    assert torch.allclose(out["loss_qvalue"], ((pred - want[:, None]) ** 2).sum(-1).mean(), atol=1e-6)
+    with loss.actor_network_params.to_module(loss.actor_network):
+        a = loss.actor_network(td.select("observation").clone())["action"]
+    with loss.qvalue_network_params.to_module(loss.qvalue_network):
+        qa = loss.qvalue_network(td.select("observation").clone().set("action", a))["state_action_value"]
+    assert torch.allclose(out["loss_actor"], -qa.min(-1).values.mean(), atol=1e-6)
+
+
+def test_ibrl_terminated_stops_bootstrapping():
+    loss = _ibrl(policy_noise=0.0)
+    td = _data()
+    td["next", "terminated"] = torch.ones(B, 1, dtype=torch.bool)
+    td["next", "done"] = torch.ones(B, 1, dtype=torch.bool)
+    out = loss(td)
+    assert torch.allclose(out["target_value"], td["next", "reward"].squeeze(-1))
+
+
+def test_ibrl_set_keys_and_bad_key():
+    loss = _ibrl()
+    loss.set_keys(reward="vlm_reward")
+    out = loss(_data(reward_key="vlm_reward"))
+    assert torch.isfinite(out["loss_qvalue"])
+    assert ("next", "vlm_reward") in loss.in_keys
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(rewards="x")
+    with pytest.raises(TypeError):
+        IBRLLoss(loss.actor_network, loss.qvalue_network, loss.bc_actor_network, action_spec=SPEC, gamma=0.9)
+    with pytest.raises(ValueError, match="but not both or none"):
+        IBRLLoss(loss.actor_network, loss.qvalue_network, loss.bc_actor_network)
+
+
+def test_ibrl_random_subset_of_heads_for_the_target():
+    loss = _ibrl(policy_noise=0.0, num_min_qvalue_nets=2)
+    td = _data()
+    targets = {tuple(loss(td)["target_value"].tolist()) for _ in range(8)}
+    assert len(targets) > 1  # a different pair of heads per update
+
+
+def test_soft_update_moves_the_targets():
+    loss = _ibrl()
+    updater = SoftUpdate(loss, tau=0.5)
+    before = loss.target_qvalue_network_params.clone()
+    for p in loss.qvalue_network_params.values(True, True):
+        p.data.add_(1.0)
+    updater.step()
+    diff = (loss.target_qvalue_network_params - before).apply(lambda x: x.abs().max())
+    assert all(float(v) == pytest.approx(0.5) for v in diff.values(True, True))
+
+
+def test_ibrl_actor_takes_the_higher_valued_proposal():
+    loss = _ibrl()
+    policy = IBRLActor(loss)
+    td = _data().select("observation")
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = policy(td.clone())
+    with loss.actor_network_params.to_module(loss.actor_network):
+        a_rl = loss.actor_network(td.clone())["action"]
+    a_il = loss.bc_actor_network(td.clone())["action"]
+    with loss.target_qvalue_network_params.to_module(loss.qvalue_network):
+        q = torch.stack([loss.qvalue_network(td.clone().set("action", a))["state_action_value"].min(-1).values
+                         for a in (a_rl, a_il)], -1)
+    bc = out["ibrl_bc_chosen"].squeeze(-1)
+    assert torch.equal(bc, q[:, 1] > q[:, 0])
+    assert torch.allclose(out["action"], torch.where(bc[:, None], a_il, a_rl))
+    # exploring: the RL proposal is noisy, the BC one is not
+    with set_exploration_type(ExplorationType.RANDOM):
+        noisy = policy(td.clone())
+    rl_rows = ~noisy["ibrl_bc_chosen"].squeeze(-1)
+    assert not torch.allclose(noisy["action"][rl_rows], a_rl[rl_rows])
+    soft = IBRLActor(loss, mode="ibrl_soft", beta=0.0)
+    frac = torch.stack([soft(td.clone())["ibrl_bc_chosen"].float().mean() for _ in range(50)]).mean()
+    assert 0.3 < frac < 0.7  # β = 0: a coin flip
+    with pytest.raises(ValueError, match="mode must be"):
+        IBRLActor(loss, mode="greedy")
+
+
+def test_ibrl_actor_in_a_collector():
+    from torchrl.collectors import Collector
+
+    from torchrl_d2r.envs import make_env
+
+    env = make_env("metaworld/coffee-push", max_steps=5, seed=0)
+    torch.manual_seed(0)
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    spec = env.action_spec
+    loss = IBRLLoss(make_deterministic_actor(obs_dim, spec, hidden=(16,)), make_ensemble_qvalue(obs_dim, 4, hidden=(16,)),
+                    make_deterministic_actor(obs_dim, spec, hidden=(16,)), action_spec=spec)
+    collector = Collector(env, IBRLActor(loss), frames_per_batch=5, total_frames=10)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and "ibrl_bc_chosen" in batches[0].keys()
+    assert spec.is_in(batches[0]["action"])
+
+
+# ---- RLPD ------------------------------------------------------------------------------------
+
+def test_rlpd_gradients_go_only_to_their_own_network():
+    loss = _rlpd()
+    out = loss(_data())
+    out["loss_actor"].backward()
+    assert all(g is not None for g in _grads(loss.actor_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.qvalue_network_params))
+    assert loss.log_alpha.grad is None
+    _zero(loss)
+    out = loss(_data())
+    out["loss_qvalue"].backward()
+    assert all(g is not None for g in _grads(loss.qvalue_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.actor_network_params))
+    _zero(loss)
+    loss(_data())["loss_alpha"].backward()
+    assert loss.log_alpha.grad is not None
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.actor_network_params))
+
+
+def test_rlpd_leaves_the_input_unchanged():
+    loss = _rlpd()
+    td = _data()
+    before = td.clone()
+    loss(td)
+    assert (td == before).all()
+
+
+@pytest.mark.parametrize("backup_entropy", [True, False])
+def test_rlpd_target_matches_a_direct_computation(backup_entropy):
+    """y = r + γ·(min over a random pair of target heads of Q̄(s', a') - [α log π(a'|s')]), a' ~ π(s')."""
+    loss = _rlpd(backup_entropy=backup_entropy, alpha_init=0.5)
+    td = _data()
+    torch.manual_seed(123)
+    _, meta = loss.value_loss(td)
+    torch.manual_seed(123)
+    nxt = td["next"].select("observation").clone()
+    with loss.actor_network_params.to_module(loss.actor_network):
+        dist = loss.actor_network.get_dist(nxt)
+    a = dist.rsample()
+    logp = dist.log_prob(a)
+    idx = torch.randperm(10)[:2]
+    with loss.target_qvalue_network_params.to_module(loss.qvalue_network):
+        q = loss.qvalue_network(nxt.clone().set("action", a))["state_action_value"]
+    v = q[:, idx].min(-1).values - (0.5 * logp if backup_entropy else 0)
+    want = td["next", "reward"].squeeze(-1) + 0.9 * v
+    assert torch.allclose(meta["target_value"], want, atol=1e-5)
+
+
+def test_rlpd_actor_uses_the_mean_over_heads_and_entropy_target():
+    loss = _rlpd(alpha_init=0.2)
+    assert loss.target_entropy == -ACT / 2
+    td = _data()
+    torch.manual_seed(5)
+    loss_actor, meta = loss.actor_loss(td)
+    torch.manual_seed(5)
+    with loss.actor_network_params.to_module(loss.actor_network):
+        dist = loss.actor_network.get_dist(td.select("observation").clone())
+    a = dist.rsample()
+    with loss.qvalue_network_params.to_module(loss.qvalue_network):
+        q = loss.qvalue_network(td.select("observation").clone().set("action", a))["state_action_value"]
+    assert torch.allclose(loss_actor, (0.2 * dist.log_prob(a) - q.mean(-1)).mean(), atol=1e-5)
+    fixed = _rlpd(fixed_alpha=True)
+    assert fixed(td)["loss_alpha"] == 0 and not any(p is fixed.log_alpha for p in fixed.parameters())
+
+
+def test_rlpd_set_keys():
+    loss = _rlpd()
+    loss.set_keys(reward="vlm_reward")
+    assert torch.isfinite(loss(_data(reward_key="vlm_reward"))["loss_qvalue"])
+
+
+# ---- networks --------------------------------------------------------------------------------
+
+def test_ensemble_heads_are_independent_and_layer_normed():
+    net = EnsembleQMLP(OBS, ACT, num_heads=5, hidden=(16, 16))
+    obs, act = torch.randn(7, OBS), torch.randn(7, ACT)
+    q = net(obs, act)
+    assert q.shape == (7, 5)
+    q[:, 2].sum().backward()
+    w = net.linears[0].weight.grad
+    assert w[2].abs().sum() > 0 and w[[0, 1, 3, 4]].abs().sum() == 0
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in net.modules())
+    assert net(obs.unsqueeze(0), act.unsqueeze(0)).shape == (1, 7, 5)
+
+
+def test_drq_encoder_and_random_shift():
+    enc = DrQEncoder(84)
+    pixels = torch.randint(0, 256, (2, 5, 84, 84, 3), dtype=torch.uint8)
+    assert enc(pixels).shape == (2, 5, enc.out_dim) and enc.out_dim == 32 * 35 * 35
+    shift = RandomShift(4)
+    out = shift(pixels)
+    assert out.shape == pixels.shape and out.dtype == torch.uint8
+    torch.manual_seed(0)
+    img = torch.arange(84 * 84 * 3, dtype=torch.float32).reshape(1, 84, 84, 3)
+    moved = shift(img)
+    # a shift of the padded image: the centre of a shifted image is a translated copy of the original
+    found = [(dy, dx) for dy in range(-4, 5) for dx in range(-4, 5)
+             if torch.equal(moved[0, 10:70, 10:70], img[0, 10 + dy:70 + dy, 10 + dx:70 + dx])]
+    assert len(found) == 1

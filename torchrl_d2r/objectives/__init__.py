@@ -1,0 +1,25 @@
+"""IBRL and RLPD as TorchRL loss modules, the IBRL acting rule, and network factories."""
+from __future__ import annotations
+
+from torchrl_d2r.objectives.ibrl import IBRLActor, IBRLLoss
+from torchrl_d2r.objectives.rlpd import RLPDLoss
+from torchrl_d2r.objectives.networks import (
+    DrQEncoder,
+    EnsembleQMLP,
+    RandomShift,
+    make_deterministic_actor,
+    make_ensemble_qvalue,
+    make_tanh_normal_actor,
+)
+
+__all__ = [
+    "DrQEncoder",
+    "EnsembleQMLP",
+    "IBRLActor",
+    "IBRLLoss",
+    "RLPDLoss",
+    "RandomShift",
+    "make_deterministic_actor",
+    "make_ensemble_qvalue",
+    "make_tanh_normal_actor",
+]
