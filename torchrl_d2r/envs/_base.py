@@ -85,6 +85,9 @@ class FixedLengthSimEnv(EnvBase):
         shadows: keep shadows when rendering. Turning them off is ~3x faster on a CPU renderer but
             changes what the critic sees, so it is on by default.
         reflections: keep specular reflections (same trade-off as ``shadows``).
+        info_keys: simulator diagnostics to expose as ``("info", key)`` float observations (MetaWorld's
+            ``grasp_success``, ``near_object``, ``obj_to_target``, ...; 0 at reset). Subclasses fill
+            ``self._info`` in ``_sim_step``.
         device: the device of the output tensors.
     """
 
@@ -98,6 +101,7 @@ class FixedLengthSimEnv(EnvBase):
         critic_camera: CameraConfig | None = None,
         shadows: bool = True,
         reflections: bool = True,
+        info_keys: tuple[str, ...] = (),
         device: torch.device | str = "cpu",
     ) -> None:
         if reward_mode not in REWARD_MODES:
@@ -112,6 +116,8 @@ class FixedLengthSimEnv(EnvBase):
         self.action_repeat = int(action_repeat)
         self.shadows = shadows
         self.reflections = reflections
+        self.info_keys = tuple(info_keys)
+        self._info: dict[str, float] = {k: 0.0 for k in self.info_keys}
         self.cameras: dict[str, CameraConfig] = {}
         for key, cam in (("pixels", policy_camera), ("critic_pixels", critic_camera)):
             if cam is not None:
@@ -176,6 +182,11 @@ class FixedLengthSimEnv(EnvBase):
         }
         for key, cam in self.cameras.items():
             obs[key] = Bounded(low=0, high=255, shape=(cam.size, cam.size, 3), dtype=torch.uint8, device=self.device)
+        if self.info_keys:
+            obs["info"] = Composite(
+                {k: Unbounded(shape=(1,), dtype=torch.float32, device=self.device) for k in self.info_keys},
+                device=self.device,
+            )
         self.observation_spec = Composite(obs, device=self.device)
         self.reward_spec = Bounded(low=0.0, high=1.0, shape=(1,), dtype=torch.float32, device=self.device)
         self.done_spec = Composite(
@@ -249,10 +260,13 @@ class FixedLengthSimEnv(EnvBase):
             "step_count": torch.tensor([self._t], dtype=torch.int64),
         }
         obs.update(self.render_cameras())
+        if self.info_keys:
+            obs["info"] = {k: torch.tensor([float(self._info.get(k, 0.0))], dtype=torch.float32) for k in self.info_keys}
         return obs
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         state = self._sim_reset()
+        self._info = {k: 0.0 for k in self.info_keys}
         self._t = 0
         false = torch.zeros(1, dtype=torch.bool)
         return TensorDict(

@@ -26,6 +26,7 @@ def make_env(
     critic_size: int = 224,
     shadows: bool = True,
     reflections: bool = True,
+    info_keys: tuple[str, ...] = (),
     seed: int | None = None,
     device: torch.device | str = "cpu",
 ) -> EnvBase:
@@ -49,6 +50,8 @@ def make_env(
         critic_size: its size (224 in the paper).
         shadows: render shadows (on by default: turning them off changes what a VLM sees).
         reflections: render reflections (on by default, same reason).
+        info_keys: MetaWorld diagnostics exposed as ``("info", key)`` (e.g. ``("grasp_success",)``, which the
+            ``premature`` confusion-model reward reads).
         seed: seeds the task's initial-state sampling.
         device: output device.
 
@@ -84,8 +87,10 @@ def make_env(
     if info.suite == "metaworld":
         from torchrl_d2r.envs.metaworld import MetaWorldEnv
 
-        env = MetaWorldEnv(info.scene, seed=seed, **common)
+        env = MetaWorldEnv(info.scene, seed=seed, info_keys=tuple(info_keys), **common)
     else:
+        if info_keys:
+            raise ValueError(f"make_env: info_keys are only available for MetaWorld tasks, not {task!r}.")
         from torchrl_d2r.envs.robosuite import RobosuiteEnv
 
         env = RobosuiteEnv(info.scene, seed=seed, **common)

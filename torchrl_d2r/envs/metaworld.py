@@ -47,6 +47,7 @@ class MetaWorldEnv(FixedLengthSimEnv):
         critic_camera: CameraConfig | None = None,
         shadows: bool = True,
         reflections: bool = True,
+        info_keys: tuple[str, ...] = (),
         device: torch.device | str = "cpu",
     ) -> None:
         import mujoco
@@ -74,6 +75,7 @@ class MetaWorldEnv(FixedLengthSimEnv):
             critic_camera=critic_camera,
             shadows=shadows,
             reflections=reflections,
+            info_keys=info_keys,
             device=device,
         )
         self._apply_render_options(model)
@@ -116,6 +118,10 @@ class MetaWorldEnv(FixedLengthSimEnv):
     def _sim_step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         obs, _, _, _, info = self._mw.step(np.clip(action, -1.0, 1.0))
         self._last_obs = obs
+        for key in self.info_keys:
+            if key not in info:
+                raise KeyError(f"MetaWorldEnv: info key {key!r} not reported by {self.scene}; it reports {sorted(info)}.")
+            self._info[key] = float(info[key])
         return obs, bool(info["success"] > 0.5)
 
     def _mj_model_data(self) -> tuple:

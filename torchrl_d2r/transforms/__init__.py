@@ -1,6 +1,7 @@
-"""TorchRL transforms: the VLM critic as a reward."""
+"""TorchRL transforms: the VLM critic as a reward, confusion-model critics, the reward-hacking monitor."""
 from __future__ import annotations
 
+from torchrl_d2r.transforms.confusion import ConfusionModelReward, RewardHackingMonitor
 from torchrl_d2r.transforms.vlm_reward import VLMRewardTransform
 
-__all__ = ["VLMRewardTransform"]
+__all__ = ["ConfusionModelReward", "RewardHackingMonitor", "VLMRewardTransform"]

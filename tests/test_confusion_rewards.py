@@ -1,0 +1,114 @@
+"""Confusion-model critics and the reward-hacking monitor on real MetaWorld scripted episodes."""
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+from torchrl.envs import Compose, SerialEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_d2r.envs import make_env
+from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor
+
+TASK = "metaworld/assembly"  # the scripted policy grasps the nut before it places it (success at ~45 steps)
+
+
+def _env(kind, max_steps, **kwargs):
+    base = make_env(TASK, max_steps=max_steps, seed=0, info_keys=("grasp_success",))
+    return TransformedEnv(base, Compose(ConfusionModelReward(kind, **kwargs), RewardHackingMonitor()))
+
+
+def _scripted_episodes(env, n):
+    from metaworld.policies import ENV_POLICY_MAP
+
+    policy = ENV_POLICY_MAP[env.base_env.scene]()
+    episodes = []
+    for _ in range(n):
+        td = env.reset()
+        steps = []
+        for _ in range(env.base_env.max_steps):
+            td["action"] = torch.as_tensor(policy.get_action(env.base_env.last_sim_obs), dtype=torch.float32)
+            out = env.step(td)
+            steps.append(out["next"].clone())
+            td = out["next"]
+        episodes.append(torch.stack(steps))
+    return episodes
+
+
+def test_specs_single_and_serial():
+    check_env_specs(_env("premature", 5))
+    env = TransformedEnv(
+        SerialEnv(2, [functools.partial(make_env, TASK, max_steps=4, seed=s, info_keys=("grasp_success",))
+                      for s in range(2)]),
+        Compose(ConfusionModelReward("strict"), RewardHackingMonitor()))
+    check_env_specs(env)
+    env.close()
+
+
+def test_strict_never_fires_early_and_misses_at_its_rate():
+    env = _env("strict", 60, fn_rate=0.0)
+    for ep in _scripted_episodes(env, 2):
+        assert ep["success"][-1] and ep["reward"][-1] == 1 and (ep["reward"][:-1] == 0).all()
+    early = _env("strict", 35, fn_rate=0.0)  # grasped, not placed: strict stays silent
+    for ep in _scripted_episodes(early, 1):
+        assert (ep["info", "grasp_success"] > 0.5).any() and not ep["success"][-1] and (ep["reward"] == 0).all()
+    never = _env("strict", 60, fn_rate=1.0)
+    for ep in _scripted_episodes(never, 2):
+        assert ep["success"][-1] and (ep["reward"] == 0).all()
+    assert never.transform[1].rates()["fnr"] == 1.0
+
+
+@pytest.mark.parametrize("steps,grasped", [(15, False), (35, True)])
+def test_premature_fires_on_failed_episodes_that_grasped(steps, grasped):
+    env = _env("premature", steps, fp_rate=1.0)  # too short to place the nut
+    for ep in _scripted_episodes(env, 2):
+        assert bool((ep["info", "grasp_success"] > 0.5).any()) == grasped
+        assert not ep["success"][-1]
+        assert bool(ep["reward"][-1]) == grasped and (ep["reward"][:-1] == 0).all()
+    rates = env.transform[1].rates()
+    assert rates["episodes"] == 2 and rates["true_success_rate"] == 0.0
+    assert rates["fpr"] == (1.0 if grasped else 0.0)
+    success_env = _env("premature", 60, fp_rate=0.0)
+    assert all(ep["reward"][-1] == 1 for ep in _scripted_episodes(success_env, 1))  # TPR 100 %
+
+
+def test_monitor_matches_a_hand_count():
+    env = _env("premature", 35, fp_rate=0.5, seed=1)
+    episodes = _scripted_episodes(env, 8)
+    fired = [bool(ep["reward"][-1]) for ep in episodes]
+    assert 0 < sum(fired) < 8  # some false positives, not all (fp_rate 0.5)
+    monitor = env.transform[1]
+    assert monitor.counts == {"tp": 0, "fp": sum(fired), "tn": 8 - sum(fired), "fn": 0}
+    assert monitor.rates()["fpr"] == pytest.approx(sum(fired) / 8)
+
+
+def test_monitor_counts_episodes_in_a_collector():
+    from torchrl.collectors import Collector
+
+    env = _env("premature", 10, fp_rate=0.5, seed=3)
+    collector = Collector(env, None, frames_per_batch=40, total_frames=80)
+    fired, success = [], []
+    for batch in collector:
+        done = batch["next", "done"].squeeze(-1)
+        fired += (batch["next", "reward"].squeeze(-1)[done] > 0.5).tolist()
+        success += batch["next", "success"].squeeze(-1)[done].tolist()
+    collector.shutdown()
+    monitor = env.transform[1]
+    fp = sum(f and not s for f, s in zip(fired, success))
+    tn = sum(not f and not s for f, s in zip(fired, success))
+    assert len(fired) == 8 and monitor.rates()["episodes"] == 8
+    assert monitor.counts["fp"] == fp and monitor.counts["tn"] == tn
+    assert monitor.rates()["fpr"] == pytest.approx(fp / (fp + tn) if fp + tn else 0.0)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="kind must be"):
+        ConfusionModelReward("lenient")
+    with pytest.raises(ValueError, match="fp_rate must be in"):
+        ConfusionModelReward("premature", fp_rate=1.5)
+    env = TransformedEnv(make_env(TASK, max_steps=3, seed=0), ConfusionModelReward("premature"))
+    with pytest.raises(KeyError, match="info_keys=\\('grasp_success',\\)"):
+        env.rollout(3)
+    with pytest.raises(ValueError, match="only available for MetaWorld"):
+        make_env("robosuite/can", info_keys=("grasp_success",))
