@@ -1,0 +1,59 @@
+"""The reward-hacking experiment without a VLM: IBRL/RLPD on GT vs. confusion-model rewards.
+
+Runs the recipes one after another (each a subprocess, logs in OUT/<algo>_<task>_<source>_s<seed>/) and
+writes OUT/results.json with each run's final GT eval success and the monitor's rates.
+
+    python recipes/experiments/reward_hacking.py --out outputs/experiments/reward_hacking \
+        --algos ibrl --tasks assembly coffee-push --seeds 0 1 --frames 20000
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SOURCES = {"gt": [], "premature": ["reward.fp_rate=0.26"], "strict": ["reward.fn_rate=0.31"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--algos", nargs="+", default=["ibrl", "rlpd"])
+    parser.add_argument("--tasks", nargs="+", default=["assembly", "coffee-push"])
+    parser.add_argument("--sources", nargs="+", default=list(SOURCES))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    parser.add_argument("--frames", type=int, default=20000)
+    parser.add_argument("--extra", nargs="*", default=[], help="more hydra overrides for every run")
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / "results.json"
+    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+    for algo in args.algos:
+        for task in args.tasks:
+            demos = ROOT / "outputs" / "demos" / f"metaworld_{task}"
+            if not (demos / "meta" / "d2r.json").is_file():
+                subprocess.run([str(Path(sys.executable).parent / "d2r"), "collect", "--task", f"metaworld/{task}",
+                                "--episodes", "3", "--out", str(demos), "--no-shadows"], check=True)
+            for source in args.sources:
+                for seed in args.seeds:
+                    name = f"{algo}_{task}_{source}_s{seed}"
+                    if name in results:
+                        continue
+                    log_dir = out / name
+                    cmd = [sys.executable, str(ROOT / "recipes" / algo / f"{algo}.py"), f"demos.path={demos}",
+                           f"env.task=metaworld/{task}", f"env.seed={seed}", f"reward.source={source}",
+                           f"collector.total_frames={args.frames}", f"logger.log_dir={log_dir}",
+                           f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
+                    print("running", name, flush=True)
+                    subprocess.run(cmd, check=True, cwd=ROOT)
+                    (run,) = [p for p in log_dir.iterdir() if p.is_dir() and p.name != "hydra"]
+                    results[name] = {"run": str(run), **json.loads((run / "summary.json").read_text())}
+                    results_path.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

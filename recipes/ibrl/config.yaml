@@ -1,0 +1,52 @@
+# IBRL on a MetaWorld task with a chosen reward source. Defaults are CPU-sized (256-wide nets, 2 heads);
+# IBRL's reference sizes for GPU users: network.hidden=[1024,1024], network.num_heads=10 (state) or 2 (pixels).
+env:
+  task: metaworld/assembly
+  max_steps: 100          # policy steps (action repeat 2 inside the env)
+  pixels: false           # state-based by default
+  shadows: true           # critic-camera shadows (off: ~3.5x faster rendering, a different image)
+  seed: 0
+reward:
+  source: gt              # gt | vlm | premature | strict
+  fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
+  fn_rate: 0.31           # strict: P(miss) on a success
+  critic: null            # vlm: model id / folder / server URL
+  instruction: null       # vlm: the instruction (default: the paper's generic one)
+  best_json: null         # vlm: an optimize run's best.json
+demos:
+  path: ???               # a LeRobot dataset from `d2r collect`
+  num_demos: 3
+  terminal_at_end: true
+network:
+  hidden: [256, 256]
+  num_heads: 2
+  num_min_heads: null     # null: min over all heads
+bc:
+  steps: 2000
+  lr: 1.0e-4
+  batch_size: 256
+collector:
+  total_frames: 20000
+  frames_per_batch: 100   # one episode
+  init_random_frames: 0
+optim:
+  lr: 1.0e-4
+  batch_size: 256
+  updates_per_batch: 50   # IBRL: one update every 2 env steps
+  gamma: 0.99
+  tau: 0.01
+  policy_noise: 0.1
+  noise_clip: 0.3
+  exploration_noise: 0.1
+  actor_mode: ibrl        # ibrl | ibrl_soft
+replay_buffer:
+  size: 100000
+eval:
+  every_frames: 2000
+  episodes: 5
+logger:
+  backend: csv            # csv | tensorboard | wandb | "" (off)
+  exp_name: ibrl
+  log_dir: outputs/rl
+device: cpu
+threads: 1

@@ -1,0 +1,88 @@
+"""Factories of the IBRL recipe (TorchRL sota-implementations layout)."""
+from __future__ import annotations
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import BCLoss, SoftUpdate
+
+from torchrl_d2r.objectives import IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue
+from torchrl_d2r.training import demo_transitions, make_reward_env, transition_keys
+
+
+# ====================================================================
+# Environment
+# --------------------------------------------------------------------
+
+def make_environment(cfg, *, train: bool = True):
+    """The training env with the configured reward source, or the evaluation env (GT reward, other seeds)."""
+    reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
+    seed = cfg.env.seed + (0 if train else 10_000)
+    return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
+                           shadows=cfg.env.shadows)
+
+
+# ====================================================================
+# Agent
+# --------------------------------------------------------------------
+
+def make_ibrl_agent(cfg, env):
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    spec = env.action_spec
+    hidden = tuple(cfg.network.hidden)
+    actor = make_deterministic_actor(obs_dim, spec, hidden=hidden)
+    bc = make_deterministic_actor(obs_dim, spec, hidden=hidden)
+    qnet = make_ensemble_qvalue(obs_dim, spec.shape[-1], num_heads=cfg.network.num_heads, hidden=hidden)
+    return actor, bc, qnet
+
+
+def make_loss_module(cfg, env, actor, bc, qnet):
+    loss = IBRLLoss(actor, qnet, bc, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
+                    policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip)
+    loss.make_value_estimator(gamma=cfg.optim.gamma)
+    return loss, SoftUpdate(loss, tau=cfg.optim.tau)
+
+
+def make_policy(cfg, loss):
+    return IBRLActor(loss, mode=cfg.optim.actor_mode, exploration_noise=cfg.optim.exploration_noise)
+
+
+def make_optimizers(cfg, loss):
+    critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.optim.lr)
+    actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.optim.lr)
+    return critic, actor
+
+
+# ====================================================================
+# Demos, BC pre-training, replay buffer
+# --------------------------------------------------------------------
+
+def make_demo_data(cfg):
+    keys = transition_keys(cfg.env.pixels)
+    return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
+                                  terminal_at_end=cfg.demos.terminal_at_end)
+
+
+def pretrain_bc(cfg, bc, demos):
+    """IBRL's imitation policy: torchrl's BCLoss (MSE for a deterministic actor) on the demos."""
+    bc.requires_grad_(True)
+    loss = BCLoss(bc)
+    optim = torch.optim.Adam(bc.parameters(), lr=cfg.bc.lr)
+    n = demos.shape[0]
+    value = float("nan")
+    for _ in range(cfg.bc.steps):
+        batch = demos[torch.randint(0, n, (min(cfg.bc.batch_size, n),))]
+        out = loss(batch.select("observation", "action").clone())["loss_bc"]
+        optim.zero_grad()
+        out.backward()
+        optim.step()
+        value = float(out.detach())
+    bc.requires_grad_(False)
+    return value
+
+
+def make_replay_buffer(cfg, demos):
+    """IBRL keeps the demos in its RL replay buffer."""
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size), batch_size=cfg.optim.batch_size)
+    rb.extend(demos)
+    return rb

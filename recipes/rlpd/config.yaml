@@ -1,0 +1,47 @@
+# RLPD on a MetaWorld task with a chosen reward source. RLPD's own sizes (256x256, 10 LayerNorm heads, min over
+# a random pair) are small enough for a CPU; its UTD of 20 is optim.updates_per_batch = 20 x frames_per_batch.
+env:
+  task: metaworld/assembly
+  max_steps: 100          # policy steps (action repeat 2 inside the env)
+  pixels: false           # state-based by default
+  shadows: true           # critic-camera shadows (off: ~3.5x faster rendering, a different image)
+  seed: 0
+reward:
+  source: gt              # gt | vlm | premature | strict
+  fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
+  fn_rate: 0.31           # strict: P(miss) on a success
+  critic: null            # vlm: model id / folder / server URL
+  instruction: null       # vlm: the instruction (default: the paper's generic one)
+  best_json: null         # vlm: an optimize run's best.json
+demos:
+  path: ???               # a LeRobot dataset from `d2r collect`
+  num_demos: 3
+  terminal_at_end: true
+network:
+  hidden: [256, 256]
+  num_heads: 10
+  num_min_heads: 2
+collector:
+  total_frames: 20000
+  frames_per_batch: 100   # one episode
+  init_random_frames: 0
+optim:
+  lr: 3.0e-4
+  batch_size: 256
+  updates_per_batch: 2000 # UTD 20 with 100-frame batches
+  gamma: 0.99
+  tau: 0.005
+  backup_entropy: true
+  alpha_init: 1.0
+  offline_fraction: 0.5   # the 50/50 demo/online batch
+replay_buffer:
+  size: 100000
+eval:
+  every_frames: 2000
+  episodes: 5
+logger:
+  backend: csv            # csv | tensorboard | wandb | "" (off)
+  exp_name: rlpd
+  log_dir: outputs/rl
+device: cpu
+threads: 1

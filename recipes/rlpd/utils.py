@@ -1,0 +1,63 @@
+"""Factories of the RLPD recipe (TorchRL sota-implementations layout)."""
+from __future__ import annotations
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
+from torchrl.objectives import SoftUpdate
+
+from torchrl_d2r.objectives import RLPDLoss, make_ensemble_qvalue, make_tanh_normal_actor
+from torchrl_d2r.training import demo_transitions, make_reward_env, transition_keys
+
+
+# ====================================================================
+# Environment
+# --------------------------------------------------------------------
+
+def make_environment(cfg, *, train: bool = True):
+    """The training env with the configured reward source, or the evaluation env (GT reward, other seeds)."""
+    reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
+    seed = cfg.env.seed + (0 if train else 10_000)
+    return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
+                           shadows=cfg.env.shadows)
+
+
+# ====================================================================
+# Agent
+# --------------------------------------------------------------------
+
+def make_rlpd_agent(cfg, env):
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    hidden = tuple(cfg.network.hidden)
+    actor = make_tanh_normal_actor(obs_dim, env.action_spec, hidden=hidden)
+    qnet = make_ensemble_qvalue(obs_dim, env.action_spec.shape[-1], num_heads=cfg.network.num_heads, hidden=hidden)
+    return actor, qnet
+
+
+def make_loss_module(cfg, env, actor, qnet):
+    loss = RLPDLoss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
+                    backup_entropy=cfg.optim.backup_entropy, alpha_init=cfg.optim.alpha_init)
+    loss.make_value_estimator(gamma=cfg.optim.gamma)
+    return loss, SoftUpdate(loss, tau=cfg.optim.tau)
+
+
+def make_optimizers(cfg, loss):
+    params = lambda p: p.flatten_keys().values()  # noqa: E731
+    return (torch.optim.Adam(params(loss.qvalue_network_params), lr=cfg.optim.lr),
+            torch.optim.Adam(params(loss.actor_network_params), lr=cfg.optim.lr),
+            torch.optim.Adam([loss.log_alpha], lr=cfg.optim.lr))
+
+
+# ====================================================================
+# Demos and the 50/50 replay buffer
+# --------------------------------------------------------------------
+
+def make_replay_buffer(cfg):
+    keys = transition_keys(cfg.env.pixels)
+    demos = demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
+                             terminal_at_end=cfg.demos.terminal_at_end)
+    offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
+    offline.extend(demos)
+    rb = OfflineToOnlineReplayBuffer(offline, online_capacity=cfg.replay_buffer.size,
+                                     offline_fraction=cfg.optim.offline_fraction, batch_size=cfg.optim.batch_size)
+    return keys, rb

@@ -1,0 +1,62 @@
+"""Smoke runs of the IBRL and RLPD recipes for every reward source: logged keys, and the reward-hacking
+monitor's rates against a hand count of the episodes the run logged."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_success", "eval/success_rate",
+               "reward_monitor/fpr", "reward_monitor/fnr", "reward_monitor/episodes", "time/elapsed"}
+
+
+def _run(algo, source, demo_dataset, tmp_path, extra=()):
+    log_dir = tmp_path / "logs"
+    args = [sys.executable, str(ROOT / "recipes" / algo / f"{algo}.py"), f"demos.path={demo_dataset}",
+            "env.task=metaworld/coffee-push", "env.max_steps=20", f"reward.source={source}",
+            "env.shadows=false", "collector.total_frames=80", "collector.frames_per_batch=40", "optim.updates_per_batch=3",
+            "optim.batch_size=32", "eval.episodes=1", "eval.every_frames=40", f"logger.log_dir={log_dir}",
+            f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
+    if algo == "ibrl":
+        args.append("bc.steps=5")
+    res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    (run,) = [p for p in log_dir.iterdir() if p.is_dir()]
+    return run
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd"])
+@pytest.mark.parametrize("source", ["gt", "premature", "strict"])
+def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
+    run = _run(algo, source, demo_dataset, tmp_path, extra=["reward.fp_rate=0.5", "reward.fn_rate=0.5"])
+    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
+    assert COMMON_KEYS <= logged, COMMON_KEYS - logged
+    if algo == "ibrl":
+        assert {"train/bc_loss", "train/bc_action_chosen_acting"} <= logged
+    else:
+        assert {"train/alpha", "train/entropy"} <= logged
+    episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
+    assert len(episodes) == 4  # 80 frames of 20-step episodes
+    fp = sum(e["reward"] > 0.5 and not e["success"] for e in episodes)
+    neg = sum(not e["success"] for e in episodes)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["episodes"] == 4
+    assert summary["fpr"] == pytest.approx(fp / neg if neg else 0.0)
+    if source == "strict":
+        assert fp == 0
+    assert (run / "checkpoint.pt").stat().st_size > 0
+
+
+def test_recipe_with_the_vlm_reward_on_the_tiny_model(demo_dataset, tiny_vlm_path, tmp_path):
+    run = _run("rlpd", "vlm", demo_dataset, tmp_path, extra=[f"reward.critic={tiny_vlm_path}"])
+    episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
+    assert len(episodes) == 4 and all(e["reward"] in (0.0, 1.0) for e in episodes)
+    summary = json.loads((run / "summary.json").read_text())
+    fired = [e["reward"] > 0.5 for e in episodes]
+    success = [e["success"] for e in episodes]
+    neg = sum(not s for s in success)
+    assert summary["fpr"] == pytest.approx(sum(f and not s for f, s in zip(fired, success)) / neg if neg else 0.0)

@@ -1,0 +1,142 @@
+"""Pieces the IBRL and RLPD recipes share: the env with its reward source, demo transitions, evaluation."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_d2r.envs import make_env
+from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
+
+__all__ = ["REWARD_SOURCES", "make_reward_env", "transition_keys", "demo_transitions", "to_training_data",
+           "evaluate_success", "EpisodeLog", "reward_monitor"]
+
+REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
+
+
+def _vlm_transform(cfg: dict) -> VLMRewardTransform:
+    from torchrl_d2r.critics import VLMSuccessDetector, generic_instruction
+    from torchrl_d2r.envs import get_task_info
+    from torchrl_d2r.vlm import make_backend
+
+    instruction = cfg.get("instruction")
+    if cfg.get("best_json"):
+        instruction = json.loads(Path(cfg["best_json"]).read_text())["instruction"]
+    if not instruction:
+        instruction = generic_instruction(get_task_info(cfg["task"]).instruction)
+    if not cfg.get("critic"):
+        raise ValueError("reward.source=vlm needs reward.critic (a model id, folder or server URL).")
+    critic = VLMSuccessDetector(make_backend(cfg["critic"]), instruction=instruction,
+                                threshold=cfg.get("threshold", 0.5))
+    return VLMRewardTransform(critic)
+
+
+def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: int = 0, pixels: bool = False,
+                    policy_size: int = 84, shadows: bool = True):
+    """The training env: ``task`` with the reward source ``reward.source`` and a :class:`RewardHackingMonitor`.
+
+    Args:
+        task: e.g. ``"metaworld/box-close"``.
+        reward: a config with ``source`` in ``gt`` (sparse GT at episode end), ``vlm`` (the VLM critic:
+            ``critic`` model/URL, ``instruction`` or ``best_json``), ``premature`` / ``strict``
+            (confusion-model critics with ``fp_rate`` / ``fn_rate``).
+
+    Keyword Args:
+        max_steps, seed, pixels, policy_size, shadows: see :func:`~torchrl_d2r.envs.make_env`.
+    """
+    source = reward.source
+    if source not in REWARD_SOURCES:
+        raise ValueError(f"unknown reward source {source!r}; use one of {REWARD_SOURCES}.")
+    kwargs = dict(max_steps=max_steps, seed=seed, pixels=pixels, policy_size=policy_size, shadows=shadows)
+    if source == "gt":
+        return TransformedEnv(make_env(task, reward_mode="gt_sparse", **kwargs), RewardHackingMonitor())
+    if source == "vlm":
+        base = make_env(task, reward_mode="none", critic_pixels=True, **kwargs)
+        return TransformedEnv(base, Compose(_vlm_transform({**dict(reward), "task": task}), RewardHackingMonitor()))
+    base = make_env(task, reward_mode="none", info_keys=("grasp_success",), **kwargs)
+    critic = ConfusionModelReward(source, fp_rate=reward.get("fp_rate", 1.0), fn_rate=reward.get("fn_rate", 0.31),
+                                  seed=seed)
+    return TransformedEnv(base, Compose(critic, RewardHackingMonitor()))
+
+
+def reward_monitor(env) -> RewardHackingMonitor:
+    """The monitor inside a :func:`make_reward_env` env."""
+    transform = env.transform
+    parts = list(transform) if isinstance(transform, Compose) else [transform]
+    return next(t for t in parts if isinstance(t, RewardHackingMonitor))
+
+
+def transition_keys(pixels: bool) -> list:
+    """The TED keys the learners read; demos and online data are cut to these so they share one buffer."""
+    obs = ["observation"] + (["pixels"] if pixels else [])
+    return [*obs, "action", *[("next", k) for k in obs], ("next", "reward"), ("next", "done"),
+            ("next", "terminated")]
+
+
+def to_training_data(td: TensorDictBase, keys: list, *, terminal_at_end: bool = True) -> TensorDictBase:
+    """Flat transitions with ``keys``. With ``terminal_at_end`` the last step of a fixed-length episode is
+    terminal for learning (no bootstrap past it): the reward is given once, at that step, and the episode
+    really ends there."""
+    out = td.reshape(-1).select(*keys).clone()
+    if terminal_at_end:
+        out["next", "terminated"] = out["next", "done"].clone()
+    return out
+
+
+def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: int | None = None,
+                     terminal_at_end: bool = True) -> TensorDictBase:
+    """Demo transitions from a LeRobot dataset (``d2r collect``), with their GT sparse rewards."""
+    from torchrl_d2r.data import load_demo_buffer
+    from torchrl_d2r.data.lerobot_io import read_sidecar
+
+    side = read_sidecar(path)
+    cam = side.get("critic_camera", "corner2")
+    episodes = None if num_demos is None else list(range(num_demos))
+    policy_cam = None
+    if pixels:
+        policy_cam = next((k for k in _image_features(path) if k.startswith(cam + "_")), None)
+        if policy_cam is None:
+            raise ValueError(f"{path}: no policy view recorded (features: {_image_features(path)}); "
+                             "collect with `d2r collect --policy-pixels`.")
+    buffer = load_demo_buffer(path, policy_camera=policy_cam, episodes=episodes, progress=False)
+    return to_training_data(buffer[:], keys, terminal_at_end=terminal_at_end)
+
+
+def _image_features(path) -> list[str]:
+    from torchrl_d2r.data import open_lerobot_dataset
+    from torchrl_d2r.data.lerobot_io import IMAGE_PREFIX
+
+    feats = open_lerobot_dataset(path).meta.features
+    return [k[len(IMAGE_PREFIX):] for k in feats if k.startswith(IMAGE_PREFIX)]
+
+
+@torch.no_grad()
+def evaluate_success(env, policy, episodes: int) -> float:
+    """GT success rate at the last step over ``episodes`` deterministic rollouts."""
+    successes = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            td = env.rollout(env.base_env.max_steps if hasattr(env, "base_env") else env.max_steps, policy)
+            successes.append(bool(td["next", "success"][-1]))
+    return sum(successes) / max(1, len(successes))
+
+
+class EpisodeLog:
+    """Appends, per finished training episode, the reward source's decision and GT success to a JSONL file
+    (so the monitor's rates can be checked by hand)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(self, batch: TensorDictBase, frames: int) -> None:
+        flat = batch.reshape(-1)
+        done = flat["next", "done"].squeeze(-1)
+        with self.path.open("a") as f:
+            for reward, success in zip(flat["next", "reward"].squeeze(-1)[done].tolist(),
+                                       flat["next", "success"].squeeze(-1)[done].tolist()):
+                f.write(json.dumps({"frames": frames, "reward": reward, "success": bool(success)}) + "\n")
