@@ -13,7 +13,7 @@ from torchrl_d2r.envs import make_env
 from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
 
 __all__ = ["REWARD_SOURCES", "make_reward_env", "transition_keys", "demo_transitions", "to_training_data",
-           "evaluate_success", "EpisodeLog", "reward_monitor"]
+           "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
@@ -140,3 +140,21 @@ class EpisodeLog:
             for reward, success in zip(flat["next", "reward"].squeeze(-1)[done].tolist(),
                                        flat["next", "success"].squeeze(-1)[done].tolist()):
                 f.write(json.dumps({"frames": frames, "reward": reward, "success": bool(success)}) + "\n")
+
+
+def batch_metrics(batch: TensorDictBase, monitor: RewardHackingMonitor) -> dict[str, float]:
+    """Per collected batch: mean reward and GT success of its finished episodes, and the monitor's rates."""
+    done = batch["next", "done"].squeeze(-1)
+    metrics = {
+        "train/reward": float(batch["next", "reward"][done].mean()) if done.any() else 0.0,
+        "train/gt_success": float(batch["next", "success"][done].float().mean()) if done.any() else 0.0,
+    }
+    metrics.update({f"reward_monitor/{k}": v for k, v in monitor.rates().items()})
+    return metrics
+
+
+def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
+    """Writes scalars to a TorchRL logger (no-op when logging is off)."""
+    if logger is not None:
+        for key, value in metrics.items():
+            logger.log_scalar(key, value, step=step)

@@ -13,7 +13,8 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.record.loggers import generate_exp_name, get_logger
 
-from torchrl_d2r.training import EpisodeLog, evaluate_success, reward_monitor, to_training_data
+from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, log_metrics, reward_monitor,
+                                  to_training_data)
 from utils import (make_demo_data, make_environment, make_ibrl_agent, make_loss_module, make_optimizers,
                    make_policy, make_replay_buffer, pretrain_bc)
 
@@ -39,8 +40,7 @@ def main(cfg):  # noqa: C901
     monitor = reward_monitor(env)
     collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames)
-    if logger is not None:
-        logger.log_scalar("train/bc_loss", bc_loss, step=0)
+    log_metrics(logger, {"train/bc_loss": bc_loss}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
     for batch in collector:
         frames += batch.numel()
@@ -59,18 +59,13 @@ def main(cfg):  # noqa: C901
             updater.step()
             metrics = {"train/q_loss": out["loss_qvalue"].item(), "train/actor_loss": out["loss_actor"].item(),
                        "train/bc_action_chosen_target": out["bc_action_chosen"].item()}
-        done = batch["next", "done"].squeeze(-1)
-        metrics["train/reward"] = float(batch["next", "reward"][done].mean()) if done.any() else 0.0
-        metrics["train/gt_success"] = float(batch["next", "success"][done].float().mean()) if done.any() else 0.0
+        metrics.update(batch_metrics(batch, monitor))
         metrics["train/bc_action_chosen_acting"] = float(batch["ibrl_bc_chosen"].float().mean())
-        metrics.update({f"reward_monitor/{k}": v for k, v in monitor.rates().items()})
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
             metrics["eval/success_rate"] = last_eval = evaluate_success(eval_env, policy, cfg.eval.episodes)
             next_eval += cfg.eval.every_frames
-        if logger is not None:
-            for k, v in metrics.items():
-                logger.log_scalar(k, v, step=frames)
+        log_metrics(logger, metrics, frames)
     collector.shutdown()
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.save({"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict(),

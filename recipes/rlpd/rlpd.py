@@ -13,7 +13,8 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.record.loggers import generate_exp_name, get_logger
 
-from torchrl_d2r.training import EpisodeLog, evaluate_success, reward_monitor, to_training_data
+from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, log_metrics, reward_monitor,
+                                  to_training_data)
 from utils import make_environment, make_loss_module, make_optimizers, make_replay_buffer, make_rlpd_agent
 
 
@@ -52,17 +53,12 @@ def main(cfg):
             updater.step()
             metrics = {"train/q_loss": out["loss_qvalue"].item(), "train/actor_loss": out["loss_actor"].item(),
                        "train/alpha": out["alpha"].item(), "train/entropy": out["entropy"].item()}
-        done = batch["next", "done"].squeeze(-1)
-        metrics["train/reward"] = float(batch["next", "reward"][done].mean()) if done.any() else 0.0
-        metrics["train/gt_success"] = float(batch["next", "success"][done].float().mean()) if done.any() else 0.0
-        metrics.update({f"reward_monitor/{k}": v for k, v in monitor.rates().items()})
+        metrics.update(batch_metrics(batch, monitor))
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
             metrics["eval/success_rate"] = last_eval = evaluate_success(eval_env, actor, cfg.eval.episodes)
             next_eval += cfg.eval.every_frames
-        if logger is not None:
-            for k, v in metrics.items():
-                logger.log_scalar(k, v, step=frames)
+        log_metrics(logger, metrics, frames)
     collector.shutdown()
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.save({"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict(),
