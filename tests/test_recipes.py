@@ -22,7 +22,7 @@ def _run(algo, source, demo_dataset, tmp_path, extra=()):
             "optim.batch_size=32", "eval.episodes=1", "eval.every_frames=40", f"logger.log_dir={log_dir}",
             f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
     if algo == "ibrl":
-        args.append("bc.steps=5")
+        args += ["bc.steps=5", "bc.warmup_episodes=1"]
     res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     (run,) = [p for p in log_dir.iterdir() if p.is_dir()]
@@ -36,15 +36,16 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
     assert COMMON_KEYS <= logged, COMMON_KEYS - logged
     if algo == "ibrl":
-        assert {"train/bc_loss", "train/bc_action_chosen_acting"} <= logged
+        assert {"train/bc_loss", "train/bc_action_chosen_acting", "train/bc_warmup_gt_success"} <= logged
     else:
         assert {"train/alpha", "train/entropy"} <= logged
     episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
-    assert len(episodes) == 4  # 80 frames of 20-step episodes
+    n = 4 + (algo == "ibrl")  # 80 frames of 20-step episodes, plus IBRL's BC warm-up episode
+    assert len(episodes) == n
     fp = sum(e["reward"] > 0.5 and not e["success"] for e in episodes)
     neg = sum(not e["success"] for e in episodes)
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["episodes"] == 4
+    assert summary["episodes"] == n
     assert summary["fpr"] == pytest.approx(fp / neg if neg else 0.0)
     if source == "strict":
         assert fp == 0

@@ -22,6 +22,7 @@ network:
   num_heads: 2
   num_min_heads: null     # null: min over all heads
 bc:
+  warmup_episodes: 50     # IBRL: episodes rolled out with the BC policy into the buffer before RL starts
   steps: 2000
   lr: 1.0e-4
   batch_size: 256

@@ -16,7 +16,7 @@ from torchrl.record.loggers import generate_exp_name, get_logger
 from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, log_metrics, reward_monitor,
                                   to_training_data)
 from utils import (make_demo_data, make_environment, make_ibrl_agent, make_loss_module, make_optimizers,
-                   make_policy, make_replay_buffer, pretrain_bc)
+                   make_policy, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
 
 @hydra.main(version_base="1.3", config_path="", config_name="config")
@@ -37,10 +37,11 @@ def main(cfg):  # noqa: C901
     critic_optim, actor_optim = make_optimizers(cfg, loss)
     rb = make_replay_buffer(cfg, demos)
     episodes = EpisodeLog(run_dir / "episodes.jsonl")
+    warmup = warm_up_with_bc(cfg, env, bc, rb, keys, episodes)  # before the collector resets the env
     monitor = reward_monitor(env)
     collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames)
-    log_metrics(logger, {"train/bc_loss": bc_loss}, 0)
+    log_metrics(logger, {"train/bc_loss": bc_loss, "train/bc_warmup_gt_success": warmup}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
     for batch in collector:
         frames += batch.numel()

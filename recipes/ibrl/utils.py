@@ -86,3 +86,21 @@ def make_replay_buffer(cfg, demos):
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size), batch_size=cfg.optim.batch_size)
     rb.extend(demos)
     return rb
+
+
+@torch.no_grad()
+def warm_up_with_bc(cfg, env, bc, rb, keys, episode_log) -> float:
+    """IBRL's warm-up: ``bc.warmup_episodes`` episodes of the BC policy go into the replay buffer before RL,
+    with the reward source's rewards (so they are logged in ``episode_log`` and counted by the monitor).
+
+    Returns their GT success rate at the last step.
+    """
+    from torchrl_d2r.training import to_training_data
+
+    successes = []
+    for _ in range(cfg.bc.warmup_episodes):
+        td = env.rollout(cfg.env.max_steps, bc)
+        successes.append(bool(td["next", "success"][-1]))
+        rb.extend(to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end))
+        episode_log.write(td, 0)
+    return sum(successes) / max(1, len(successes))
