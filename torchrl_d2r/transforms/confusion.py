@@ -12,8 +12,10 @@ from typing import Literal
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Binary, Bounded, Composite, TensorSpec
+from torchrl.data import Binary, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
+
+from torchrl_d2r.transforms._episode import per_env, reset_mask, unit_reward_spec
 
 __all__ = ["ConfusionModelReward", "RewardHackingMonitor"]
 
@@ -72,19 +74,14 @@ class ConfusionModelReward(Transform):
         self._progress_seen: torch.Tensor | None = None
 
     def _flat(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
-        value = td.get(key, None)
-        if value is None:
-            raise KeyError(f"{self}: '{key}' not found in tensordict {td}. For the premature critic, build the env "
-                           "with make_env(..., info_keys=('grasp_success',)).")
-        return value.reshape(-1, *value.shape[td.ndim:]).reshape(-1)
+        hint = ". For the premature critic, build the env with make_env(..., info_keys=('grasp_success',))."
+        return per_env(self, td, key, hint).reshape(-1)
 
     def _reset(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
         n = max(1, tensordict_reset.batch_size.numel())
         if self._progress_seen is None or self._progress_seen.numel() != n:
             self._progress_seen = torch.zeros(n, dtype=torch.bool)
-        mask = None if tensordict is None else tensordict.get("_reset", None)
-        reset = torch.ones(n, dtype=torch.bool) if mask is None else mask.reshape(n, -1).any(-1).cpu()
-        self._progress_seen[reset] = False
+        self._progress_seen[reset_mask(tensordict, n)] = False
         tensordict_reset.set(self.decision_key, torch.zeros(*tensordict_reset.batch_size, 1, dtype=torch.bool))
         return tensordict_reset
 
@@ -108,11 +105,7 @@ class ConfusionModelReward(Transform):
         return next_tensordict
 
     def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
-        if isinstance(reward_spec, Composite):
-            reward_spec[self.out_keys[0]] = Bounded(0.0, 1.0, shape=(*reward_spec.shape, 1), dtype=torch.float32,
-                                                    device=reward_spec.device)
-            return reward_spec
-        return Bounded(0.0, 1.0, shape=reward_spec.shape, dtype=torch.float32, device=reward_spec.device)
+        return unit_reward_spec(reward_spec, self.out_keys[0])
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec[self.decision_key] = Binary(n=1, shape=(*observation_spec.shape, 1), dtype=torch.bool,

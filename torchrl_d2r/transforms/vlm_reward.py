@@ -13,6 +13,7 @@ from torchrl.data import Binary, Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
+from torchrl_d2r.transforms._episode import per_env, reset_mask, unit_reward_spec
 from torchrl_d2r.vlm.base import VLMError
 
 __all__ = ["VLMRewardTransform"]
@@ -123,12 +124,6 @@ class VLMRewardTransform(Transform):
         reward[~out.scored] = float("nan")
         return reward, out.p_success, out.scored
 
-    def _flat(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
-        value = td.get(key, None)
-        if value is None:
-            raise KeyError(f"{self}: '{key}' not found in tensordict {td}")
-        return value.reshape(-1, *value.shape[td.ndim:])
-
     def _write(self, td: TensorDictBase, reward, p, success, scored) -> TensorDictBase:
         shape = (*td.batch_size, 1)
         if reward is not None:  # no reward at reset
@@ -140,23 +135,21 @@ class VLMRewardTransform(Transform):
 
     # ---- env path -------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        frames = self._flat(tensordict_reset, self.in_keys[0])
+        frames = per_env(self, tensordict_reset, self.in_keys[0])
         n = frames.shape[0]
         if len(self._episode_frames) != n:
             self._episode_frames = [[] for _ in range(n)]
-        mask = None if tensordict is None else tensordict.get("_reset", None)
-        reset = torch.ones(n, dtype=torch.bool) if mask is None else mask.reshape(n, -1).any(-1).cpu()
-        for i in torch.nonzero(reset).flatten().tolist():
+        for i in torch.nonzero(reset_mask(tensordict, n)).flatten().tolist():
             self._episode_frames[i] = [frames[i].cpu().numpy()]
         zeros = torch.zeros(n)
         return self._write(tensordict_reset, None, zeros, zeros.bool(), zeros.bool())
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        frames = self._flat(next_tensordict, self.in_keys[0])
+        frames = per_env(self, next_tensordict, self.in_keys[0])
         n = frames.shape[0]
         if len(self._episode_frames) != n:
             raise RuntimeError(f"{type(self).__name__}: step before reset; reset the env first.")
-        done = self._flat(next_tensordict, self.done_key).reshape(n, -1).any(-1).cpu()
+        done = per_env(self, next_tensordict, self.done_key).reshape(n, -1).any(-1).cpu()
         for i in range(n):
             self._episode_frames[i].append(frames[i].cpu().numpy())
         todo = torch.arange(n) if self.mode == "per_step" else torch.nonzero(done).flatten()
@@ -206,12 +199,7 @@ class VLMRewardTransform(Transform):
 
     # ---- specs ----------------------------------------------------------------------------------
     def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
-        if isinstance(reward_spec, Composite):
-            reward_spec[self.out_keys[0]] = Bounded(
-                low=0.0, high=1.0, shape=(*reward_spec.shape, 1), dtype=torch.float32, device=reward_spec.device
-            )
-            return reward_spec
-        return Bounded(low=0.0, high=1.0, shape=reward_spec.shape, dtype=torch.float32, device=reward_spec.device)
+        return unit_reward_spec(reward_spec, self.out_keys[0])
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape = (*observation_spec.shape, 1)

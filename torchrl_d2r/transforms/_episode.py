@@ -1,0 +1,37 @@
+"""Helpers the episode-end reward transforms share: per-env views of a batched tensordict, the partial-reset
+mask, and the reward spec they write."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Composite, TensorSpec
+
+__all__ = ["per_env", "reset_mask", "unit_reward_spec"]
+
+
+def per_env(transform, td: TensorDictBase, key: NestedKey, hint: str = "") -> torch.Tensor:
+    """``td[key]`` with the env batch dims flattened into one: ``[n_envs, *feature_shape]``.
+
+    Raises:
+        KeyError: the key is missing (naming the transform, the key and ``hint``).
+    """
+    value = td.get(key, None)
+    if value is None:
+        raise KeyError(f"{transform}: '{key}' not found in tensordict {td}{hint}")
+    return value.reshape(-1, *value.shape[td.ndim:])
+
+
+def reset_mask(tensordict: TensorDictBase | None, n: int) -> torch.Tensor:
+    """Which of ``n`` envs a reset call resets: all, or those flagged in ``"_reset"`` (partial resets)."""
+    mask = None if tensordict is None else tensordict.get("_reset", None)
+    return torch.ones(n, dtype=torch.bool) if mask is None else mask.reshape(n, -1).any(-1).cpu()
+
+
+def unit_reward_spec(reward_spec: TensorSpec, key: NestedKey) -> TensorSpec:
+    """The reward spec with ``key`` a float reward in [0, 1] (a Composite full spec, or the leaf spec)."""
+    if isinstance(reward_spec, Composite):
+        reward_spec[key] = Bounded(0.0, 1.0, shape=(*reward_spec.shape, 1), dtype=torch.float32,
+                                   device=reward_spec.device)
+        return reward_spec
+    return Bounded(0.0, 1.0, shape=reward_spec.shape, dtype=torch.float32, device=reward_spec.device)
