@@ -13,7 +13,8 @@ from torchrl_d2r.envs import make_env
 from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
 
 __all__ = ["REWARD_SOURCES", "make_reward_env", "transition_keys", "demo_transitions", "to_training_data",
-           "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics"]
+           "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
+           "start_run", "finish_run"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
@@ -158,3 +159,35 @@ def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
     if logger is not None:
         for key, value in metrics.items():
             logger.log_scalar(key, value, step=step)
+
+
+def make_recipe_env(cfg, *, train: bool = True):
+    """A recipe's training env (its configured reward source) or evaluation env (GT reward, other seeds)."""
+    from omegaconf import OmegaConf
+
+    reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
+    seed = cfg.env.seed + (0 if train else 10_000)
+    return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
+                           shadows=cfg.env.shadows)
+
+
+def start_run(cfg, algo: str):
+    """Seeds torch, sets its threads, and returns the run directory and the TorchRL logger (None when off)."""
+    from torchrl.record.loggers import generate_exp_name, get_logger
+
+    torch.manual_seed(cfg.env.seed)
+    torch.set_num_threads(cfg.threads)
+    run_dir = Path(cfg.logger.log_dir) / generate_exp_name(algo, cfg.logger.exp_name)
+    logger = None
+    if cfg.logger.backend:
+        logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name=run_dir.name)
+    return run_dir, logger
+
+
+def finish_run(run_dir: Path, checkpoint: dict, *, frames: int, monitor: RewardHackingMonitor,
+               last_eval: float | None) -> None:
+    """Writes ``checkpoint.pt`` and ``summary.json`` (frames, the monitor's rates, the last GT eval)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.save(checkpoint, run_dir / "checkpoint.pt")
+    (run_dir / "summary.json").write_text(json.dumps({"frames": frames, **monitor.rates(),
+                                                      "final_eval_success": last_eval}))

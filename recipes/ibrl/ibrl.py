@@ -4,29 +4,21 @@
 """
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
 
 import hydra
 import torch
 from torchrl.collectors import Collector
-from torchrl.record.loggers import generate_exp_name, get_logger
 
-from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, log_metrics, reward_monitor,
-                                  to_training_data)
+from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, finish_run, log_metrics,
+                                  reward_monitor, start_run, to_training_data)
 from utils import (make_demo_data, make_environment, make_ibrl_agent, make_loss_module, make_optimizers,
                    make_policy, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
 
 @hydra.main(version_base="1.3", config_path="", config_name="config")
 def main(cfg):  # noqa: C901
-    torch.manual_seed(cfg.env.seed)
-    torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.logger.log_dir) / generate_exp_name("IBRL", cfg.logger.exp_name)
-    logger = None
-    if cfg.logger.backend:
-        logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name=run_dir.name)
+    run_dir, logger = start_run(cfg, "IBRL")
 
     env, eval_env = make_environment(cfg), make_environment(cfg, train=False)
     keys, demos = make_demo_data(cfg)
@@ -68,11 +60,9 @@ def main(cfg):  # noqa: C901
             next_eval += cfg.eval.every_frames
         log_metrics(logger, metrics, frames)
     collector.shutdown()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    torch.save({"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict(),
-                "bc": bc.state_dict()}, run_dir / "checkpoint.pt")
-    (run_dir / "summary.json").write_text(json.dumps({"frames": frames, **monitor.rates(),
-                                                      "final_eval_success": last_eval}))
+    checkpoint = {"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict(),
+                  "bc": bc.state_dict()}
+    finish_run(run_dir, checkpoint, frames=frames, monitor=monitor, last_eval=last_eval)
     eval_env.close(raise_if_closed=False)
 
 

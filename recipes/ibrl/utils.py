@@ -2,24 +2,13 @@
 from __future__ import annotations
 
 import torch
-from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import BCLoss, SoftUpdate
 
 from torchrl_d2r.objectives import IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue
-from torchrl_d2r.training import demo_transitions, make_reward_env, transition_keys
-
-
-# ====================================================================
-# Environment
-# --------------------------------------------------------------------
-
-def make_environment(cfg, *, train: bool = True):
-    """The training env with the configured reward source, or the evaluation env (GT reward, other seeds)."""
-    reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
-    seed = cfg.env.seed + (0 if train else 10_000)
-    return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
-                           shadows=cfg.env.shadows)
+from torchrl_d2r.training import demo_transitions, transition_keys
+# The environment factory is shared by both recipes; the recipe imports it from here.
+from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
 
 
 # ====================================================================
