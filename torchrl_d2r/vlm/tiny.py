@@ -156,14 +156,9 @@ def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600
     model.generation_config.pad_token_id = ids["<|endoftext|>"]
     model.save_pretrained(out)
     # Qwen3-VL-8B-Instruct's preprocessing: 16 px patches merged 2x2, images scaled to >= 256^2 px.
-    image_processor = Qwen2VLImageProcessor(
-        size={"shortest_edge": 65536, "longest_edge": 16777216}, patch_size=16, temporal_patch_size=2,
-        merge_size=2, image_mean=[0.5, 0.5, 0.5], image_std=[0.5, 0.5, 0.5],
-    )
-    video_processor = Qwen3VLVideoProcessor(
-        size={"shortest_edge": 4096, "longest_edge": 25165824}, patch_size=16, temporal_patch_size=2,
-        merge_size=2, image_mean=[0.5, 0.5, 0.5], image_std=[0.5, 0.5, 0.5],
-    )
+    patches = dict(patch_size=16, temporal_patch_size=2, merge_size=2, image_mean=[0.5] * 3, image_std=[0.5] * 3)
+    image_processor = Qwen2VLImageProcessor(size={"shortest_edge": 65536, "longest_edge": 16777216}, **patches)
+    video_processor = Qwen3VLVideoProcessor(size={"shortest_edge": 4096, "longest_edge": 25165824}, **patches)
     processor = Qwen3VLProcessor(image_processor=image_processor, tokenizer=tokenizer,
                                  video_processor=video_processor, chat_template=CHAT_TEMPLATE)
     processor.save_pretrained(out)
