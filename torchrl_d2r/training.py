@@ -43,7 +43,8 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     Args:
         task: e.g. ``"metaworld/box-close"``.
         reward: a config with ``source`` in ``gt`` (sparse GT at episode end), ``vlm`` (the VLM critic:
-            ``critic`` model/URL, ``instruction`` or ``best_json``), ``premature`` / ``strict``
+            ``critic`` model/URL, ``instruction`` or ``best_json``; ``render_on_demand`` (default on) renders
+            the critic camera only at the frames it reads), ``premature`` / ``strict``
             (confusion-model critics with ``fp_rate`` / ``fn_rate``).
 
     Keyword Args:
@@ -56,8 +57,12 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     if source == "gt":
         return TransformedEnv(make_env(task, reward_mode="gt_sparse", **kwargs), RewardHackingMonitor())
     if source == "vlm":
-        base = make_env(task, reward_mode="none", critic_pixels=True, **kwargs)
-        return TransformedEnv(base, Compose(_vlm_transform({**dict(reward), "task": task}), RewardHackingMonitor()))
+        transform = _vlm_transform({**dict(reward), "task": task})
+        # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
+        frames = "episode_end" if reward.get("render_on_demand", True) and transform.mode == "episode_end" else "all"
+        base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames=frames,
+                        critic_num_frames=transform.critic.num_frames, **kwargs)
+        return TransformedEnv(base, Compose(transform, RewardHackingMonitor()))
     base = make_env(task, reward_mode="none", info_keys=("grasp_success",), **kwargs)
     critic = ConfusionModelReward(source, fp_rate=reward.get("fp_rate", 1.0), fn_rate=reward.get("fn_rate", 0.31),
                                   seed=seed)
@@ -71,26 +76,62 @@ def reward_monitor(env) -> RewardHackingMonitor:
     return next(t for t in parts if isinstance(t, RewardHackingMonitor))
 
 
-def transition_keys(pixels: bool) -> list:
-    """The TED keys the learners read; demos and online data are cut to these so they share one buffer."""
+def transition_keys(pixels: bool, *, n_steps: int = 1) -> list:
+    """The TED keys the learners read; demos and online data are cut to these so they share one buffer.
+    With ``n_steps > 1`` the keys include ``steps_to_next_obs``, which TorchRL's TD(0) estimator reads to
+    discount the bootstrap by γ^n."""
     obs = ["observation"] + (["pixels"] if pixels else [])
-    return [*obs, "action", *[("next", k) for k in obs], ("next", "reward"), ("next", "done"),
+    keys = [*obs, "action", *[("next", k) for k in obs], ("next", "reward"), ("next", "done"),
             ("next", "terminated")]
+    return keys + (["steps_to_next_obs"] if n_steps > 1 else [])
 
 
-def to_training_data(td: TensorDictBase, keys: list, *, terminal_at_end: bool = True) -> TensorDictBase:
-    """Flat transitions with ``keys``. With ``terminal_at_end`` the last step of a fixed-length episode is
-    terminal for learning (no bootstrap past it): the reward is given once, at that step, and the episode
-    really ends there."""
-    out = td.reshape(-1).select(*keys).clone()
+def to_training_data(td: TensorDictBase, keys: list, *, terminal_at_end: bool = True, n_steps: int = 1,
+                     gamma: float = 0.99) -> TensorDictBase:
+    """Flat transitions with ``keys`` from whole episodes (a rollout, a collector batch, or demos end to end).
+
+    With ``terminal_at_end`` the last step of a fixed-length episode is terminal for learning (no bootstrap
+    past it): the reward is given once, at that step, and the episode really ends there. With ``n_steps > 1``
+    each transition becomes an n-step one (IBRL uses 3) by :class:`torchrl.data.postprocs.MultiStep`, applied
+    per episode so no window crosses an episode boundary; the data must then end with a finished episode.
+    """
+    flat = td.reshape(-1)
     if terminal_at_end:
-        out["next", "terminated"] = out["next", "done"].clone()
-    return out
+        flat = flat.clone(False)
+        flat["next", "terminated"] = flat["next", "done"].clone()
+    if n_steps > 1:
+        flat = _n_step(flat, n_steps, gamma)
+    return flat.select(*keys).clone()
+
+
+def _n_step(flat: TensorDictBase, n_steps: int, gamma: float) -> TensorDictBase:
+    from torchrl.data.postprocs import MultiStep
+
+    done = flat["next", "done"].reshape(-1)
+    if not bool(done[-1]):
+        raise ValueError("n-step transitions need whole episodes: the data ends mid-episode. Collect whole "
+                         "episodes (frames_per_batch a multiple of the episode length) or use n_steps=1.")
+    ends = (done.nonzero().squeeze(-1) + 1).tolist()
+    multi_step = MultiStep(gamma=gamma, n_steps=n_steps)
+    parts, start = [], 0
+    for end in ends:
+        episode = flat[start:end]
+        out = multi_step(episode.unsqueeze(0)).squeeze(0)
+        # MultiStep shifts the next observation but not the end flags: a window that reaches the episode's end
+        # must carry the last step's terminated/done, or it would bootstrap from the terminal observation.
+        last = torch.arange(end - start) + out["steps_to_next_obs"].reshape(-1) - 1
+        for key in ("done", "terminated", "truncated"):
+            if ("next", key) in episode.keys(True):
+                out["next", key] = episode["next", key][last]
+        parts.append(out)
+        start = end
+    return torch.cat(parts, 0)
 
 
 def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: int | None = None,
-                     terminal_at_end: bool = True) -> TensorDictBase:
-    """Demo transitions from a LeRobot dataset (``d2r collect``), with their GT sparse rewards."""
+                     terminal_at_end: bool = True, n_steps: int = 1, gamma: float = 0.99) -> TensorDictBase:
+    """Demo transitions from a LeRobot dataset (``d2r collect``), with their GT sparse rewards (n-step ones
+    with ``n_steps > 1``, see :func:`to_training_data`)."""
     from torchrl_d2r.data import load_demo_buffer
     from torchrl_d2r.data.lerobot_io import read_sidecar
 
@@ -104,7 +145,7 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
             raise ValueError(f"{path}: no policy view recorded (features: {_image_features(path)}); "
                              "collect with `d2r collect --policy-pixels`.")
     buffer = load_demo_buffer(path, policy_camera=policy_cam, episodes=episodes, progress=False)
-    return to_training_data(buffer[:], keys, terminal_at_end=terminal_at_end)
+    return to_training_data(buffer[:], keys, terminal_at_end=terminal_at_end, n_steps=n_steps, gamma=gamma)
 
 
 def _image_features(path) -> list[str]:

@@ -1,5 +1,6 @@
-# IBRL on a MetaWorld task with a chosen reward source. Defaults are CPU-sized (256-wide nets, 2 heads);
-# IBRL's reference sizes for GPU users: network.hidden=[1024,1024], network.num_heads=10 (state) or 2 (pixels).
+# IBRL on a MetaWorld task with a chosen reward source. Defaults are CPU-sized (256-wide nets; IBRL's state
+# critic: 10 heads, min over a random pair); IBRL's reference sizes for GPU users: network.hidden=[1024,1024],
+# and network.num_heads=2 network.num_min_heads=null for its pixel critic (min(Q1, Q2)).
 env:
   task: metaworld/assembly
   max_steps: 100          # policy steps (action repeat 2 inside the env)
@@ -13,14 +14,15 @@ reward:
   critic: null            # vlm: model id / folder / server URL
   instruction: null       # vlm: the instruction (default: the paper's generic one)
   best_json: null         # vlm: an optimize run's best.json
+  render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
 demos:
   path: ???               # a LeRobot dataset from `d2r collect`
   num_demos: 3
   terminal_at_end: true
 network:
   hidden: [256, 256]
-  num_heads: 2
-  num_min_heads: null     # null: min over all heads
+  num_heads: 10            # IBRL's state critic (MultiFcQ); 2 heads did not learn in 13k frames (docs/objectives.md)
+  num_min_heads: 2        # target: min over a random pair of heads; null: min over all heads
 bc:
   warmup_episodes: 50     # IBRL: episodes rolled out with the BC policy into the buffer before RL starts
   steps: 2000
@@ -35,6 +37,7 @@ optim:
   batch_size: 256
   updates_per_batch: 50   # IBRL: one update every 2 env steps
   gamma: 0.99
+  n_steps: 3              # IBRL: n-step returns (nstep 3)
   tau: 0.01
   policy_noise: 0.1
   noise_clip: 0.3

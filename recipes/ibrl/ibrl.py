@@ -11,9 +11,9 @@ import torch
 from torchrl.collectors import Collector
 
 from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, finish_run, log_metrics,
-                                  reward_monitor, start_run, to_training_data)
+                                  reward_monitor, start_run)
 from utils import (make_demo_data, make_environment, make_ibrl_agent, make_loss_module, make_optimizers,
-                   make_policy, make_replay_buffer, pretrain_bc, warm_up_with_bc)
+                   make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
 
 @hydra.main(version_base="1.3", config_path="", config_name="config")
@@ -38,7 +38,7 @@ def main(cfg):  # noqa: C901
     for batch in collector:
         frames += batch.numel()
         episodes.write(batch, frames)
-        rb.extend(to_training_data(batch, keys, terminal_at_end=cfg.demos.terminal_at_end))
+        rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
             sample = rb.sample()

@@ -6,7 +6,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import BCLoss, SoftUpdate
 
 from torchrl_d2r.objectives import IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue
-from torchrl_d2r.training import demo_transitions, transition_keys
+from torchrl_d2r.training import demo_transitions, to_training_data, transition_keys
 # The environment factory is shared by both recipes; the recipe imports it from here.
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
 
@@ -47,9 +47,16 @@ def make_optimizers(cfg, loss):
 # --------------------------------------------------------------------
 
 def make_demo_data(cfg):
-    keys = transition_keys(cfg.env.pixels)
+    keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
     return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
-                                  terminal_at_end=cfg.demos.terminal_at_end)
+                                  terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
+                                  gamma=cfg.optim.gamma)
+
+
+def make_transitions(cfg, td, keys):
+    """Whole collected episodes -> the buffer's (n-step) transitions."""
+    return to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
+                            gamma=cfg.optim.gamma)
 
 
 def pretrain_bc(cfg, bc, demos):
@@ -84,12 +91,10 @@ def warm_up_with_bc(cfg, env, bc, rb, keys, episode_log) -> float:
 
     Returns their GT success rate at the last step.
     """
-    from torchrl_d2r.training import to_training_data
-
     successes = []
     for _ in range(cfg.bc.warmup_episodes):
         td = env.rollout(cfg.env.max_steps, bc)
         successes.append(bool(td["next", "success"][-1]))
-        rb.extend(to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end))
+        rb.extend(make_transitions(cfg, td, keys))
         episode_log.write(td, 0)
     return sum(successes) / max(1, len(successes))
