@@ -101,8 +101,9 @@ class VLMSuccessDetector:
     ) -> CriticOutput:
         """Scores a batch of clips (of any lengths) under one instruction, in one backend call."""
         instruction = self._instruction(instruction)
-        queries = [self.clip_query(c, instruction, subsample=subsample) for c in clips]
-        return self._output(self.backend.score(queries))
+        # slot queries: a backend that keeps clips' image prefixes reuses them across instructions
+        queries = [self.clip_query(c, INSTRUCTION_SLOT, subsample=subsample) for c in clips]
+        return self._output(self.backend.score_clips(queries, instruction))
 
     def score_instructions(
         self, clip: np.ndarray, instructions: Sequence[str], *, subsample: bool = True

@@ -127,6 +127,10 @@ class BackendStats:
         retries: retried requests (server backend).
         generated: free-text answers generated.
         tokens_generated: tokens in those answers (as the backend counts them).
+        prefill_tokens: prompt tokens run through the language model for scoring (in-process backend).
+        vision_images: images run through the vision encoder for scoring (in-process backend).
+        prefix_hits: clips whose cached image prefix was reused instead of recomputed.
+        cache_hits: scores answered from a :class:`~torchrl_d2r.vlm.ScoreCache` without the model.
         seconds: wall time spent inside the backend.
     """
 
@@ -137,6 +141,10 @@ class BackendStats:
     retries: int = 0
     generated: int = 0
     tokens_generated: int = 0
+    prefill_tokens: int = 0
+    vision_images: int = 0
+    prefix_hits: int = 0
+    cache_hits: int = 0
     seconds: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
@@ -168,6 +176,10 @@ class VLMBackend(abc.ABC):
     def _score_instructions(self, query: Query, instructions: Sequence[str]) -> list[ScoreResult]:
         # The plain path; backends that can share the clip's prefix override this.
         return self._score([query.with_instruction(i) for i in instructions])
+
+    def _score_clips(self, queries: Sequence[Query], instruction: str) -> list[ScoreResult]:
+        # The plain path; backends that keep clips' prefixes override this.
+        return self._score([q.with_instruction(instruction) for q in queries])
 
     def _count(self, results: list[ScoreResult]) -> list[ScoreResult]:
         for r in results:
@@ -201,6 +213,22 @@ class VLMBackend(abc.ABC):
         self.stats.calls += 1
         try:
             return self._count(self._score_instructions(query, list(instructions)) if instructions else [])
+        finally:
+            self.stats.seconds += time.perf_counter() - start
+
+    def score_clips(self, queries: Sequence[Query], instruction: str) -> list[ScoreResult]:
+        """P("1") for many clips under one instruction.
+
+        Args:
+            queries: one query per clip, each holding :data:`INSTRUCTION_SLOT` in its last text (as for
+                :meth:`score_instructions`), so a backend can reuse a clip's image prefix from an earlier
+                call with another instruction.
+            instruction: the instruction put into every query.
+        """
+        start = time.perf_counter()
+        self.stats.calls += 1
+        try:
+            return self._count(self._score_clips(list(queries), instruction) if queries else [])
         finally:
             self.stats.seconds += time.perf_counter() - start
 

@@ -50,6 +50,15 @@ class TransformersVLM(VLMBackend):
         dtype: ``torch.bfloat16`` etc.; default float32 on CPU, bfloat16 on GPU.
         batch_size: queries per forward pass.
         attn_implementation: e.g. ``"sdpa"``, ``"flash_attention_2"``.
+        shared_prefix: score :meth:`score_instructions` / :meth:`score_clips` by computing each clip's image
+            prefix once and the instructions as suffixes on its key/value cache
+            (:mod:`~torchrl_d2r.vlm.prefix_scoring`; equal to the plain path up to float rounding). Prompts
+            whose tokens would change at the cut are scored on the plain path.
+        prefix_cache_size: clip prefixes kept across calls, so the next candidate instruction only runs its
+            suffix (memory per clip ≈ prefix tokens × 2 × layers × kv heads × head dim × dtype size, ~56 MB
+            for an 8B model in bf16 at 5 frames of 224 px). 0 keeps a prefix for one call only.
+        vision_cache_size: frames whose vision-encoder outputs are kept across calls (D_sub clips share most
+            of their frames).
 
     Raises:
         ValueError: the model cannot be found or loaded (named, with the fix).
@@ -67,6 +76,9 @@ class TransformersVLM(VLMBackend):
         dtype: torch.dtype | None = None,
         batch_size: int = 8,
         attn_implementation: str | None = None,
+        shared_prefix: bool = True,
+        prefix_cache_size: int = 0,
+        vision_cache_size: int = 0,
     ) -> None:
         super().__init__()
         from transformers import AutoModelForImageTextToText, AutoProcessor
@@ -98,6 +110,14 @@ class TransformersVLM(VLMBackend):
             if len(ids) != 1:
                 raise ValueError(f"TransformersVLM: {digit!r} is not a single token for {self._name}; cannot score.")
             self._answer_ids.append(ids[0])
+        self.shared_prefix = bool(shared_prefix)
+        self._prefix = None
+        if self.shared_prefix:
+            from torchrl_d2r.vlm.prefix_scoring import PrefixScorer
+
+            self._prefix = PrefixScorer(self.model, self.processor, self._answer_ids, self.stats,
+                                        prefix_cache_size=prefix_cache_size, vision_cache_size=vision_cache_size,
+                                        batch_size=self.batch_size)
         self.random_weights = Path(str(model)).is_dir() and is_random_weight_model(model)
         if self.random_weights:
             warnings.warn(
@@ -124,26 +144,69 @@ class TransformersVLM(VLMBackend):
         )
         return inputs.to(self.device)
 
+    def _result(self, logits: torch.Tensor) -> ScoreResult:
+        """One row of next-token logits -> P("1") over the two answers, raw probabilities, greedy answer."""
+        probs = logits.softmax(-1)
+        pair = logits[self._answer_ids].softmax(-1)
+        top = int(probs.argmax(-1))
+        return ScoreResult(p1=float(pair[1]), p0_raw=float(probs[self._answer_ids[0]]),
+                           p1_raw=float(probs[self._answer_ids[1]]), answer=self.tokenizer.decode([top]),
+                           answer_p_raw=float(probs[top]))
+
     @torch.inference_mode()
     def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
         out: list[ScoreResult] = []
         for start in range(0, len(queries), self.batch_size):
             batch = queries[start:start + self.batch_size]
-            logits = self.model(**self._inputs(batch), logits_to_keep=1).logits[:, -1, :].float()
-            probs = logits.softmax(-1)
-            pair = logits[:, self._answer_ids].softmax(-1)
-            top = probs.argmax(-1)
-            for i in range(len(batch)):
-                out.append(
-                    ScoreResult(
-                        p1=float(pair[i, 1]),
-                        p0_raw=float(probs[i, self._answer_ids[0]]),
-                        p1_raw=float(probs[i, self._answer_ids[1]]),
-                        answer=self.tokenizer.decode([int(top[i])]),
-                        answer_p_raw=float(probs[i, top[i]]),
-                    )
-                )
+            inputs = self._inputs(batch)
+            self.stats.prefill_tokens += int(inputs["attention_mask"].sum())
+            self.stats.vision_images += sum(len(q.images) for q in batch)
+            logits = self.model(**inputs, logits_to_keep=1).logits[:, -1, :].float()
+            out.extend(self._result(row) for row in logits)
         return out
+
+    def _split(self, query: Query):
+        from torchrl_d2r.vlm.prefix_scoring import SplitPrompt
+
+        messages, _ = query_messages(query)
+        return SplitPrompt.of(self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False))
+
+    def _score_pairs(self, pairs: Sequence[tuple[Query, str]]) -> list[ScoreResult]:
+        """(slot query, instruction) pairs: the shared-prefix path where the cut is exact, else plain."""
+        results: list[ScoreResult | None] = [None] * len(pairs)
+        rows, row_index, plain = [], [], []
+        splits: dict[int, object] = {}
+        for i, (query, instruction) in enumerate(pairs):
+            split = splits.get(id(query))
+            if split is None:
+                split = splits[id(query)] = self._split(query)
+            if self._prefix is not None and split is not None and self._prefix.boundary_ok(split, instruction):
+                rows.append((query, split, instruction))
+                row_index.append(i)
+            else:
+                plain.append(i)
+        if rows:
+            prefixes: dict[int, object] = {}
+            scored_rows = []
+            for query, split, instruction in rows:
+                if id(query) not in prefixes:
+                    prefixes[id(query)] = self._prefix.prefix(split, query.images)
+                scored_rows.append((prefixes[id(query)], split.suffix(instruction)))
+            for i, logits in zip(row_index, self._prefix.score_rows(scored_rows)):
+                results[i] = self._result(logits)
+        if plain:
+            for i, r in zip(plain, self._score([pairs[i][0].with_instruction(pairs[i][1]) for i in plain])):
+                results[i] = r
+        return results  # type: ignore[return-value]
+
+    def _score_instructions(self, query: Query, instructions: Sequence[str]) -> list[ScoreResult]:
+        query.with_instruction("")  # validates the slot
+        return self._score_pairs([(query, i) for i in instructions])
+
+    def _score_clips(self, queries: Sequence[Query], instruction: str) -> list[ScoreResult]:
+        for q in queries:
+            q.with_instruction("")
+        return self._score_pairs([(q, instruction) for q in queries])
 
     @torch.inference_mode()
     def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
