@@ -10,11 +10,13 @@ from torchrl_d2r.vlm.base import (
     VLMBackend,
     VLMError,
 )
+from torchrl_d2r.vlm.score_cache import CachedVLM, score_key
 from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl, is_random_weight_model
 
 __all__ = [
     "INSTRUCTION_SLOT",
     "BackendStats",
+    "CachedVLM",
     "OpenAIVLM",
     "Query",
     "SamplingParams",
@@ -25,6 +27,7 @@ __all__ = [
     "build_tiny_qwen3_vl",
     "is_random_weight_model",
     "make_backend",
+    "score_key",
 ]
 
 
