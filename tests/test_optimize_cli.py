@@ -35,4 +35,5 @@ def test_optimize_and_evaluate_on_real_demos_with_the_tiny_model(demo_dataset, t
     got = json.loads(report.read_text())
     assert got["instruction"] == best["instruction"]
     assert got["optimize"]["confusion"] == best["confusion"]
+    assert got["scores_from_cache"] == 200  # both splits from the finished run's score cache: nothing scored twice
     assert main(["evaluate", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path)]) == 2

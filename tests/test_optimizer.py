@@ -24,11 +24,14 @@ STRICT = "Say 1 only if the lid is fully closed."               # 0.9: misses su
 NEVER = "Never say 1 unless the lid is fully closed."           # 1.1: the degenerate always-0 prompt
 
 
-def _setup(tmp_path, proposals, *, steps=4, restarts=1, metas=None, num_test=0, **settings):
+def _setup(tmp_path, proposals, *, steps=4, restarts=1, metas=None, num_test=0, racing=False, score_cache=True,
+           run="run", **settings):
+    # racing off by default: these tests read every candidate's full confusion matrix from the log
     critic = VLMSuccessDetector(KeywordThresholdCritic(), image_size=8)
     d_sub = PrefixClipDataset(progress_demos(3 + num_test), camera="cam", num_demos=3, num_test=num_test)
     metas = metas or [ListMetaCritic(proposals)]
-    opt = Demo2RewardOptimizer(critic, metas, d_sub, VAGUE, tmp_path / "run", progress=False,
+    opt = Demo2RewardOptimizer(critic, metas, d_sub, VAGUE, tmp_path / run, progress=False, racing=racing,
+                               score_cache=score_cache,
                                settings=OptimizerSettings(steps=steps, restarts=restarts, **settings))
     return opt, metas
 
@@ -177,8 +180,9 @@ def test_resume_reaches_the_same_result(tmp_path):
     got = resumed.run()
     assert got.instruction == want.instruction and got.objective == want.objective
     for run in ("meta0_restart0", "meta0_restart1"):
-        a = [{k: v for k, v in s.items() if k != "seconds"} for s in _steps(full, run)]
-        b = [{k: v for k, v in s.items() if k != "seconds"} for s in _steps(resumed, run)]
+        # time and clips scored are cost, not results: the resumed process scores from the disk cache
+        a = [{k: v for k, v in s.items() if k not in ("seconds", "clips_scored")} for s in _steps(full, run)]
+        b = [{k: v for k, v in s.items() if k not in ("seconds", "clips_scored")} for s in _steps(resumed, run)]
         assert a == b
 
 
@@ -203,7 +207,69 @@ def test_a_run_directory_refuses_other_settings(tmp_path):
 def test_evaluation_cost_is_counted(tmp_path):
     opt, _ = _setup(tmp_path, [STRICT, GOOD], steps=2)
     opt.run()
-    backend = opt.critic.backend
-    n_clips = len(opt.d_sub.split("optimize"))
-    assert backend.stats.queries_scored == 3 * n_clips  # initial + two distinct candidates, each once
+    backend = opt.critic.backend.backend  # the model behind the score cache
+    # initial + two distinct candidates, each once per distinct clip (the synthetic demos repeat each other's
+    # frames, and the score cache scores identical queries once)
+    assert backend.stats.queries_scored == 3 * _distinct_clips(opt)
     assert np.isclose(objective(Confusion(1, 0, 1, 0)), 1.01)
+
+
+RACE_PROPOSALS = ["Evaluate the robot.", STRICT, "Check the lid.", GOOD, NEVER, "The lid is closed.", VAGUE,
+                  "Say 1 if the lid is fully closed, never otherwise.", "Check if the lid is closed."]
+
+
+def test_racing_gives_the_whole_trajectory_of_full_evaluation(tmp_path):
+    full, _ = _setup(tmp_path, RACE_PROPOSALS, steps=9, restarts=2, num_test=1, reference="random", run="full",
+                     score_cache=False)
+    raced, _ = _setup(tmp_path, RACE_PROPOSALS, steps=9, restarts=2, num_test=1, reference="random", run="raced",
+                      racing=True, score_cache=False)
+    want, got = full.run(), raced.run()
+    assert got.instruction == want.instruction and got.confusion == want.confusion
+    assert got.test_confusion == want.test_confusion
+    assert [r.accepted_steps for r in got.runs] == [r.accepted_steps for r in want.runs]
+    rejected = 0
+    for run in ("meta0_restart0", "meta0_restart1"):
+        for a, b in zip(_steps(full, run), _steps(raced, run)):
+            assert a["accepted"] == b["accepted"] and a.get("incumbent_objective") == b.get("incumbent_objective")
+            assert a.get("failures_shown") == b.get("failures_shown") and a.get("offset") == b.get("offset")
+            if b["accepted"]:  # accepted candidates were scored on every clip: the same statistics
+                assert b["confusion"] == a["confusion"] and b["objective"] == a["objective"]
+            elif "race" in b:
+                rejected += 1
+                race = b["race"]
+                # the bound is a true upper bound of the full objective, and it could not beat the incumbent
+                assert a["objective"] <= race["bound"] + 1e-12 and race["bound"] <= race["incumbent_objective"]
+                assert race["clips_scored"] < race["clips_total"] == 60 and b["clips_scored"] >= race["clips_scored"]
+    assert rejected >= 4
+    scored = lambda o: sum(s.get("clips_scored", 0) for r in ("meta0_restart0", "meta0_restart1")  # noqa: E731
+                           for s in _steps(o, r))
+    assert scored(raced) < scored(full)
+
+
+def test_race_order_puts_the_incumbents_hardest_negatives_first(tmp_path):
+    from torchrl_d2r.optim.evaluate import _race_order
+
+    opt, _ = _setup(tmp_path, [GOOD])
+    inc = evaluate_instruction(opt.critic, opt.d_sub, VAGUE)
+    order = _race_order(inc)
+    labels = [inc.clips[i].label for i in order]
+    n_neg = labels.count(False)
+    assert labels == [False] * n_neg + [True] * (len(labels) - n_neg)
+    p = inc.p_success[order[:n_neg]]
+    assert (np.diff(p) <= 0).all() and p[0] > 0.5  # the incumbent's false positives come first
+
+
+def test_the_score_cache_answers_a_resumed_run_and_repeated_candidates(tmp_path):
+    opt, _ = _setup(tmp_path, [STRICT, STRICT, GOOD], steps=3)
+    opt.run()
+    inner = opt.critic.backend.backend
+    scored = inner.stats.queries_scored
+    assert (opt.run_dir / "score_cache.sqlite").is_file()
+    again, _ = _setup(tmp_path, [STRICT, STRICT, GOOD], steps=3, run="run")
+    again.evaluate(STRICT)  # a new optimizer on the same run directory: nothing is scored
+    assert again.critic.backend.backend.stats.queries_scored == 0 and again.critic.backend.stats.cache_hits == 60
+    assert scored == 3 * _distinct_clips(opt)  # VAGUE, STRICT and GOOD once each, though STRICT came twice
+
+
+def _distinct_clips(opt):
+    return len({b"".join(f.tobytes() for f in opt.d_sub.frames(c)) for c in opt.d_sub.split("optimize")})

@@ -124,7 +124,11 @@ def _critic(args: argparse.Namespace):
     from torchrl_d2r.vlm import make_backend
 
     torch.set_num_threads(args.threads)
-    backend = make_backend(args.critic)
+    kwargs = {}
+    if not args.critic.startswith(("http://", "https://")):
+        kwargs = dict(shared_prefix=not args.no_shared_prefix, prefix_cache_size=args.prefix_cache,
+                      vision_cache_size=args.vision_cache)
+    backend = make_backend(args.critic, **kwargs)
     return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold)
 
 
@@ -156,7 +160,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         sampling=SamplingParams(max_new_tokens=args.max_new_tokens, temperature=1.3, top_p=0.97, top_k=50),
     )
     initial = args.initial_instruction or generic_instruction(task, real_robot=args.real_robot)
-    opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings)
+    opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
+                               racing=not args.no_racing, score_cache=not args.no_score_cache)
     result = opt.run()
     plots = write_run_plots(opt, result)
     _print_confusion("before (optimization set)", result.initial["confusion"])
@@ -188,11 +193,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     critic = _critic(args)
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name}
+    if args.run is not None and (Path(args.run) / "score_cache.sqlite").is_file():
+        from torchrl_d2r.vlm import CachedVLM
+
+        critic.backend = CachedVLM(critic.backend, Path(args.run) / "score_cache.sqlite")  # nothing scored twice
     for split in ("optimize", "test"):
         if d_sub.split(split):
             ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True)
             report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict()}
             _print_confusion(f"{split:<8}", report[split]["confusion"])
+    report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
     out = Path(args.json) if args.json else None
     if out is not None:
         out.write_text(json.dumps(report, indent=2))
@@ -211,6 +221,13 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lam", type=float, default=0.01, help="λ of TNR + λ·TPR")
     p.add_argument("--real-robot", action="store_true", help="drop 'simulated' from the prompts")
     p.add_argument("--threads", type=int, default=1, help="torch threads for in-process models")
+    p.add_argument("--no-shared-prefix", action="store_true",
+                   help="score every prompt in full (in-process critic; default: shared image prefix)")
+    p.add_argument("--prefix-cache", type=int, default=256,
+                   help="clip prefixes (KV caches) the in-process critic keeps across instructions (default 256; "
+                        "~56 MB each for an 8B model in bf16)")
+    p.add_argument("--vision-cache", type=int, default=4096,
+                   help="frames whose vision-encoder outputs the in-process critic keeps (default 4096)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -261,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-new-tokens", type=int, default=1000, help="meta-critic token budget")
     p.add_argument("--initial-instruction", default=None, help="default: the paper's generic instruction")
     p.add_argument("--out", required=True, help="run directory (an existing one is resumed)")
+    p.add_argument("--no-racing", action="store_true",
+                   help="score every candidate on every clip (default: stop once it cannot beat the incumbent)")
+    p.add_argument("--no-score-cache", action="store_true", help="do not keep scores in RUN/score_cache.sqlite")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser("evaluate", help="confusion matrix of an instruction on D_sub")

@@ -1,6 +1,7 @@
 """The Demo2Reward instruction optimizer: meta-critic proposals accepted when TNR + λ·TPR improves."""
 from __future__ import annotations
 
+import copy
 import json
 import time
 from collections.abc import Sequence
@@ -13,7 +14,7 @@ from tqdm.auto import tqdm
 
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset, sticky_labels
-from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction
+from torchrl_d2r.optim.evaluate import Evaluation, RaceRejection, evaluate_instruction, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.vlm.base import SamplingParams, VLMBackend
 
@@ -111,6 +112,14 @@ class Demo2RewardOptimizer:
     Keyword Args:
         settings: :class:`OptimizerSettings`.
         progress: progress bar.
+        racing: score a candidate only until it can no longer beat the incumbent
+            (:func:`~torchrl_d2r.optim.evaluate.race_instruction`); accepted prompts, the final prompt and the
+            incumbent's statistics are those of full evaluation. Rejected candidates are logged with their
+            bound and how many clips were scored.
+        race_chunk: clips scored between two bound checks.
+        score_cache: keep every (model, clip, instruction) score in ``run_dir/score_cache.sqlite``
+            (:class:`~torchrl_d2r.vlm.CachedVLM`), so a resumed run, a repeated candidate or ``d2r evaluate
+            --run`` scores nothing twice.
     """
 
     def __init__(
@@ -123,20 +132,31 @@ class Demo2RewardOptimizer:
         *,
         settings: OptimizerSettings | None = None,
         progress: bool = True,
+        racing: bool = True,
+        race_chunk: int = 16,
+        score_cache: bool = True,
     ) -> None:
         if not meta_critics:
             raise ValueError("Demo2RewardOptimizer: give at least one meta-critic backend.")
+        self.run_dir = Path(run_dir)
+        if score_cache:
+            from torchrl_d2r.vlm.score_cache import CachedVLM
+
+            critic = copy.copy(critic)  # the caller's critic keeps its own backend
+            critic.backend = CachedVLM(critic.backend, self.run_dir / "score_cache.sqlite")
         self.critic = critic
+        self.racing = racing
+        self.race_chunk = race_chunk
         self.meta_critics = list(meta_critics)
         self.d_sub = d_sub
         self.initial_instruction = initial_instruction
-        self.run_dir = Path(run_dir)
         self.settings = settings or OptimizerSettings()
         self.progress = progress
         self.has_test = bool(d_sub.split("test"))
         if self.settings.select_by == "test" and not self.has_test:
             raise ValueError("Demo2RewardOptimizer: select_by='test' needs a held-out test split (num_test > 0).")
         self._cache: dict[tuple[str, str], Evaluation] = {}
+        self.clips_scored = 0  # clips sent to the critic (optimization and test splits), for cost accounting
         self._best_so_far = -np.inf
 
     # ---- evaluation ---------------------------------------------------------------------------
@@ -144,8 +164,21 @@ class Demo2RewardOptimizer:
         """The instruction's evaluation (each (instruction, split) is scored once per optimizer)."""
         key = (instruction, split)
         if key not in self._cache:
+            self.clips_scored += len(self.d_sub.split(split))  # type: ignore[arg-type]
             self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split)  # type: ignore[arg-type]
         return self._cache[key]
+
+    def challenge(self, instruction: str, incumbent: Evaluation) -> Evaluation | RaceRejection:
+        """The candidate's full evaluation, or (racing) its rejection as soon as it cannot win."""
+        key = (instruction, incumbent.split)
+        if not self.racing or key in self._cache:
+            return self.evaluate(instruction, incumbent.split)
+        out = race_instruction(self.critic, self.d_sub, instruction, incumbent, lam=self.settings.lam,
+                               chunk=self.race_chunk)
+        self.clips_scored += out.clips_scored if isinstance(out, RaceRejection) else len(out.clips)
+        if isinstance(out, Evaluation):
+            self._cache[key] = out
+        return out
 
     # ---- one step -----------------------------------------------------------------------------
     def _reference(self, rng: np.random.Generator):
@@ -225,16 +258,19 @@ class Demo2RewardOptimizer:
             for step in range(start, s.steps + 1):
                 t0 = time.perf_counter()
                 rng = np.random.default_rng([s.seed, m, r, step])
-                tokens_before = meta.stats.tokens_generated
+                tokens_before, clips_before = meta.stats.tokens_generated, self.clips_scored
                 text, answer, shown = self._propose(meta, best, rng)
                 entry = {"step": step, "candidate": answer.instruction, "reasoning": answer.reasoning,
                          "parsed": answer.parsed, "raw_answer": text, **shown,
                          "meta_tokens": meta.stats.tokens_generated - tokens_before}
                 parse_failures += int(not answer.parsed)
                 if answer.instruction:
-                    cand = self.evaluate(answer.instruction)
-                    entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
-                                 accepted=cand.objective(s.lam) > best.objective(s.lam))
+                    cand = self.challenge(answer.instruction, best)
+                    if isinstance(cand, RaceRejection):
+                        entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict())
+                    else:
+                        entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
+                                     accepted=cand.objective(s.lam) > best.objective(s.lam))
                     if entry["accepted"]:
                         best = cand
                         accepted.append(step)
@@ -244,6 +280,7 @@ class Demo2RewardOptimizer:
                 if self.has_test and (step % s.test_every == 0 or step == s.steps) and tested != best.instruction:
                     entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
                     tested = best.instruction
+                entry["clips_scored"] = self.clips_scored - clips_before
                 entry["seconds"] = time.perf_counter() - t0
                 log.write(json.dumps(entry) + "\n")
                 log.flush()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Union
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -12,7 +13,7 @@ from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import FailureCase
 from torchrl_d2r.vlm.base import VLMError
 
-__all__ = ["Evaluation", "evaluate_instruction"]
+__all__ = ["Evaluation", "RaceRejection", "evaluate_instruction", "race_instruction"]
 
 
 @dataclass
@@ -87,3 +88,89 @@ def evaluate_instruction(
     labels = [c.label for c in clips]
     return Evaluation(instruction, split, clips, np.concatenate(p), decisions, answers,
                       Confusion.from_decisions(decisions, labels))
+
+
+@dataclass
+class RaceRejection:
+    """A candidate stopped early because it can no longer beat the incumbent.
+
+    Args:
+        instruction: the candidate.
+        bound: the best objective it could still reach when stopped (every unscored clip right).
+        incumbent_objective: the objective it had to beat strictly.
+        clips_scored: clips scored before stopping.
+        clips_total: clips in the split.
+        confusion_so_far: its decisions on the scored clips.
+    """
+
+    instruction: str
+    bound: float
+    incumbent_objective: float
+    clips_scored: int
+    clips_total: int
+    confusion_so_far: Confusion
+
+    def as_dict(self) -> dict:
+        return {"bound": self.bound, "incumbent_objective": self.incumbent_objective,
+                "clips_scored": self.clips_scored, "clips_total": self.clips_total,
+                "confusion_so_far": self.confusion_so_far.as_dict()}
+
+
+def _race_order(incumbent: Evaluation) -> list[int]:
+    """Negatives first (TNR dominates the objective), those the incumbent found most success-like first;
+    then positives, the incumbent's least confident first."""
+    labels = np.array([c.label for c in incumbent.clips], bool)
+    p = np.nan_to_num(incumbent.p_success, nan=0.0)
+    neg = np.flatnonzero(~labels)
+    pos = np.flatnonzero(labels)
+    return [*neg[np.argsort(-p[neg], kind="stable")].tolist(), *pos[np.argsort(p[pos], kind="stable")].tolist()]
+
+
+def race_instruction(
+    critic: VLMSuccessDetector,
+    d_sub: PrefixClipDataset,
+    instruction: str,
+    incumbent: Evaluation,
+    *,
+    lam: float = 0.01,
+    chunk: int = 16,
+) -> Union[Evaluation, RaceRejection]:
+    """Scores ``instruction`` only as far as needed to know whether it strictly beats ``incumbent``.
+
+    Clips are scored in :func:`_race_order`, ``chunk`` at a time. After each chunk the best objective the
+    candidate can still reach is ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every unscored clip
+    decided right); once that is ≤ the incumbent's objective the candidate is rejected. A candidate that is
+    never stopped is scored on every clip and returned as the same :class:`Evaluation` that
+    :func:`evaluate_instruction` gives, so accepted prompts and the incumbent's statistics are those of the
+    full evaluation.
+
+    Args:
+        incumbent: the incumbent's full evaluation on the same split (its clips set the order).
+    """
+    clips = incumbent.clips
+    labels = np.array([c.label for c in clips], bool)
+    n_neg, n_pos = int((~labels).sum()), int(labels.sum())
+    target = incumbent.objective(lam)
+    order = _race_order(incumbent)
+    p = np.full(len(clips), np.nan)
+    d = np.zeros(len(clips), bool)
+    answers: list[str | None] = [None] * len(clips)
+    fp = fn = done = 0
+    for start in range(0, len(order), chunk):
+        idx = order[start:start + chunk]
+        out = critic([d_sub.frames(clips[i]) for i in idx], instruction, subsample=False)
+        if not bool(out.scored.all()):
+            bad = next(r.error for r in out.results if not r.scored)
+            raise VLMError(f"race_instruction: a clip could not be scored: {bad}")
+        for j, i in enumerate(idx):
+            p[i], d[i], answers[i] = float(out.p_success[j]), bool(out.decision[j]), out.results[j].answer
+            fp += int(d[i] and not labels[i])
+            fn += int(labels[i] and not d[i])
+        done += len(idx)
+        bound = (1 - fp / n_neg if n_neg else 0.0) + lam * (1 - fn / n_pos if n_pos else 0.0)
+        if bound <= target and done < len(order):
+            seen = np.array(order[:done])
+            return RaceRejection(instruction, bound, target, done, len(order),
+                                 Confusion.from_decisions(d[seen], labels[seen]))
+    return Evaluation(instruction, incumbent.split, clips, p.astype(np.float32), d, answers,
+                      Confusion.from_decisions(d, labels))
