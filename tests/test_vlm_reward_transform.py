@@ -222,3 +222,62 @@ def test_tiny_vlm_reward_on_metaworld_single_and_parallel(tiny_vlm):
     penv.close()
     assert tiny_vlm.stats.calls == before + 1  # both envs' episodes in one backend call
     assert td["next", "vlm_scored"][:, -1].all() and not td["next", "vlm_scored"][:, :-1].any()
+
+
+def test_render_on_demand_gives_the_same_reward_as_rendering_every_frame():
+    """Issue 7 §4: with critic_frames='episode_end' the env renders the critic camera only at the 5 steps the
+    episode-end critic reads; the clips sent (hence the reward) are identical to rendering every frame."""
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.critics.frames import subsample_indices
+    from torchrl_d2r.envs import make_env
+    from torchrl_d2r.transforms import VLMRewardTransform
+
+    rollouts, backends = [], []
+    torch.manual_seed(0)
+    actions = torch.rand(8, 4) * 2 - 1
+    for frames in ("all", "episode_end"):
+        backend = LastFrameBrightnessBackend()
+        env = TransformedEnv(make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8,
+                                      seed=3, critic_frames=frames),
+                             VLMRewardTransform(VLMSuccessDetector(backend, instruction="push", image_size=32)))
+        td = env.reset()
+        steps = []
+        for a in actions:
+            td["action"] = a
+            td, nxt = env.step_and_maybe_reset(td)
+            steps.append(td["next"])
+        rollouts.append(torch.stack(steps))
+        backends.append(backend)
+        env.close()
+    everything, on_demand = rollouts
+    (query_all,), (query_od,) = backends[0].queries, backends[1].queries
+    assert len(query_all.images) == len(query_od.images) == 5
+    for a, b in zip(query_all.images, query_od.images):
+        np.testing.assert_array_equal(a, b)
+    torch.testing.assert_close(on_demand["reward"], everything["reward"])
+    rendered = {t - 1 for t in subsample_indices(9, 5) if t > 0}  # next-frame t is step index t - 1
+    blank = [i for i in range(8) if not on_demand["critic_pixels"][i].any()]
+    assert blank == sorted(set(range(8)) - rendered)
+    spec_env = make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8,
+                        critic_frames="episode_end")
+    check_env_specs(spec_env)
+    spec_env.close()
+
+
+def test_per_step_rewards_on_an_on_demand_env_are_an_error():
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.envs import make_env
+    from torchrl_d2r.transforms import VLMRewardTransform
+
+    env = TransformedEnv(make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8, seed=0,
+                                  critic_frames="episode_end"),
+                         VLMRewardTransform(VLMSuccessDetector(LastFrameBrightnessBackend(), instruction="push",
+                                                               image_size=32), mode="per_step"))
+    with pytest.raises(ValueError, match="critic_frames='all'"):
+        env.rollout(3)
+    env.close()

@@ -13,6 +13,7 @@ reward:
   critic: null            # vlm: model id / folder / server URL
   instruction: null       # vlm: the instruction (default: the paper's generic one)
   best_json: null         # vlm: an optimize run's best.json
+  render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
 demos:
   path: ???               # a LeRobot dataset from `d2r collect`
   num_demos: 3

@@ -124,8 +124,26 @@ class FixedLengthSimEnv(EnvBase):
                 self._check_camera(cam.camera)
                 self.cameras[key] = cam
         self._renderers: dict[int, tuple] = {}  # size -> (model, mujoco.Renderer)
+        self._critic_steps: frozenset[int] | None = None  # None: render the critic camera at every step
         self._t = 0
         self._make_specs()
+
+    def render_critic_only_at(self, steps) -> None:
+        """Renders the critic camera only at these step counts (0 = the reset frame); at other steps
+        ``"critic_pixels"`` is all zeros. For an episode-end reward over fixed-length episodes the frames the
+        critic reads are known in advance (``subsample_indices(max_steps + 1, 5)``), so the other renders —
+        the dominant cost of collection with a 224 px critic view — are skipped. ``None`` renders every step.
+        """
+        if steps is None:
+            self._critic_steps = None
+            return
+        steps = frozenset(int(t) for t in steps)
+        if "critic_pixels" not in self.cameras:
+            raise ValueError(f"{type(self).__name__}: no critic camera to render on demand (critic_pixels=False).")
+        bad = [t for t in steps if not 0 <= t <= self.max_steps]
+        if bad:
+            raise ValueError(f"{type(self).__name__}: critic render steps {sorted(bad)} are outside [0, {self.max_steps}].")
+        self._critic_steps = steps
 
     # ---- what a simulator must provide -------------------------------------------------------
     @property
@@ -238,12 +256,16 @@ class FixedLengthSimEnv(EnvBase):
         """Renders every configured camera; one render per camera, resized for smaller views."""
         out: dict[str, torch.Tensor] = {}
         cache: dict[str, np.ndarray] = {}
+        cameras = dict(self.cameras)
+        if self._critic_steps is not None and self._t not in self._critic_steps and "critic_pixels" in cameras:
+            size = cameras.pop("critic_pixels").size
+            out["critic_pixels"] = torch.zeros(size, size, 3, dtype=torch.uint8)
         # Render each camera once at the largest requested size: a resize is ~100x cheaper than a
         # second render on a CPU renderer.
         largest: dict[str, int] = {}
-        for cam in self.cameras.values():
+        for cam in cameras.values():
             largest[cam.camera] = max(largest.get(cam.camera, 0), cam.size)
-        for key, cam in self.cameras.items():
+        for key, cam in cameras.items():
             if cam.camera not in cache:
                 cache[cam.camera] = self._render_camera(cam.camera, largest[cam.camera])
             img = cache[cam.camera]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 
 import torch
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
@@ -27,6 +28,8 @@ def make_env(
     shadows: bool = True,
     reflections: bool = True,
     info_keys: tuple[str, ...] = (),
+    critic_frames: str | Sequence[int] = "all",
+    critic_num_frames: int = 5,
     seed: int | None = None,
     device: torch.device | str = "cpu",
 ) -> EnvBase:
@@ -52,6 +55,11 @@ def make_env(
         reflections: render reflections (on by default, same reason).
         info_keys: MetaWorld diagnostics exposed as ``("info", key)`` (e.g. ``("grasp_success",)``, which the
             ``premature`` confusion-model reward reads).
+        critic_frames: ``"all"`` renders the critic camera at every step; ``"episode_end"`` only at the
+            ``critic_num_frames`` steps an episode-end VLM reward reads (:func:`~torchrl_d2r.critics.frames.
+            subsample_indices` of the ``max_steps + 1`` frames; zeros elsewhere) — the reward is the same and
+            collection much faster; or explicit step counts.
+        critic_num_frames: frames the episode-end critic reads (5 in the paper).
         seed: seeds the task's initial-state sampling.
         device: output device.
 
@@ -96,6 +104,15 @@ def make_env(
         env = RobosuiteEnv(info.scene, seed=seed, **common)
     env.task = info.name
     env.instruction = info.instruction
+    if isinstance(critic_frames, str):
+        if critic_frames not in ("all", "episode_end"):
+            raise ValueError(f"make_env: critic_frames must be 'all', 'episode_end' or step counts, got {critic_frames!r}.")
+        if critic_frames == "episode_end":
+            from torchrl_d2r.critics.frames import subsample_indices
+
+            env.render_critic_only_at(subsample_indices(env.max_steps + 1, critic_num_frames))
+    else:
+        env.render_critic_only_at(critic_frames)
     return env
 
 

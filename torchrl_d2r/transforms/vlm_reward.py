@@ -12,6 +12,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Binary, Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
+from torchrl_d2r.critics.frames import subsample_indices
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.transforms._episode import per_env, reset_mask, unit_reward_spec
 from torchrl_d2r.vlm.base import VLMError
@@ -105,7 +106,19 @@ class VLMRewardTransform(Transform):
             logger.log_scalar(f"{prefix}/{key}", float(value), step=step)
 
     # ---- scoring --------------------------------------------------------------------------------
+    def _check_rendered(self, clips: list[np.ndarray]) -> None:
+        # An env rendering the critic camera on demand writes zeros at the steps it skips: a clip that would
+        # show one is a misconfiguration (e.g. per-step rewards), never something to score.
+        for clip in clips:
+            idx = list(subsample_indices(len(clip), self.critic.num_frames))
+            if not np.asarray(clip)[idx].reshape(len(idx), -1).any(-1).all():
+                raise ValueError(
+                    f"{type(self).__name__}: a frame the critic reads is blank — the env renders the critic camera "
+                    "only at some steps (make_env(critic_frames='episode_end')), which suits episode-end rewards "
+                    "over whole fixed-length episodes only. Use critic_frames='all' here.")
+
     def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        self._check_rendered(clips)
         start = time.perf_counter()
         out = self.critic(clips, self.instruction)
         self.counters["calls"] += 1
