@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from torchrl_d2r.critics import VLMSuccessDetector
-from torchrl_d2r.vlm import OpenAIVLM, Query, SamplingParams, VLMError
+from torchrl_d2r.vlm import INSTRUCTION_SLOT, OpenAIVLM, Query, SamplingParams, VLMError
 
 rng = np.random.default_rng(1)
 
@@ -199,6 +199,28 @@ def test_requests_carry_images_as_data_urls_before_the_text(faults):
     vlm.score([q])
     vlm.score([q])
     assert srv.requests[-1]["messages"] == srv.requests[-2]["messages"]
+
+
+def test_candidates_on_one_clip_share_a_byte_identical_prefix_with_image_uuids(faults):
+    """Issue 7 §1 (server path): everything before the instruction is the same bytes in every request, and
+    each image carries a stable content id (vLLM's multimodal ``uuid``)."""
+    import json
+
+    srv, vlm = faults(["ok:0.6", "ok:0.4", "ok:0.6"], image_uuids=True)
+    frames = tuple(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(5))
+    clip = Query("You are an expert roboticist.", (*frames, f"Instruction: {INSTRUCTION_SLOT}\nAnswer 0 or 1."))
+    vlm.score_instructions(clip, ["close the box", "is the lid on?", "x"])
+    bodies = [json.dumps(r["messages"]) for r in srv.requests]
+    texts = [r["messages"][1]["content"][-1]["text"] for r in srv.requests]
+    cut = min(b.index(t.replace("\n", "\\n")) for b, t in zip(bodies, texts))
+    assert len({b[:cut] for b in bodies}) == 1 and cut > 1000  # system prompt + 5 images, byte for byte
+    uuids = [[c["uuid"] for c in r["messages"][1]["content"][:5]] for r in srv.requests]
+    assert uuids[0] == uuids[1] == uuids[2] and len(set(uuids[0])) == 5
+    changed = frames[0].copy()
+    changed[0, 0, 0] ^= 1
+    srv.script = ["ok:0.6"]
+    vlm.score([Query("s", (changed, "x"))])
+    assert srv.requests[-1]["messages"][1]["content"][0]["uuid"] != uuids[0][0]
 
 
 def test_generation_path_and_concurrency(faults):

@@ -34,14 +34,34 @@ def encode_image(img: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(png.tobytes()).decode("ascii")
 
 
-def query_payload_messages(query: Query) -> list[dict]:
-    """A query as OpenAI chat messages: several images per user message as data URLs, then text."""
+def query_payload_messages(query: Query, *, image_uuids: bool = False, encoded: dict | None = None) -> list[dict]:
+    """A query as OpenAI chat messages: several images per user message as data URLs, then text.
+
+    The system prompt, the images and the text before the instruction come first and are byte-identical for
+    every instruction on a clip, so a server's prefix cache (vLLM, SGLang) can reuse them. With
+    ``image_uuids`` each image part also carries ``"uuid"``: a content hash of the frame, which vLLM uses as
+    the image's identity for its multimodal caches instead of hashing the pixels again.
+
+    Args:
+        encoded: a frame-hash -> data-URL store, so a frame is PNG-encoded once across requests.
+    """
+    from torchrl_d2r.vlm.prefix_scoring import frame_key
+
     content = []
     for item in query.content:
         if isinstance(item, str):
             content.append({"type": "text", "text": item})
-        else:
-            content.append({"type": "image_url", "image_url": {"url": encode_image(item)}})
+            continue
+        key = frame_key(item)
+        url = encoded.get(key) if encoded is not None else None
+        if url is None:
+            url = encode_image(item)
+            if encoded is not None and len(encoded) < 4096:
+                encoded[key] = url
+        part = {"type": "image_url", "image_url": {"url": url}}
+        if image_uuids:
+            part["uuid"] = key.hex()
+        content.append(part)
     return [{"role": "system", "content": query.system}, {"role": "user", "content": content}]
 
 
@@ -66,6 +86,8 @@ class OpenAIVLM(VLMBackend):
         retries: retries per request after the first try.
         backoff: first retry delay in seconds; doubles each retry.
         top_logprobs: how many alternatives to ask for at the answer position.
+        image_uuids: send a content hash as each image's ``uuid`` (vLLM's multimodal cache identity; servers
+            that do not know the field ignore it). See ``docs/performance.md`` for checking prefix-cache hits.
 
     Raises:
         ValueError: the server cannot be reached, or does not serve ``model`` — at construction.
@@ -82,6 +104,7 @@ class OpenAIVLM(VLMBackend):
         retries: int = 3,
         backoff: float = 0.5,
         top_logprobs: int = 20,
+        image_uuids: bool = False,
     ) -> None:
         super().__init__()
         import httpx
@@ -93,6 +116,8 @@ class OpenAIVLM(VLMBackend):
         self.retries = int(retries)
         self.backoff = float(backoff)
         self.top_logprobs = int(top_logprobs)
+        self.image_uuids = bool(image_uuids)
+        self._encoded: dict = {}  # frame hash -> data URL: each frame PNG-encoded once
         key = os.environ.get(api_key_env)
         headers = {"Authorization": f"Bearer {key}"} if key else {}
         self._client = httpx.Client(headers=headers, timeout=self.timeout,
@@ -113,6 +138,10 @@ class OpenAIVLM(VLMBackend):
     @property
     def name(self) -> str:
         return f"{self.model}@{self.base_url}"
+
+    def _messages(self, query: Query) -> list[dict]:
+        # worker threads share the store: dict reads/writes are atomic, a race only encodes a frame twice
+        return query_payload_messages(query, image_uuids=self.image_uuids, encoded=self._encoded)
 
     def __repr__(self) -> str:  # no API key in here
         return f"{type(self).__name__}(base_url={self.base_url!r}, model={self.model!r})"
@@ -202,7 +231,7 @@ class OpenAIVLM(VLMBackend):
     def _score_one(self, query: Query) -> ScoreResult:
         payload = {
             "model": self.model,
-            "messages": query_payload_messages(query),
+            "messages": self._messages(query),
             "max_tokens": 1,
             "temperature": 0.0,
             "logprobs": True,
@@ -225,7 +254,7 @@ class OpenAIVLM(VLMBackend):
     # ---- generation -----------------------------------------------------------------------------
     def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
         def one(query: Query) -> str:
-            payload = {"model": self.model, "messages": query_payload_messages(query),
+            payload = {"model": self.model, "messages": self._messages(query),
                        "max_tokens": sampling.max_new_tokens, "temperature": sampling.temperature,
                        "top_p": sampling.top_p}
             if sampling.top_k:
