@@ -97,3 +97,21 @@ def test_split_prompt_moves_the_space_before_the_slot_into_the_suffix():
     assert s.suffix("close it") == " close it\nOutput 0 or 1."
     assert SplitPrompt.of("no slot") is None
     assert SplitPrompt.of(f"{INSTRUCTION_SLOT} twice {INSTRUCTION_SLOT}") is None
+
+
+def test_one_instruction_on_clips_never_seen_again_takes_one_batched_forward(tiny_vlm_path, clips):
+    """The reward transform's case (no prefix store, one instruction per clip): the prefix path would only add
+    forwards, so the plain batched path runs; several instructions per clip still share the prefix."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        vlm = TransformersVLM(tiny_vlm_path, device="cpu")  # prefix_cache_size=0
+    critic = VLMSuccessDetector(vlm)
+    critic(clips[:4], "close the box", subsample=False)
+    n_images = sum(len(critic.clip_query(c, subsample=False).images) for c in clips[:4])
+    assert vlm.stats.vision_images == n_images
+    before = vlm.stats.prefill_tokens
+    critic.score_instructions(clips[0], INSTRUCTIONS[:3], subsample=False)
+    one_plain = vlm.stats.prefill_tokens - before
+    before = vlm.stats.prefill_tokens
+    vlm.score([critic.clip_query(clips[0], i, subsample=False) for i in INSTRUCTIONS[:3]])
+    assert one_plain < 0.6 * (vlm.stats.prefill_tokens - before)

@@ -165,6 +165,15 @@ class PrefixScorer:
             h.update(frame_key(im))
         return h.digest()
 
+    def worth_it(self, split: SplitPrompt, images: list, n_suffixes: int) -> bool:
+        """Whether the prefix path saves work for this clip: several instructions now, or a prefix that is (or
+        will be) kept for later calls. One instruction on a clip never seen again is cheaper in one full
+        batched forward (the reward transform's case)."""
+        if n_suffixes > 1:
+            return True
+        key = self._prefix_key(split, [np.asarray(im) for im in images])
+        return key in self.prefixes or len(self.prefixes) < self.prefixes.capacity
+
     @torch.inference_mode()
     def prefix(self, split: SplitPrompt, images: list) -> _Prefix:
         """The clip's prefix cache (from the store, or computed once and stored)."""

@@ -176,11 +176,17 @@ class TransformersVLM(VLMBackend):
         results: list[ScoreResult | None] = [None] * len(pairs)
         rows, row_index, plain = [], [], []
         splits: dict[int, object] = {}
+        worth: dict[int, bool] = {}
+        per_query: dict[int, int] = {}
+        for query, _ in pairs:
+            per_query[id(query)] = per_query.get(id(query), 0) + 1
         for i, (query, instruction) in enumerate(pairs):
             split = splits.get(id(query))
-            if split is None:
+            if split is None and self._prefix is not None:
                 split = splits[id(query)] = self._split(query)
-            if self._prefix is not None and split is not None and self._prefix.boundary_ok(split, instruction):
+                worth[id(query)] = split is not None and self._prefix.worth_it(split, query.images,
+                                                                                per_query[id(query)])
+            if worth.get(id(query)) and self._prefix.boundary_ok(split, instruction):
                 rows.append((query, split, instruction))
                 row_index.append(i)
             else:
