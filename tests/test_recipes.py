@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_success", "eval/success_rate",
@@ -50,6 +51,18 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     if source == "strict":
         assert fp == 0
     assert (run / "checkpoint.pt").stat().st_size > 0
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd"])
+def test_recipe_with_a_pixel_policy(algo, demo_dataset, tmp_path):
+    """Pixel agents: each network behind a DrQ encoder of the 84 px policy camera, demos' policy view in the
+    buffer, random-shift augmentation of sampled batches."""
+    run = _run(algo, "gt", demo_dataset, tmp_path, extra=["env.pixels=true", "network.latent=16"])
+    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
+    assert COMMON_KEYS <= logged, COMMON_KEYS - logged
+    checkpoint = torch.load(run / "checkpoint.pt")
+    for net in ("actor", "qvalue"):  # a conv encoder's 4-D kernels in each trained network
+        assert any(v.ndim == 4 for v in checkpoint[net].values()), net
 
 
 def test_recipe_with_the_vlm_reward_on_the_tiny_model(demo_dataset, tiny_vlm_path, tmp_path):

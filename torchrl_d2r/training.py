@@ -12,7 +12,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_d2r.envs import make_env
 from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
 
-__all__ = ["REWARD_SOURCES", "make_reward_env", "transition_keys", "demo_transitions", "to_training_data",
+__all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
+           "to_training_data",
            "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
            "start_run", "finish_run"]
 
@@ -126,6 +127,19 @@ def _n_step(flat: TensorDictBase, n_steps: int, gamma: float) -> TensorDictBase:
         parts.append(out)
         start = end
     return torch.cat(parts, 0)
+
+
+def augment_pixels(batch: TensorDictBase, *, pad: int = 4) -> TensorDictBase:
+    """DrQ's random shift (replicate-pad ``pad`` px, random crop back) of a sampled batch's ``"pixels"`` and
+    ``("next", "pixels")``, in place — IBRL's and RLPD's update-time augmentation, applied to the batch so that
+    acting and evaluation see the true frames. Batches without pixels pass through."""
+    from torchrl_d2r.objectives.networks import RandomShift
+
+    shift = RandomShift(pad)
+    for key in ("pixels", ("next", "pixels")):
+        if key in batch.keys(True):
+            batch.set(key, shift(batch.get(key)))
+    return batch
 
 
 def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: int | None = None,

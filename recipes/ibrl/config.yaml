@@ -21,6 +21,7 @@ demos:
   terminal_at_end: true
 network:
   hidden: [256, 256]
+  latent: 50              # pixels: the encoder's output features (DrQ trunk)
   num_heads: 10            # IBRL's state critic (MultiFcQ); 2 heads did not learn in 13k frames (docs/objectives.md)
   num_min_heads: 2        # target: min over a random pair of heads; null: min over all heads
 bc:

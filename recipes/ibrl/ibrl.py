@@ -10,8 +10,8 @@ import hydra
 import torch
 from torchrl.collectors import Collector
 
-from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, finish_run, log_metrics,
-                                  reward_monitor, start_run)
+from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
+                                  log_metrics, reward_monitor, start_run)
 from utils import (make_demo_data, make_environment, make_ibrl_agent, make_loss_module, make_optimizers,
                    make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
@@ -41,7 +41,7 @@ def main(cfg):  # noqa: C901
         rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
-            sample = rb.sample()
+            sample = augment_pixels(rb.sample())
             out = loss(sample)
             critic_optim.zero_grad()
             actor_optim.zero_grad()

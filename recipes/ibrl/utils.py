@@ -5,8 +5,9 @@ import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import BCLoss, SoftUpdate
 
-from torchrl_d2r.objectives import IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue
-from torchrl_d2r.training import demo_transitions, to_training_data, transition_keys
+from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
+                                    with_pixel_encoder)
+from torchrl_d2r.training import augment_pixels, demo_transitions, to_training_data, transition_keys
 # The environment factory is shared by both recipes; the recipe imports it from here.
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
 
@@ -16,12 +17,24 @@ from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F4
 # --------------------------------------------------------------------
 
 def make_ibrl_agent(cfg, env):
-    obs_dim = env.observation_spec["observation"].shape[-1]
+    """Actor, BC policy and Q ensemble on the state vector, or (``env.pixels``) each behind its own DrQ encoder
+    of the policy camera (IBRL's MetaWorld pixel agent)."""
     spec = env.action_spec
     hidden = tuple(cfg.network.hidden)
-    actor = make_deterministic_actor(obs_dim, spec, hidden=hidden)
-    bc = make_deterministic_actor(obs_dim, spec, hidden=hidden)
-    qnet = make_ensemble_qvalue(obs_dim, spec.shape[-1], num_heads=cfg.network.num_heads, hidden=hidden)
+    if not cfg.env.pixels:
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        actor = make_deterministic_actor(obs_dim, spec, hidden=hidden)
+        bc = make_deterministic_actor(obs_dim, spec, hidden=hidden)
+        qnet = make_ensemble_qvalue(obs_dim, spec.shape[-1], num_heads=cfg.network.num_heads, hidden=hidden)
+        return actor, bc, qnet
+    size, latent = env.observation_spec["pixels"].shape[-2], cfg.network.latent
+    actor = with_pixel_encoder(make_deterministic_actor(latent, spec, obs_key="embedding", hidden=hidden), size,
+                               latent=latent)
+    bc = with_pixel_encoder(make_deterministic_actor(latent, spec, obs_key="embedding", hidden=hidden), size,
+                            latent=latent)
+    q_head = make_ensemble_qvalue(latent, spec.shape[-1], obs_key="embedding", num_heads=cfg.network.num_heads,
+                                  hidden=hidden)
+    qnet = with_pixel_encoder(q_head, size, latent=latent)
     return actor, bc, qnet
 
 
@@ -67,8 +80,8 @@ def pretrain_bc(cfg, bc, demos):
     n = demos.shape[0]
     value = float("nan")
     for _ in range(cfg.bc.steps):
-        batch = demos[torch.randint(0, n, (min(cfg.bc.batch_size, n),))]
-        out = loss(batch.select("observation", "action").clone())["loss_bc"]
+        batch = augment_pixels(demos[torch.randint(0, n, (min(cfg.bc.batch_size, n),))])
+        out = loss(batch.select(*bc.in_keys, "action"))["loss_bc"]
         optim.zero_grad()
         out.backward()
         optim.step()
@@ -98,3 +111,4 @@ def warm_up_with_bc(cfg, env, bc, rb, keys, episode_log) -> float:
         rb.extend(make_transitions(cfg, td, keys))
         episode_log.write(td, 0)
     return sum(successes) / max(1, len(successes))
+

@@ -20,6 +20,7 @@ demos:
   terminal_at_end: true
 network:
   hidden: [256, 256]
+  latent: 50              # pixels: the encoder's output features (DrQ trunk)
   num_heads: 10
   num_min_heads: 2
 collector:

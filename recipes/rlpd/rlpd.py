@@ -10,8 +10,8 @@ import hydra
 import torch
 from torchrl.collectors import Collector
 
-from torchrl_d2r.training import (EpisodeLog, batch_metrics, evaluate_success, finish_run, log_metrics,
-                                  reward_monitor, start_run, to_training_data)
+from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
+                                  log_metrics, reward_monitor, start_run, to_training_data)
 from utils import make_environment, make_loss_module, make_optimizers, make_replay_buffer, make_rlpd_agent
 
 
@@ -35,7 +35,7 @@ def main(cfg):
         rb.extend(to_training_data(batch, keys, terminal_at_end=cfg.demos.terminal_at_end))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
-            out = loss(rb.sample())
+            out = loss(augment_pixels(rb.sample()))
             for opt in (critic_optim, actor_optim, alpha_optim):
                 opt.zero_grad()
             # each loss reaches only its own parameters, so one backward serves all three optimizers

@@ -5,7 +5,8 @@ import torch
 from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
 from torchrl.objectives import SoftUpdate
 
-from torchrl_d2r.objectives import RLPDLoss, make_ensemble_qvalue, make_tanh_normal_actor
+from torchrl_d2r.objectives import (RLPDLoss, make_ensemble_qvalue, make_pixel_encoder, make_tanh_normal_actor,
+                                    with_pixel_encoder)
 from torchrl_d2r.training import demo_transitions, transition_keys
 # The environment factory is shared by both recipes; the recipe imports it from here.
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
@@ -16,10 +17,21 @@ from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F4
 # --------------------------------------------------------------------
 
 def make_rlpd_agent(cfg, env):
-    obs_dim = env.observation_spec["observation"].shape[-1]
+    """SAC actor and Q ensemble on the state vector, or (``env.pixels``) each behind its own DrQ encoder of the
+    policy camera (RLPD's pixel agent shares the critic's encoder with the actor under stop-gradient and uses a
+    D4PG CNN; here each network owns a DrQ encoder, as in the IBRL recipe)."""
     hidden = tuple(cfg.network.hidden)
-    actor = make_tanh_normal_actor(obs_dim, env.action_spec, hidden=hidden)
-    qnet = make_ensemble_qvalue(obs_dim, env.action_spec.shape[-1], num_heads=cfg.network.num_heads, hidden=hidden)
+    n_act = env.action_spec.shape[-1]
+    if not cfg.env.pixels:
+        obs_dim = env.observation_spec["observation"].shape[-1]
+        actor = make_tanh_normal_actor(obs_dim, env.action_spec, hidden=hidden)
+        qnet = make_ensemble_qvalue(obs_dim, n_act, num_heads=cfg.network.num_heads, hidden=hidden)
+        return actor, qnet
+    size, latent = env.observation_spec["pixels"].shape[-2], cfg.network.latent
+    actor = make_tanh_normal_actor(latent, env.action_spec, obs_key="embedding", hidden=hidden,
+                                   encoder=make_pixel_encoder(size, latent=latent))
+    q_head = make_ensemble_qvalue(latent, n_act, obs_key="embedding", num_heads=cfg.network.num_heads, hidden=hidden)
+    qnet = with_pixel_encoder(q_head, size, latent=latent)
     return actor, qnet
 
 

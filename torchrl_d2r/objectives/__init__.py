@@ -9,7 +9,9 @@ from torchrl_d2r.objectives.networks import (
     RandomShift,
     make_deterministic_actor,
     make_ensemble_qvalue,
+    make_pixel_encoder,
     make_tanh_normal_actor,
+    with_pixel_encoder,
 )
 
 __all__ = [
@@ -21,5 +23,7 @@ __all__ = [
     "RandomShift",
     "make_deterministic_actor",
     "make_ensemble_qvalue",
+    "make_pixel_encoder",
     "make_tanh_normal_actor",
+    "with_pixel_encoder",
 ]

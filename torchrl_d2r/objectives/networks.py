@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import Actor, ProbabilisticActor, TanhNormal
@@ -17,6 +17,8 @@ __all__ = [
     "make_tanh_normal_actor",
     "DrQEncoder",
     "RandomShift",
+    "make_pixel_encoder",
+    "with_pixel_encoder",
 ]
 
 
@@ -102,10 +104,14 @@ def make_deterministic_actor(obs_dim: int, action_spec: Bounded, *, obs_key="obs
 
 
 def make_tanh_normal_actor(obs_dim: int, action_spec: Bounded, *, obs_key="observation",
-                           hidden: tuple[int, ...] = (256, 256)) -> ProbabilisticActor:
-    """SAC's TanhNormal actor (RLPD: 2x256), returning ``action`` and its log-probability."""
+                           hidden: tuple[int, ...] = (256, 256),
+                           encoder: TensorDictModule | None = None) -> ProbabilisticActor:
+    """SAC's TanhNormal actor (RLPD: 2x256), returning ``action`` and its log-probability. With ``encoder``
+    (e.g. :func:`make_pixel_encoder`, writing ``obs_key``) the actor reads the encoder's input instead."""
     net = nn.Sequential(_mlp(obs_dim, 2 * action_spec.shape[-1], hidden, False, 0.0), NormalParamExtractor())
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
+    if encoder is not None:
+        module = TensorDictSequential(encoder, module)
     return ProbabilisticActor(
         module, in_keys=["loc", "scale"], spec=action_spec, distribution_class=TanhNormal,
         distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
@@ -154,3 +160,21 @@ class RandomShift(nn.Module):
         dy = torch.randint(0, 2 * self.pad + 1, (n,), device=x.device)
         out = torch.stack([x[i, :, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(n)])
         return out.permute(0, 2, 3, 1).reshape(*batch, h, w, c).to(pixels.dtype)
+
+
+def make_pixel_encoder(image_size: int = 84, *, latent: int = 50, in_key="pixels",
+                       out_key="embedding") -> TensorDictModule:
+    """``pixels -> embedding``: :class:`DrQEncoder`, then a linear map to ``latent`` features with LayerNorm and
+    tanh (DrQ/IBRL's trunk). Augmentation is not inside: shift the sampled batch in the update step
+    (:class:`RandomShift`), so acting and evaluation see the true frames."""
+    enc = DrQEncoder(image_size)
+    return TensorDictModule(nn.Sequential(enc, nn.Linear(enc.out_dim, latent), nn.LayerNorm(latent), nn.Tanh()),
+                            in_keys=[in_key], out_keys=[out_key])
+
+
+def with_pixel_encoder(module: TensorDictModule, image_size: int = 84, *, latent: int = 50) -> TensorDictSequential:
+    """``module`` (reading ``"embedding"``) behind its own pixel encoder, as one network whose input is
+    ``"pixels"``. Each network (actor, critic, BC policy) gets its own encoder, trained by its own loss
+    (IBRL shares the critic's encoder with the actor under stop-gradient; a TorchRL loss owns one parameter
+    set per network, so here the actor's encoder is its own)."""
+    return TensorDictSequential(make_pixel_encoder(image_size, latent=latent), module)
