@@ -60,9 +60,10 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     if source == "vlm":
         transform = _vlm_transform({**dict(reward), "task": task})
         # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
-        frames = "episode_end" if reward.get("render_on_demand", True) and transform.mode == "episode_end" else "all"
-        base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames=frames,
-                        critic_num_frames=transform.critic.num_frames, **kwargs)
+        k = transform.critic.num_frames
+        on_demand = reward.get("render_on_demand", True) and transform.mode == "episode_end" and k is not None
+        base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames="episode_end" if on_demand else "all",
+                        critic_num_frames=k or 5, **kwargs)
         return TransformedEnv(base, Compose(transform, RewardHackingMonitor()))
     base = make_env(task, reward_mode="none", info_keys=("grasp_success",), **kwargs)
     critic = ConfusionModelReward(source, fp_rate=reward.get("fp_rate", 1.0), fn_rate=reward.get("fn_rate", 0.31),

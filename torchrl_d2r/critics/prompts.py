@@ -13,6 +13,7 @@ __all__ = [
     "critic_system_prompt",
     "critic_user_prompt",
     "generic_instruction",
+    "parse_final_binary",
     "robot_description",
 ]
 
@@ -43,14 +44,57 @@ def robot_description(real_robot: bool) -> str:
     return "a robot" if real_robot else "a simulated robot"
 
 
-def critic_system_prompt(real_robot: bool = False) -> str:
-    """The VLM-SD system prompt."""
-    return CRITIC_SYSTEM_TEMPLATE.format(robot_desc=robot_description(real_robot))
+# The Descr. ablation (the paper gives no wording for it): the answer line of the system prompt and the last
+# sentence of the episode prompt ask for a description and reasoning first, then the same single character
+# on the last line — WorldGym's "Explain your reasoning, and then output ..." scheme, which VLM-SD removed.
+REASONING_SYSTEM_ANSWER = (
+    "Output format:\n"
+    "First describe what the robot does in the frames and explain your reasoning in a few sentences.\n"
+    "Then, on the last line, return a single character:\n"
+    "\"1\" if the task is completed in the final frame;\n"
+    "\"0\" otherwise."
+)
+REASONING_USER_SUFFIX = (
+    "First describe what happens in the frames and explain your reasoning. Then output, on the last line, "
+    "EXACTLY a single character, either 0 or 1, to denote task completion. Use 1 if the task is completed; "
+    "0 otherwise."
+)
 
 
-def critic_user_prompt(instruction: str) -> str:
+def critic_system_prompt(real_robot: bool = False, *, reasoning: bool = False) -> str:
+    """The VLM-SD system prompt (``reasoning``: the Descr. ablation's)."""
+    text = CRITIC_SYSTEM_TEMPLATE.format(robot_desc=robot_description(real_robot))
+    if reasoning:
+        text = text[:text.index("Output format:")] + REASONING_SYSTEM_ANSWER
+    return text
+
+
+def critic_user_prompt(instruction: str, *, reasoning: bool = False) -> str:
     """The VLM-SD episode prompt around ``instruction`` (the text after the frames)."""
-    return CRITIC_USER_TEMPLATE.format(instruction=instruction)
+    text = CRITIC_USER_TEMPLATE.format(instruction=instruction)
+    if reasoning:
+        text = text[:text.index("Output EXACTLY")] + REASONING_USER_SUFFIX
+    return text
+
+
+def parse_final_binary(text: str | None) -> int | None:
+    """The final answer of a reasoning reply: the last "0" or "1" standing alone on the last non-empty line
+    (optionally after "Answer:"), or ``None``.
+
+    Examples:
+        >>> parse_final_binary("The lid is on the box.\nAnswer: 1")
+        1
+        >>> parse_final_binary("I am not sure.") is None
+        True
+    """
+    import re
+
+    lines = [line.strip() for line in (text or "").splitlines() if line.strip()]
+    if not lines:
+        return None
+    match = re.fullmatch(r"(?:\**\s*(?:final\s+)?answer\s*:?\s*\**\s*)?[\"'`*]*([01])[\"'`*.]*", lines[-1],
+                         flags=re.IGNORECASE)
+    return int(match.group(1)) if match else None
 
 
 def generic_instruction(task: str, real_robot: bool = False) -> str:

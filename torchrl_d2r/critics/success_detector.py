@@ -2,44 +2,29 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import resize_frames, subsample_indices
-from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt
-from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, ScoreResult, VLMBackend
+from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt, parse_final_binary
+from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, SamplingParams, ScoreResult, VLMBackend
 
 __all__ = ["CriticOutput", "VLMSuccessDetector"]
 
 
-@dataclass
-class CriticOutput:
-    """The critic's verdict on a batch of clips.
-
-    Args:
-        p_success: ``float32 [B]``, P("1") (``nan`` where unscored).
-        decision: ``bool [B]``, ``p_success > threshold`` (``False`` where unscored; see ``scored``).
-        scored: ``bool [B]``, whether the backend produced a score.
-        results: the backend's raw results (answer text, raw probabilities, errors).
-    """
-
-    p_success: torch.Tensor
-    decision: torch.Tensor
-    scored: torch.Tensor
-    results: list[ScoreResult]
-
-    def __iter__(self):  # ``p, d = critic(clips, instruction)``
-        return iter((self.p_success, self.decision))
-
-
-class VLMSuccessDetector:
+class VLMSuccessDetector(RewardModel):
     """Decides "task completed in the last frame?" from a clip and an instruction.
 
     Each clip is uniformly subsampled to ``num_frames`` frames (the last one always kept), resized to
     ``image_size``, and sent as the paper's VLM-SD prompt: the system prompt, then the frames, then
     the episode text around the instruction. The decision is ``P("1") > threshold``.
+
+    The paper's ablations of VLM-SD (supplementary "Ablation of VLM-SD") are options: ``num_frames=None``
+    (Full Video: every frame), ``num_frames=1`` (Final Frame), ``reasoning=True`` (Descr.: the critic describes
+    the clip and explains itself before answering; the decision is read from its final 0/1, see
+    :data:`~torchrl_d2r.critics.prompts.REASONING_USER_SUFFIX`), and a different critic model is another backend.
 
     Args:
         backend: a :class:`~torchrl_d2r.vlm.base.VLMBackend`.
@@ -47,9 +32,11 @@ class VLMSuccessDetector:
     Keyword Args:
         instruction: the default instruction (e.g. an optimized prompt); can be overridden per call.
         real_robot: drop "simulated" from the system prompt.
-        num_frames: frames per clip (5 in the paper).
+        num_frames: frames per clip (5 in the paper); ``None`` sends every frame.
         image_size: frames are resized to this square size (224 in the paper).
         threshold: decision threshold on P("1"); 0.5 reproduces greedy decoding.
+        reasoning: the Descr. ablation (free text, then the answer; greedy decoding).
+        reasoning_tokens: the token budget of that answer.
 
     Examples:
         >>> critic = VLMSuccessDetector(backend, instruction="Evaluate ...")  # doctest: +SKIP
@@ -62,17 +49,24 @@ class VLMSuccessDetector:
         *,
         instruction: str | None = None,
         real_robot: bool = False,
-        num_frames: int = 5,
+        num_frames: int | None = 5,
         image_size: int = 224,
         threshold: float = 0.5,
+        reasoning: bool = False,
+        reasoning_tokens: int = 256,
     ) -> None:
         self.backend = backend
+        self.reasoning = reasoning
+        self.reasoning_tokens = reasoning_tokens
+        self.binary = True
+        self.name = f"VLM-SD ({backend.name}" + (", Descr." if reasoning else "") + (
+            ", full video" if num_frames is None else f", {num_frames} frames") + ")"
         self.instruction = instruction
         self.real_robot = real_robot
         self.num_frames = num_frames
         self.image_size = image_size
         self.threshold = threshold
-        self.system_prompt = critic_system_prompt(real_robot)
+        self.system_prompt = critic_system_prompt(real_robot, reasoning=reasoning)
 
     def clip_query(self, clip: np.ndarray, instruction: str = INSTRUCTION_SLOT, *, subsample: bool = True) -> Query:
         """The query for one clip (``uint8 [T, H, W, 3]``). With ``subsample=False`` the clip's
@@ -80,30 +74,35 @@ class VLMSuccessDetector:
         clip = np.asarray(clip)
         if clip.ndim != 4 or clip.shape[0] == 0:
             raise ValueError(f"{type(self).__name__}: a clip must be uint8 [T, H, W, 3] with T >= 1, got {clip.shape}.")
-        frames = clip[list(subsample_indices(len(clip), self.num_frames))] if subsample else clip
-        frames = resize_frames(frames, self.image_size)
-        return Query(self.system_prompt, (*frames, critic_user_prompt(instruction)))
-
-    def _instruction(self, instruction: str | None) -> str:
-        instruction = instruction if instruction is not None else self.instruction
-        if not instruction:
-            raise ValueError(f"{type(self).__name__}: no instruction; pass one here or at construction.")
-        return instruction
-
-    def _output(self, results: list[ScoreResult]) -> CriticOutput:
-        p = torch.tensor([r.p1 for r in results], dtype=torch.float32)
-        scored = torch.tensor([r.scored for r in results], dtype=torch.bool)
-        decision = torch.nan_to_num(p, nan=0.0) > self.threshold
-        return CriticOutput(p, decision & scored, scored, results)
+        if subsample and self.num_frames is not None:
+            clip = clip[list(subsample_indices(len(clip), self.num_frames))]
+        frames = resize_frames(clip, self.image_size)
+        return Query(self.system_prompt, (*frames, critic_user_prompt(instruction, reasoning=self.reasoning)))
 
     def __call__(
         self, clips: Sequence[np.ndarray], instruction: str | None = None, *, subsample: bool = True
     ) -> CriticOutput:
         """Scores a batch of clips (of any lengths) under one instruction, in one backend call."""
         instruction = self._instruction(instruction)
+        if self.reasoning:
+            return self._output(self._reason([self.clip_query(c, instruction, subsample=subsample) for c in clips]))
         # slot queries: a backend that keeps clips' image prefixes reuses them across instructions
         queries = [self.clip_query(c, INSTRUCTION_SLOT, subsample=subsample) for c in clips]
         return self._output(self.backend.score_clips(queries, instruction))
+
+    def _reason(self, queries: list[Query]) -> list[ScoreResult]:
+        """Descr.: greedy free text; the decision is its final "0"/"1" (P = 1 or 0). An answer without one is
+        unscored and counted in ``backend.stats.malformed``, never read as 0."""
+        texts = self.backend.generate(queries, SamplingParams(max_new_tokens=self.reasoning_tokens, temperature=0.0))
+        out = []
+        for text in texts:
+            answer = parse_final_binary(text)
+            if answer is None:
+                self.backend.stats.malformed += 1
+                out.append(ScoreResult(p1=float("nan"), answer=text, error="no final 0/1 answer in the reasoning"))
+            else:
+                out.append(ScoreResult(p1=float(answer), answer=text))
+        return out
 
     def score_instructions(
         self, clip: np.ndarray, instructions: Sequence[str], *, subsample: bool = True

@@ -28,10 +28,11 @@ def reset_mask(tensordict: TensorDictBase | None, n: int) -> torch.Tensor:
     return torch.ones(n, dtype=torch.bool) if mask is None else mask.reshape(n, -1).any(-1).cpu()
 
 
-def unit_reward_spec(reward_spec: TensorSpec, key: NestedKey) -> TensorSpec:
-    """The reward spec with ``key`` a float reward in [0, 1] (a Composite full spec, or the leaf spec)."""
+def unit_reward_spec(reward_spec: TensorSpec, key: NestedKey, low: float = 0.0, high: float = 1.0) -> TensorSpec:
+    """The reward spec with ``key`` a float reward in [low, high] (default [0, 1]; a Composite full spec, or
+    the leaf spec)."""
     if isinstance(reward_spec, Composite):
-        reward_spec[key] = Bounded(0.0, 1.0, shape=(*reward_spec.shape, 1), dtype=torch.float32,
+        reward_spec[key] = Bounded(low, high, shape=(*reward_spec.shape, 1), dtype=torch.float32,
                                    device=reward_spec.device)
         return reward_spec
-    return Bounded(0.0, 1.0, shape=reward_spec.shape, dtype=torch.float32, device=reward_spec.device)
+    return Bounded(low, high, shape=reward_spec.shape, dtype=torch.float32, device=reward_spec.device)

@@ -13,7 +13,7 @@ from torchrl.data import Binary, Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
 from torchrl_d2r.critics.frames import subsample_indices
-from torchrl_d2r.critics.success_detector import VLMSuccessDetector
+from torchrl_d2r.critics.base import RewardModel
 from torchrl_d2r.transforms._episode import per_env, reset_mask, unit_reward_spec
 from torchrl_d2r.vlm.base import VLMError
 
@@ -41,7 +41,8 @@ class VLMRewardTransform(Transform):
     ``False`` instead — never a silent 0.
 
     Args:
-        critic: a :class:`~torchrl_d2r.critics.VLMSuccessDetector`.
+        critic: a reward model (:class:`~torchrl_d2r.critics.RewardModel`: VLM-SD, its ablations, a baseline);
+            binary ones reward their decision, continuous ones their value.
         in_keys: the critic-camera frames, ``uint8 [..., H, W, 3]`` (default ``["critic_pixels"]``).
         out_keys: the reward written (default ``["reward"]``).
 
@@ -60,7 +61,7 @@ class VLMRewardTransform(Transform):
 
     def __init__(
         self,
-        critic: VLMSuccessDetector,
+        critic: RewardModel,
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
         *,
@@ -110,14 +111,16 @@ class VLMRewardTransform(Transform):
         # An env rendering the critic camera on demand writes zeros at the steps it skips: a clip that would
         # show one is a misconfiguration (e.g. per-step rewards), never something to score.
         for clip in clips:
-            idx = list(subsample_indices(len(clip), self.critic.num_frames))
+            k = self.critic.num_frames
+            idx = list(range(len(clip))) if k is None else list(subsample_indices(len(clip), k))
             if not np.asarray(clip)[idx].reshape(len(idx), -1).any(-1).all():
                 raise ValueError(
                     f"{type(self).__name__}: a frame the critic reads is blank — the env renders the critic camera "
                     "only at some steps (make_env(critic_frames='episode_end')), which suits episode-end rewards "
                     "over whole fixed-length episodes only. Use critic_frames='all' here.")
 
-    def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Reward, P(success), decision and scored flag per clip."""
         self._check_rendered(clips)
         start = time.perf_counter()
         out = self.critic(clips, self.instruction)
@@ -133,9 +136,9 @@ class VLMRewardTransform(Transform):
                     "Fix the backend, or pass on_unscored='mark' to write nan rewards flagged by "
                     f"{self.scored_key!r} instead."
                 )
-        reward = out.decision.float()
+        reward = out.reward.float().clone()  # the decision for binary critics, the value for continuous ones
         reward[~out.scored] = float("nan")
-        return reward, out.p_success, out.scored
+        return reward, out.p_success, out.decision & out.scored, out.scored
 
     def _write(self, td: TensorDictBase, reward, p, success, scored) -> TensorDictBase:
         shape = (*td.batch_size, 1)
@@ -170,9 +173,8 @@ class VLMRewardTransform(Transform):
         success, scored = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
         if len(todo):
             clips = [np.stack(self._episode_frames[i]) for i in todo.tolist()]
-            r, pp, sc = self._score(clips)
-            reward[todo], p[todo], scored[todo] = r, pp, sc
-            success[todo] = (r > 0.5) & sc
+            r, pp, dec, sc = self._score(clips)
+            reward[todo], p[todo], scored[todo], success[todo] = r, pp, sc, dec
             self.counters["episodes_scored"] += int(done[todo].sum())
         return self._write(next_tensordict, reward, p, success, scored)
 
@@ -199,10 +201,10 @@ class VLMRewardTransform(Transform):
                 if done[b, t]:
                     start = t + 1
         if clips:
-            r, pp, sc = self._score(clips)
+            r, pp, dec, sc = self._score(clips)
             bs, ts = torch.tensor([w[0] for w in where]), torch.tensor([w[1] for w in where])
             reward[bs, ts], p[bs, ts], scored[bs, ts] = r, pp, sc
-            success[bs, ts] = (r > 0.5) & sc
+            success[bs, ts] = dec
             self.counters["episodes_scored"] += int(done[bs, ts].sum())
         out = self._write(td.get("next"), reward, p, success, scored)
         td.set("next", out)
@@ -212,7 +214,8 @@ class VLMRewardTransform(Transform):
 
     # ---- specs ----------------------------------------------------------------------------------
     def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
-        return unit_reward_spec(reward_spec, self.out_keys[0])
+        low, high = getattr(self.critic, "reward_range", (0.0, 1.0))
+        return unit_reward_spec(reward_spec, self.out_keys[0], low, high)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape = (*observation_spec.shape, 1)

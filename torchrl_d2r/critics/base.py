@@ -1,0 +1,84 @@
+"""The interface every reward model on a clip offers (VLM-SD and the baselines), and its output."""
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchrl_d2r.vlm.base import ScoreResult
+
+__all__ = ["CriticOutput", "RewardModel"]
+
+
+@dataclass
+class CriticOutput:
+    """A reward model's verdict on a batch of clips.
+
+    Args:
+        p_success: ``float32 [B]``: P("1") for binary critics, the model's reward mapped to [0, 1] for continuous
+            ones (the score thresholded for ``decision`` and ranked for ROC AUC); ``nan`` where unscored.
+        decision: ``bool [B]``, ``p_success > threshold`` (``False`` where unscored; see ``scored``).
+        scored: ``bool [B]``, whether the model produced a score.
+        results: the backend's raw results (answer text, raw probabilities, errors).
+        reward: ``float32 [B]``, the reward an RL agent receives: ``decision`` for binary critics, the model's
+            reward (e.g. RoboReward's raw 1–5) for continuous ones. Defaults to ``decision``.
+    """
+
+    p_success: torch.Tensor
+    decision: torch.Tensor
+    scored: torch.Tensor
+    results: list[ScoreResult]
+    reward: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.reward is None:
+            self.reward = self.decision.float()
+
+    def __iter__(self):  # ``p, d = critic(clips, instruction)``
+        return iter((self.p_success, self.decision))
+
+
+class RewardModel(abc.ABC):
+    """A reward model on episode clips, usable wherever the VLM-SD critic is: in
+    :class:`~torchrl_d2r.transforms.VLMRewardTransform`, in ``d2r evaluate --reward-model``, and as the
+    recipes' ``vlm`` reward source.
+
+    Subclasses implement :meth:`__call__`. Attributes read by the callers:
+
+    - ``name``: what the model is, for reports;
+    - ``binary``: the reward is a decision (0/1) rather than a continuous value;
+    - ``num_frames``: how many frames of an episode it reads with ``subsample=True`` (uniformly, the last one
+      kept: :func:`~torchrl_d2r.critics.frames.subsample_indices`), or ``None`` for every frame — an env may
+      then render the critic camera only at those frames;
+    - ``backend``: the VLM backend (its counters are logged), or ``None``;
+    - ``instruction``: the default instruction / task description;
+    - ``reward_range``: the bounds of ``CriticOutput.reward`` (the reward spec the transform writes).
+    """
+
+    name: str = "reward model"
+    binary: bool = True
+    num_frames: int | None = 5
+    backend = None
+    instruction: str | None = None
+    threshold: float = 0.5
+    reward_range: tuple[float, float] = (0.0, 1.0)
+
+    @abc.abstractmethod
+    def __call__(self, clips: Sequence[np.ndarray], instruction: str | None = None, *,
+                 subsample: bool = True) -> CriticOutput:
+        """Scores a batch of clips (``uint8 [T, H, W, 3]`` each, the episode so far)."""
+
+    def _instruction(self, instruction: str | None) -> str:
+        instruction = instruction if instruction is not None else self.instruction
+        if not instruction:
+            raise ValueError(f"{type(self).__name__}: no instruction; pass one here or at construction.")
+        return instruction
+
+    def _output(self, results: list[ScoreResult], reward: torch.Tensor | None = None) -> CriticOutput:
+        p = torch.tensor([r.p1 for r in results], dtype=torch.float32)
+        scored = torch.tensor([r.scored for r in results], dtype=torch.bool)
+        decision = (torch.nan_to_num(p, nan=0.0) > self.threshold) & scored
+        return CriticOutput(p, decision, scored, results, reward)
