@@ -158,3 +158,30 @@ def progress_demos(n: int = 3, T: int = 20, success_from: float = 0.7, size: int
         frames = np.stack([np.full((size, size, 3), int(round(255 * x)), np.uint8) for x in progress])
         demos.append(DemoEpisode(e, progress >= success_from, {"cam": frames}))
     return demos
+
+
+class ScriptedTextBackend(VLMBackend):
+    """Answers generation requests with scripted texts, in order (cycling), and records the queries; scoring
+    answers P("1") = 0.5. For the parsing paths of reward models that read free text (GVL, RoboReward, Descr.)."""
+
+    def __init__(self, texts: Sequence[str]) -> None:
+        super().__init__()
+        self.texts = list(texts)
+        self.queries: list[Query] = []
+        self._i = 0
+
+    @property
+    def name(self) -> str:
+        return "scripted-text (test double)"
+
+    def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
+        self.queries.extend(queries)
+        return [ScoreResult(p1=0.5, answer="1") for _ in queries]
+
+    def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
+        out = []
+        for q in queries:
+            self.queries.append(q)
+            out.append(self.texts[self._i % len(self.texts)])
+            self._i += 1
+        return out

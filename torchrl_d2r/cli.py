@@ -182,6 +182,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.optim import evaluate_instruction
 
+    if args.reward_model:
+        return _evaluate_reward_models(args)
     if (args.instruction is None) == (args.run is None):
         raise ValueError("give exactly one of --instruction TEXT or --run RUN_DIR (got both or neither).")
     d_sub, task = _load_d_sub(args)
@@ -207,6 +209,50 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if out is not None:
         out.write_text(json.dumps(report, indent=2))
         print(f"wrote {out}")
+    return 0
+
+
+def _evaluate_reward_models(args: argparse.Namespace) -> int:
+    """``d2r evaluate --reward-model A --reward-model B ...``: every model on the same D_sub, one table."""
+    import json
+
+    import numpy as np
+
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.critics.registry import make_reward_model
+    from torchrl_d2r.optim.evaluate import evaluate_reward_model
+
+    d_sub, task = _load_d_sub(args)
+    instruction = args.instruction
+    if args.run is not None:
+        instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
+    if instruction in (None, "generic"):
+        instruction = generic_instruction(task, real_robot=args.real_robot)
+    critic = _critic(args)  # the backend (and its thread/prefix settings)
+    _random_weights_notice(critic.backend)
+    rng = np.random.default_rng(args.seed)
+    opt_demos = sorted({c.demo for c in d_sub.split("optimize")})
+    demo = d_sub.demos[int(rng.choice(opt_demos))].images[d_sub.camera]
+    rows = []
+    for name in args.reward_model:
+        # VLM-SD variants read the (optimized) instruction; the baselines read the task description
+        text = instruction if name.startswith("vlm-sd") else task
+        model = make_reward_model(name, critic.backend, instruction=text, demo=demo, real_robot=args.real_robot,
+                                  seed=args.seed)
+        for split in ("optimize", "test"):
+            if d_sub.split(split):
+                rows.append(evaluate_reward_model(model, d_sub, split, lam=args.lam, stride=args.clip_stride,
+                                                  progress=True))
+    print(f"{'reward model':<44}{'split':<14}{'TP':>5}{'FP':>5}{'TN':>5}{'FN':>5}{'TPR':>7}{'TNR':>7}{'FPR':>7}"
+          f"{'AUC':>7}{'unscored':>9}")
+    for r in rows:
+        c = r.confusion
+        print(f"{r.name[:43]:<44}{r.split:<14}{c.tp:>5}{c.fp:>5}{c.tn:>5}{c.fn:>5}{c.tpr:>7.3f}{c.tnr:>7.3f}"
+              f"{c.fpr:>7.3f}{r.auc:>7.3f}{r.unscored:>9}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"instruction": instruction, "task": task,
+                                               "reports": [r.as_dict() for r in rows]}, indent=2))
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -283,11 +329,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-score-cache", action="store_true", help="do not keep scores in RUN/score_cache.sqlite")
     p.set_defaults(func=_cmd_optimize)
 
-    p = sub.add_parser("evaluate", help="confusion matrix of an instruction on D_sub")
+    from torchrl_d2r.critics.registry import REWARD_MODELS
+
+    p = sub.add_parser("evaluate", help="confusion matrix of an instruction (or of reward models) on D_sub")
     _add_dsub_args(p)
     p.add_argument("--instruction", default=None, help="instruction text ('generic' = the paper's initial one)")
     p.add_argument("--run", default=None, help="an optimize run directory (uses its best.json)")
     p.add_argument("--json", default=None, help="write the report here")
+    p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
+                   help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
+    p.add_argument("--seed", type=int, default=0, help="which demo is in context (icl, gvl) and GVL's shuffles")
+    p.add_argument("--clip-stride", type=int, default=1, help="reward models: every K-th clip only (quick look)")
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")

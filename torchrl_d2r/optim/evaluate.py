@@ -13,7 +13,8 @@ from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import FailureCase
 from torchrl_d2r.vlm.base import VLMError
 
-__all__ = ["Evaluation", "RaceRejection", "evaluate_instruction", "race_instruction"]
+__all__ = ["Evaluation", "RaceRejection", "RewardModelReport", "evaluate_instruction", "evaluate_reward_model",
+           "race_instruction", "roc_auc"]
 
 
 @dataclass
@@ -174,3 +175,58 @@ def race_instruction(
                                  Confusion.from_decisions(d[seen], labels[seen]))
     return Evaluation(instruction, incumbent.split, clips, p.astype(np.float32), d, answers,
                       Confusion.from_decisions(d, labels))
+
+
+@dataclass
+class RewardModelReport:
+    """A reward model's results on one split of D_sub: confusion at its threshold, and ROC AUC of its score."""
+
+    name: str
+    split: str
+    confusion: Confusion
+    auc: float
+    unscored: int
+    objective: float
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "split": self.split, "confusion": self.confusion.as_dict(), "auc": self.auc,
+                "unscored": self.unscored, "objective": self.objective}
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """ROC AUC by the rank statistic (ties count one half); ``nan`` without both classes."""
+    scores, labels = np.asarray(scores, float), np.asarray(labels, bool)
+    pos, neg = scores[labels], scores[~labels]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    greater = (pos[:, None] > neg[None, :]).sum()
+    ties = (pos[:, None] == neg[None, :]).sum()
+    return float((greater + 0.5 * ties) / (len(pos) * len(neg)))
+
+
+def evaluate_reward_model(model, d_sub: PrefixClipDataset, split: Split = "optimize", *, lam: float = 0.01,
+                          chunk: int = 16, stride: int = 1, progress: bool = False) -> RewardModelReport:
+    """Any reward model (:class:`~torchrl_d2r.critics.RewardModel`) on D_sub: each clip is sent as the demo's
+    frames 0..t, which the model subsamples its own way (VLM-SD's 5 frames are exactly D_sub's clip), so
+    binary and continuous models, full-video and final-frame ones, are compared on the same clips. Unscored
+    clips (malformed answers) count as "no success" in the confusion matrix and are reported. ``stride`` > 1
+    evaluates every stride-th clip only (a quick look; the report says so in ``split``)."""
+    clips = d_sub.split(split)[::stride]
+    if not clips:
+        raise ValueError(f"evaluate_reward_model: the {split!r} split of D_sub is empty.")
+    p, d, scored = [], [], []
+    for start in tqdm(range(0, len(clips), chunk), desc=f"{getattr(model, 'name', 'model')} on {split}",
+                      disable=not progress, leave=False):
+        batch = clips[start:start + chunk]
+        prefixes = [d_sub.demos[c.demo].images[d_sub.camera][: c.t + 1] for c in batch]
+        out = model(prefixes, subsample=True)
+        p.append(out.p_success.numpy())
+        d.append(out.decision.numpy())
+        scored.append(out.scored.numpy())
+    p, d, scored = np.concatenate(p), np.concatenate(d), np.concatenate(scored)
+    labels = np.array([c.label for c in clips], bool)
+    confusion = Confusion.from_decisions(d, labels)
+    where = split if stride == 1 else f"{split}[::{stride}]"
+    return RewardModelReport(getattr(model, "name", type(model).__name__), where, confusion,
+                             roc_auc(np.nan_to_num(p, nan=-1.0), labels), int((~scored).sum()),
+                             objective(confusion, lam))

@@ -9,6 +9,7 @@ from torchrl_d2r.vlm.base import (
     ScoreResult,
     VLMBackend,
     VLMError,
+    Video,
 )
 from torchrl_d2r.vlm.score_cache import CachedVLM, score_key
 from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl, is_random_weight_model
@@ -24,6 +25,7 @@ __all__ = [
     "TransformersVLM",
     "VLMBackend",
     "VLMError",
+    "Video",
     "build_tiny_qwen3_vl",
     "is_random_weight_model",
     "make_backend",

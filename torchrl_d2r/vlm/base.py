@@ -15,6 +15,7 @@ __all__ = [
     "Content",
     "Query",
     "ScoreResult",
+    "Video",
     "SamplingParams",
     "BackendStats",
     "VLMBackend",
@@ -22,8 +23,29 @@ __all__ = [
     "VLMError",
 ]
 
-#: One item of a user message: an image (``uint8 [H, W, 3]``) or a piece of text.
-Content = Union[np.ndarray, str]
+@dataclass(frozen=True, eq=False)
+class Video:
+    """A video item of a user message: ``uint8 [T, H, W, 3]`` frames shown at ``fps`` (the model sees it as
+    one video, with its temporal merging and timestamps, not as separate images — RoboReward was trained so).
+
+    Args:
+        frames: the frames.
+        fps: their frame rate (the timestamps Qwen3-VL puts in the prompt).
+    """
+
+    frames: np.ndarray
+    fps: float = 10.0
+
+    def __post_init__(self) -> None:
+        f = np.asarray(self.frames)
+        if f.dtype != np.uint8 or f.ndim != 4 or f.shape[-1] != 3 or f.shape[0] == 0:
+            raise ValueError(f"Video: frames must be uint8 [T >= 1, H, W, 3], got {f.dtype} {f.shape}.")
+        if not self.fps > 0:
+            raise ValueError(f"Video: fps must be > 0, got {self.fps}.")
+
+
+#: One item of a user message: an image (``uint8 [H, W, 3]``), a :class:`Video`, or a piece of text.
+Content = Union[np.ndarray, Video, str]
 
 #: Where :meth:`VLMBackend.score_instructions` puts each instruction in a query's last text.
 INSTRUCTION_SLOT = "{instruction}"
@@ -47,7 +69,11 @@ class Query:
 
     @property
     def images(self) -> list[np.ndarray]:
-        return [c for c in self.content if not isinstance(c, str)]
+        return [c for c in self.content if not isinstance(c, (str, Video))]
+
+    @property
+    def videos(self) -> list[Video]:
+        return [c for c in self.content if isinstance(c, Video)]
 
     def with_instruction(self, instruction: str) -> Query:
         """This query with :data:`INSTRUCTION_SLOT` in its last text replaced by ``instruction``."""

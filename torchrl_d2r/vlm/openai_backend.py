@@ -11,7 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend, VLMError
+from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend, VLMError
 
 __all__ = ["OpenAIVLM", "encode_image", "query_payload_messages", "TransientError"]
 
@@ -52,6 +52,10 @@ def query_payload_messages(query: Query, *, image_uuids: bool = False, encoded: 
         if isinstance(item, str):
             content.append({"type": "text", "text": item})
             continue
+        if isinstance(item, Video):
+            raise ValueError("OpenAIVLM: video inputs (RoboReward) are not sent to servers yet — an OpenAI-compatible "
+                             "video part needs an encoded video file; use the in-process backend (a model id or "
+                             "folder) for video reward models.")
         key = frame_key(item)
         url = encoded.get(key) if encoded is not None else None
         if url is None:
@@ -62,7 +66,10 @@ def query_payload_messages(query: Query, *, image_uuids: bool = False, encoded: 
         if image_uuids:
             part["uuid"] = key.hex()
         content.append(part)
-    return [{"role": "system", "content": query.system}, {"role": "user", "content": content}]
+    messages = [{"role": "user", "content": content}]
+    if query.system:
+        messages.insert(0, {"role": "system", "content": query.system})
+    return messages
 
 
 class OpenAIVLM(VLMBackend):

@@ -6,7 +6,9 @@ import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 
-from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
+import numpy as np
+
+from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend
 from torchrl_d2r.vlm.prefix_scoring import frame_key
 
 __all__ = ["CachedVLM", "score_key"]
@@ -19,7 +21,12 @@ def score_key(model: str, query: Query, instruction: str = "") -> str:
     for part in (model, query.system):
         h.update(part.encode() + b"\0")
     for item in query.content:
-        h.update(item.encode() + b"\1" if isinstance(item, str) else frame_key(item) + b"\2")
+        if isinstance(item, str):
+            h.update(item.encode() + b"\1")
+        elif isinstance(item, Video):
+            h.update(frame_key(np.asarray(item.frames)) + repr(float(item.fps)).encode() + b"\4")
+        else:
+            h.update(frame_key(item) + b"\2")
     h.update(b"\3" + instruction.encode())
     return h.hexdigest()
 

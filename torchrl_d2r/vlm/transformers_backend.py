@@ -8,30 +8,32 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
+from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend
 from torchrl_d2r.vlm.tiny import is_random_weight_model
 
 __all__ = ["TransformersVLM", "query_messages"]
 
 
 def query_messages(query: Query) -> tuple[list[dict], list]:
-    """A query as chat-template messages plus its images (PIL, in order of appearance)."""
+    """A query as chat-template messages plus its images (PIL, in order of appearance). Videos become
+    ``{"type": "video"}`` parts (their frames are in ``query.videos``)."""
     from PIL import Image
 
     content, images = [], []
     for item in query.content:
         if isinstance(item, str):
             content.append({"type": "text", "text": item})
+        elif isinstance(item, Video):
+            content.append({"type": "video"})
         else:
             arr = np.asarray(item)
             if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[-1] != 3:
                 raise ValueError(f"query images must be uint8 [H, W, 3] arrays, got {arr.dtype} {arr.shape}")
             content.append({"type": "image"})
             images.append(Image.fromarray(arr))
-    messages = [
-        {"role": "system", "content": [{"type": "text", "text": query.system}]},
-        {"role": "user", "content": content},
-    ]
+    messages = [{"role": "user", "content": content}]
+    if query.system:  # an empty system prompt sends none (the chat template's own default applies)
+        messages.insert(0, {"role": "system", "content": [{"type": "text", "text": query.system}]})
     return messages, images
 
 
@@ -130,17 +132,24 @@ class TransformersVLM(VLMBackend):
         return self._name
 
     def _inputs(self, queries: Sequence[Query]):
-        texts, images = [], []
+        texts, images, videos, metadata = [], [], [], []
         for q in queries:
             messages, imgs = query_messages(q)
             texts.append(self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False))
             images.append(imgs)
-        has_images = any(images)
+            for v in q.videos:
+                videos.append(np.asarray(v.frames))
+                metadata.append({"fps": float(v.fps), "total_num_frames": len(v.frames),
+                                 "frames_indices": list(range(len(v.frames)))})
+        kwargs = {}
+        if videos:  # every frame as given (already the clip the caller chose), with its timestamps
+            kwargs = dict(videos=videos, video_metadata=metadata, do_sample_frames=False)
         inputs = self.processor(
             text=texts,
-            images=images if has_images else None,
+            images=images if any(images) else None,
             padding=True,
             return_tensors="pt",
+            **kwargs,
         )
         return inputs.to(self.device)
 
@@ -160,7 +169,7 @@ class TransformersVLM(VLMBackend):
             batch = queries[start:start + self.batch_size]
             inputs = self._inputs(batch)
             self.stats.prefill_tokens += int(inputs["attention_mask"].sum())
-            self.stats.vision_images += sum(len(q.images) for q in batch)
+            self.stats.vision_images += sum(len(q.images) + sum(len(v.frames) for v in q.videos) for q in batch)
             logits = self.model(**inputs, logits_to_keep=1).logits[:, -1, :].float()
             out.extend(self._result(row) for row in logits)
         return out
@@ -182,7 +191,7 @@ class TransformersVLM(VLMBackend):
             per_query[id(query)] = per_query.get(id(query), 0) + 1
         for i, (query, instruction) in enumerate(pairs):
             split = splits.get(id(query))
-            if split is None and self._prefix is not None:
+            if split is None and self._prefix is not None and not query.videos:  # videos: the plain path
                 split = splits[id(query)] = self._split(query)
                 worth[id(query)] = split is not None and self._prefix.worth_it(split, query.images,
                                                                                 per_query[id(query)])
