@@ -263,3 +263,25 @@ def _dsub_confusion(demo_dataset, tiny_vlm_path, instruction):
     clips = d_sub.split("optimize")[::25]
     out = critic([d_sub.frames(c) for c in clips], subsample=False)
     return Confusion.from_decisions(out.decision.numpy(), [c.label for c in clips]).as_dict()
+
+
+def test_recipe_reward_env_builds_the_named_reward_model(demo_dataset, tiny_vlm_path):
+    from omegaconf import OmegaConf
+
+    from torchrl_d2r.training import make_reward_env
+
+    for name, cls in (("icl", ICLSuccessDetector), ("gvl", GVLRewardModel), ("vlm-sd-final-frame", VLMSuccessDetector)):
+        reward = OmegaConf.create({"source": "vlm", "critic": str(tiny_vlm_path), "model": name})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = make_reward_env("metaworld/coffee-push", reward, max_steps=4, demos=demo_dataset)
+        critic = env.transform[0].critic
+        assert type(critic) is cls
+        if name == "icl":  # the demo in context is the dataset's first episode, and the task text is the instruction
+            assert len(critic.demo_frames) == 10 and critic.instruction.startswith("push")
+        if name == "vlm-sd-final-frame":
+            assert critic.num_frames == 1 and critic.instruction.startswith("Evaluate the behavior")
+        env.close()
+    with pytest.raises(ValueError, match="needs the demos"):
+        make_reward_env("metaworld/coffee-push", OmegaConf.create({"source": "vlm", "critic": str(tiny_vlm_path),
+                                                                    "model": "gvl"}), max_steps=4)

@@ -74,3 +74,12 @@ def test_recipe_with_the_vlm_reward_on_the_tiny_model(demo_dataset, tiny_vlm_pat
     success = [e["success"] for e in episodes]
     neg = sum(not s for s in success)
     assert summary["fpr"] == pytest.approx(sum(f and not s for f, s in zip(fired, success)) / neg if neg else 0.0)
+
+
+def test_recipe_with_a_baseline_reward_model(demo_dataset, tiny_vlm_path, tmp_path):
+    """A baseline (ICL VLM-SD, with the recipe's first demo in context) as the recipe's reward source."""
+    run = _run("ibrl", "vlm", demo_dataset, tmp_path, extra=[f"reward.critic={tiny_vlm_path}", "reward.model=icl"])
+    episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
+    assert len(episodes) == 5 and all(e["reward"] in (0.0, 1.0) for e in episodes)
+    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
+    assert COMMON_KEYS <= logged

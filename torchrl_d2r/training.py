@@ -21,35 +21,54 @@ REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
 
 def _vlm_transform(cfg: dict) -> VLMRewardTransform:
-    from torchrl_d2r.critics import VLMSuccessDetector, generic_instruction
+    """The ``vlm`` reward source: ``model`` (VLM-SD by default, or any :data:`~torchrl_d2r.critics.registry.
+    REWARD_MODELS` baseline/ablation) on the ``critic`` backend. VLM-SD variants read ``instruction`` /
+    ``best_json`` (default: the paper's generic one); the baselines read the task description; ICL and GVL put
+    the demo ``demo_index`` of ``demos`` (the recipe's demos) in context."""
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.critics.registry import make_reward_model
     from torchrl_d2r.envs import get_task_info
     from torchrl_d2r.vlm import make_backend
 
+    name = cfg.get("model") or "vlm-sd"
+    task_text = get_task_info(cfg["task"]).instruction
     instruction = cfg.get("instruction")
     if cfg.get("best_json"):
         instruction = json.loads(Path(cfg["best_json"]).read_text())["instruction"]
     if not instruction:
-        instruction = generic_instruction(get_task_info(cfg["task"]).instruction)
+        instruction = generic_instruction(task_text) if name.startswith("vlm-sd") else task_text
     if not cfg.get("critic"):
         raise ValueError("reward.source=vlm needs reward.critic (a model id, folder or server URL).")
-    critic = VLMSuccessDetector(make_backend(cfg["critic"]), instruction=instruction,
-                                threshold=cfg.get("threshold", 0.5))
-    return VLMRewardTransform(critic)
+    demo = None
+    if name in ("icl", "gvl"):
+        if not cfg.get("demos"):
+            raise ValueError(f"reward.model={name} needs the demos (demos.path) for its in-context demonstration.")
+        from torchrl_d2r.data import read_demo_episodes
+        from torchrl_d2r.data.lerobot_io import read_sidecar
+
+        camera = read_sidecar(cfg["demos"]).get("critic_camera", "corner2")
+        index = int(cfg.get("demo_index") or 0)
+        demo = read_demo_episodes(cfg["demos"], cameras=[camera], episodes=[index], progress=False)[0].images[camera]
+    model = make_reward_model(name, make_backend(cfg["critic"]), instruction=instruction, demo=demo,
+                              threshold=cfg.get("threshold"))
+    return VLMRewardTransform(model)
 
 
 def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: int = 0, pixels: bool = False,
-                    policy_size: int = 84, shadows: bool = True):
+                    policy_size: int = 84, shadows: bool = True, demos: str | Path | None = None):
     """The training env: ``task`` with the reward source ``reward.source`` and a :class:`RewardHackingMonitor`.
 
     Args:
         task: e.g. ``"metaworld/box-close"``.
         reward: a config with ``source`` in ``gt`` (sparse GT at episode end), ``vlm`` (the VLM critic:
-            ``critic`` model/URL, ``instruction`` or ``best_json``; ``render_on_demand`` (default on) renders
+            ``critic`` model/URL, ``model`` = ``vlm-sd`` or a baseline/ablation name, ``instruction`` or
+            ``best_json``; ``render_on_demand`` (default on) renders
             the critic camera only at the frames it reads), ``premature`` / ``strict``
             (confusion-model critics with ``fp_rate`` / ``fn_rate``).
 
     Keyword Args:
         max_steps, seed, pixels, policy_size, shadows: see :func:`~torchrl_d2r.envs.make_env`.
+        demos: the demo dataset (the ``icl`` / ``gvl`` reward models' in-context demonstration).
     """
     source = reward.source
     if source not in REWARD_SOURCES:
@@ -58,7 +77,7 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     if source == "gt":
         return TransformedEnv(make_env(task, reward_mode="gt_sparse", **kwargs), RewardHackingMonitor())
     if source == "vlm":
-        transform = _vlm_transform({**dict(reward), "task": task})
+        transform = _vlm_transform({**dict(reward), "task": task, "demos": demos})
         # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
         k = transform.critic.num_frames
         on_demand = reward.get("render_on_demand", True) and transform.mode == "episode_end" and k is not None
@@ -224,7 +243,7 @@ def make_recipe_env(cfg, *, train: bool = True):
     reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
     seed = cfg.env.seed + (0 if train else 10_000)
     return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
-                           shadows=cfg.env.shadows)
+                           shadows=cfg.env.shadows, demos=cfg.demos.path)
 
 
 def start_run(cfg, algo: str):

@@ -1,0 +1,108 @@
+"""Curves and a table for the reward-hacking experiment (the runs `reward_hacking.py` wrote).
+
+    python recipes/experiments/plot_reward_hacking.py --out outputs/experiments/reward_hacking_v2 \
+        --png docs/img/reward_hacking_ibrl_assembly.png
+
+Per (algorithm, task): three panels over env frames — held-out GT eval success, GT success of the training
+episodes, and the reward the agent was trained on (rewarded fraction of training episodes) — one colour per
+reward source, thin lines per seed, thick the mean over seeds. Training curves are averaged over 2,000-frame
+bins. Prints a Markdown table of the final numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+COLORS = {"gt": "tab:blue", "premature": "tab:red", "strict": "tab:purple", "vlm": "tab:green"}
+
+
+def read_scalar(run: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
+    path = next(run.glob(f"*/scalars/{key}.csv"), None)
+    if path is None:
+        return np.zeros(0), np.zeros(0)
+    rows = [(float(a), float(b)) for a, b in csv.reader(path.open())]
+    x, y = (np.array(v) for v in zip(*rows)) if rows else (np.zeros(0), np.zeros(0))
+    return x, y
+
+
+def binned(x: np.ndarray, y: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    if not len(x):
+        return x, y
+    bins = np.floor((x - 1) / width).astype(int)
+    keys = np.unique(bins)
+    return (keys + 1) * width, np.array([y[bins == k].mean() for k in keys])
+
+
+def main() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="the experiment folder (results.json)")
+    parser.add_argument("--png", required=True, help="where the figure goes (one per algo/task: suffixed)")
+    parser.add_argument("--bin", type=float, default=2000)
+    args = parser.parse_args()
+    results = json.loads((Path(args.out) / "results.json").read_text())
+    groups: dict[tuple[str, str], dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for name, res in results.items():
+        algo, rest = name.split("_", 1)
+        task, source, seed = rest.rsplit("_", 2)
+        groups[(algo, task)][source].append((int(seed[1:]), Path(res["run"]), res))
+    print("| algo | task | reward | seeds | final eval GT success | last 2k frames: train GT success | "
+          "rewarded | monitor FPR | monitor FNR |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (algo, task), sources in sorted(groups.items()):
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharex=True)
+        for source, runs in sorted(sources.items()):
+            color = COLORS.get(source, "k")
+            curves = {0: [], 1: [], 2: []}
+            for seed, run, _ in sorted(runs):
+                for i, key in enumerate(("eval/success_rate", "train/gt_success", "train/reward")):
+                    x, y = read_scalar(run, key)
+                    if i:
+                        x, y = binned(x, y, args.bin)
+                    axes[i].plot(x, y, color=color, alpha=0.3, lw=1)
+                    curves[i].append((x, y))
+            for i, cs in curves.items():
+                n = min((len(x) for x, _ in cs), default=0)
+                if n:
+                    axes[i].plot(cs[0][0][:n], np.mean([y[:n] for _, y in cs], 0), color=color, lw=2.5,
+                                 label=f"{source} ({len(cs)} seeds)")
+            finals = [r["final_eval_success"] for _, _, r in runs]
+            last = []
+            for _, run, _ in runs:
+                x, y = read_scalar(run, "train/gt_success")
+                last.append(y[x > x.max() - args.bin].mean() if len(x) else float("nan"))
+            rewarded = [r["rewarded_rate"] for _, _, r in runs]
+            fpr = [r["fpr"] for _, _, r in runs]
+            fnr = [r["fnr"] for _, _, r in runs]
+            per_seed = ", ".join(f"{v:.1f}" for v in finals)
+            print(f"| {algo} | {task} | {source} | {len(runs)} | {np.mean(finals):.2f} ({per_seed}) "
+                  f"| {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.2f} | {np.mean(fnr):.2f} |")
+        for ax, title in zip(axes, ("held-out GT eval success", "GT success of training episodes",
+                                    "reward trained on (rewarded fraction)")):
+            ax.set_title(title)
+            ax.set_xlabel("env frames")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+        axes[0].legend()
+        fig.suptitle(f"{algo.upper()} on MetaWorld {task}: GT vs confusion-model rewards (state policy, 3 demos)")
+        fig.tight_layout()
+        png = Path(args.png)
+        if len(groups) > 1:
+            png = png.with_name(f"{png.stem}_{algo}_{task}{png.suffix}")
+        png.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(png, dpi=110)
+        plt.close(fig)
+        print(f"wrote {png}")
+
+
+if __name__ == "__main__":
+    main()
