@@ -163,9 +163,9 @@ def test_descr_ablation_reads_the_final_answer_and_never_silently_scores_a_rambl
 def test_registry_names_every_model_and_rejects_unknown_ones():
     backend = ScriptedTextBackend(["ANSWER: 4"])
     for name in REWARD_MODELS:
-        if name == "roboclip":
-            with pytest.raises(NotImplementedError, match="S3D"):
-                make_reward_model(name, backend, instruction="x")
+        if name == "roboclip":  # tests/test_roboclip.py builds it from checkpoint files
+            with pytest.raises(ValueError, match="s3d_files"):
+                make_reward_model(name, None, instruction="x", demo=_clip(12))
             continue
         model = make_reward_model(name, backend, instruction="x", demo=_clip(12))
         assert callable(model) and model.instruction == "x"

@@ -237,8 +237,10 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     for name in args.reward_model:
         # VLM-SD variants read the (optimized) instruction; the baselines read the task description
         text = instruction if name.startswith("vlm-sd") else task
+        s3d = (args.s3d_weights, args.s3d_dict) if args.s3d_weights else None
+        demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]
         model = make_reward_model(name, critic.backend, instruction=text, demo=demo, real_robot=args.real_robot,
-                                  seed=args.seed)
+                                  seed=args.seed, s3d_files=s3d, calibration_demos=demos)
         for split in ("optimize", "test"):
             if d_sub.split(split):
                 rows.append(evaluate_reward_model(model, d_sub, split, lam=args.lam, stride=args.clip_stride,
@@ -340,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
     p.add_argument("--seed", type=int, default=0, help="which demo is in context (icl, gvl) and GVL's shuffles")
     p.add_argument("--clip-stride", type=int, default=1, help="reward models: every K-th clip only (quick look)")
+    p.add_argument("--s3d-weights", default=None, help="roboclip: s3d_howto100m.pth (local path)")
+    p.add_argument("--s3d-dict", default=None, help="roboclip: s3d_dict.npy (local path)")
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")

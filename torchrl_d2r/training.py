@@ -37,10 +37,10 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
         instruction = json.loads(Path(cfg["best_json"]).read_text())["instruction"]
     if not instruction:
         instruction = generic_instruction(task_text) if name.startswith("vlm-sd") else task_text
-    if not cfg.get("critic"):
+    if not cfg.get("critic") and name != "roboclip":
         raise ValueError("reward.source=vlm needs reward.critic (a model id, folder or server URL).")
-    demo = None
-    if name in ("icl", "gvl"):
+    demo, demos = None, None
+    if name in ("icl", "gvl", "roboclip"):
         if not cfg.get("demos"):
             raise ValueError(f"reward.model={name} needs the demos (demos.path) for its in-context demonstration.")
         from torchrl_d2r.data import read_demo_episodes
@@ -48,9 +48,12 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
 
         camera = read_sidecar(cfg["demos"]).get("critic_camera", "corner2")
         index = int(cfg.get("demo_index") or 0)
-        demo = read_demo_episodes(cfg["demos"], cameras=[camera], episodes=[index], progress=False)[0].images[camera]
-    model = make_reward_model(name, make_backend(cfg["critic"]), instruction=instruction, demo=demo,
-                              threshold=cfg.get("threshold"))
+        episodes = read_demo_episodes(cfg["demos"], cameras=[camera], progress=False)
+        demo, demos = episodes[index].images[camera], [e.images[camera] for e in episodes]
+    s3d = (cfg["s3d_weights"], cfg["s3d_dict"]) if cfg.get("s3d_weights") else None
+    backend = None if name == "roboclip" else make_backend(cfg["critic"])
+    model = make_reward_model(name, backend, instruction=instruction, demo=demo, threshold=cfg.get("threshold"),
+                              s3d_files=s3d, calibration_demos=demos)
     return VLMRewardTransform(model)
 
 

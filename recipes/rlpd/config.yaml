@@ -11,8 +11,10 @@ reward:
   fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
   fn_rate: 0.31           # strict: P(miss) on a success
   critic: null            # vlm: model id / folder / server URL
-  model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary]
-  demo_index: 0           # vlm (icl, gvl): the in-context demo
+  model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary] | roboclip
+  demo_index: 0           # vlm (icl, gvl, roboclip): the in-context / target demo
+  s3d_weights: null       # roboclip: s3d_howto100m.pth
+  s3d_dict: null          # roboclip: s3d_dict.npy
   instruction: null       # vlm: the instruction (default: the paper's generic one)
   best_json: null         # vlm: an optimize run's best.json
   render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads

@@ -19,13 +19,14 @@ REWARD_MODELS = {
     "roboreward": "RoboReward: 1-5 progress score on the full video, normalized to [0, 1]",
     "roboreward-raw": "RoboReward, raw 1-5 reward",
     "roboreward-binary": "RoboReward, binarized (4 and 5 -> 1)",
-    "roboclip": "RoboCLIP: S3D video-text similarity (not implemented yet)",
+    "roboclip": "RoboCLIP: S3D (HowTo100M) similarity of the episode to a demo video, percentile-normalized",
 }
 
 
-def make_reward_model(name: str, backend: VLMBackend, *, instruction: str | None = None,
+def make_reward_model(name: str, backend: VLMBackend | None, *, instruction: str | None = None,
                       demo: np.ndarray | None = None, real_robot: bool = False, threshold: float | None = None,
-                      seed: int = 0) -> RewardModel:
+                      seed: int = 0, s3d_files: tuple[str, str] | None = None,
+                      calibration_demos: list[np.ndarray] | None = None) -> RewardModel:
     """A reward model of :data:`REWARD_MODELS` on ``backend``.
 
     Args:
@@ -34,10 +35,12 @@ def make_reward_model(name: str, backend: VLMBackend, *, instruction: str | None
 
     Keyword Args:
         instruction: the instruction / task description.
-        demo: the in-context demonstration's frames (``icl``, ``gvl``).
+        demo: the in-context demonstration's frames (``icl``, ``gvl``; RoboCLIP's target video).
         real_robot: the VLM-SD prompts' robot wording.
         threshold: the decision threshold (default: the model's own).
         seed: GVL's shuffles.
+        s3d_files: RoboCLIP's ``(s3d_howto100m.pth, s3d_dict.npy)`` local paths.
+        calibration_demos: RoboCLIP's normalization demos (default: ``[demo]``).
     """
     from torchrl_d2r.critics.gvl import GVLRewardModel
     from torchrl_d2r.critics.icl import ICLSuccessDetector
@@ -60,5 +63,11 @@ def make_reward_model(name: str, backend: VLMBackend, *, instruction: str | None
     if name.startswith("roboreward"):
         mode = {"roboreward": "normalized", "roboreward-raw": "raw", "roboreward-binary": "binary"}[name]
         return RoboRewardModel(backend, instruction=instruction, mode=mode, **kw)
-    raise NotImplementedError(
-        "roboclip: the S3D (HowTo100M) video-text model is not implemented yet (see the baselines issue).")
+    from torchrl_d2r.critics.roboclip import RoboCLIPRewardModel
+
+    if s3d_files is None or demo is None:
+        raise ValueError("the roboclip reward model needs s3d_files=(s3d_howto100m.pth, s3d_dict.npy) and a demo "
+                         "(its target video); see docs/baselines/roboclip.md.")
+    model = RoboCLIPRewardModel.from_files(*s3d_files, target_video=demo, **kw)
+    model.calibrate(calibration_demos or [demo])
+    return model

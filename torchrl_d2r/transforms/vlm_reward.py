@@ -98,7 +98,8 @@ class VLMRewardTransform(Transform):
     # ---- counters -------------------------------------------------------------------------------
     def stats(self) -> dict[str, float]:
         """The transform's counters and its backend's (calls, clips, malformed answers, retries, time)."""
-        backend = {f"backend_{k}": v for k, v in self.critic.backend.stats.as_dict().items()}
+        backend = getattr(self.critic, "backend", None)  # None for a model without a VLM (RoboCLIP)
+        backend = {f"backend_{k}": v for k, v in backend.stats.as_dict().items()} if backend is not None else {}
         return {**self.counters, **backend}
 
     def log_stats(self, logger, step: int, prefix: str = "vlm_reward") -> None:
