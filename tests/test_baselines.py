@@ -6,7 +6,6 @@ import warnings
 
 import numpy as np
 import pytest
-import torch
 from doubles import LastFrameBrightnessBackend, ScriptedTextBackend
 
 from torchrl_d2r.critics import VLMSuccessDetector, parse_final_binary, subsample_indices

@@ -4,11 +4,9 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -7,7 +7,6 @@ from __future__ import annotations
 import time
 
 import hydra
-import torch
 from torchrl.collectors import Collector
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,

@@ -5,7 +5,7 @@ import numpy as np
 
 from torchrl_d2r.data.prefix_clips import clip_frame_indices
 
-__all__ = ["subsample_indices", "subsample_frames", "resize_frames"]
+__all__ = ["as_clip", "subsample_indices", "subsample_frames", "resize_frames"]
 
 
 def subsample_indices(num_frames: int, k: int = 5) -> tuple[int, ...]:
@@ -28,6 +28,15 @@ def subsample_indices(num_frames: int, k: int = 5) -> tuple[int, ...]:
     if k < 2:
         return (num_frames - 1,)
     return clip_frame_indices(num_frames - 1, past_len=k - 1)
+
+
+def as_clip(clip, who: str, *, min_frames: int = 1, what: str = "a clip") -> np.ndarray:
+    """``clip`` as a ``uint8 [T, H, W, 3]`` array with T >= ``min_frames``, or a ValueError naming ``who``."""
+    arr = np.asarray(clip)
+    if arr.dtype != np.uint8 or arr.ndim != 4 or arr.shape[-1] != 3 or arr.shape[0] < min_frames:
+        raise ValueError(f"{who}: {what} must be uint8 [T, H, W, 3] with T >= {min_frames}, got {arr.dtype} "
+                         f"{arr.shape}.")
+    return arr
 
 
 def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:

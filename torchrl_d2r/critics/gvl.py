@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
-from torchrl_d2r.critics.frames import resize_frames, subsample_indices
+from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
 
 __all__ = ["GVLRewardModel", "GVL_SYSTEM_PROMPT", "parse_gvl_answer", "gvl_query"]
@@ -101,9 +101,7 @@ class GVLRewardModel(RewardModel):
     def __init__(self, backend: VLMBackend, demo: np.ndarray, *, instruction: str | None = None,
                  num_demo_frames: int = 10, num_frames: int = 5, image_size: int = 224, threshold: float = 0.5,
                  max_new_tokens: int = 128, seed: int = 0) -> None:
-        demo = np.asarray(demo)
-        if demo.ndim != 4 or demo.shape[0] < 2:
-            raise ValueError(f"GVLRewardModel: the demo must be uint8 [T >= 2, H, W, 3], got {demo.shape}.")
+        demo = as_clip(demo, "GVLRewardModel", min_frames=2, what="the demo")
         self.backend = backend
         self.instruction = instruction
         self.num_frames = num_frames
@@ -122,9 +120,7 @@ class GVLRewardModel(RewardModel):
         """The queries and, per clip, (the shuffled position (1-based) of its final frame, its frame count)."""
         out, finals = [], []
         for clip in clips:
-            clip = np.asarray(clip)
-            if clip.ndim != 4 or clip.shape[0] == 0:
-                raise ValueError(f"GVLRewardModel: a clip must be uint8 [T, H, W, 3], got {clip.shape}.")
+            clip = as_clip(clip, "GVLRewardModel")
             rng = np.random.default_rng([self.seed, self._calls])
             self._calls += 1
             frames = clip[list(subsample_indices(len(clip), self.num_frames))] if subsample else clip

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
-from torchrl_d2r.critics.frames import resize_frames, subsample_indices
+from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.prompts import robot_description
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, VLMBackend
 
@@ -63,9 +63,7 @@ class ICLSuccessDetector(RewardModel):
     def __init__(self, backend: VLMBackend, demo: np.ndarray, *, instruction: str | None = None,
                  num_demo_frames: int = 10, num_frames: int = 5, image_size: int = 224, threshold: float = 0.5,
                  real_robot: bool = False) -> None:
-        demo = np.asarray(demo)
-        if demo.ndim != 4 or demo.shape[0] == 0:
-            raise ValueError(f"ICLSuccessDetector: the demo must be uint8 [T, H, W, 3], got {demo.shape}.")
+        demo = as_clip(demo, "ICLSuccessDetector", what="the demo")
         self.backend = backend
         self.instruction = instruction
         self.num_frames = num_frames
@@ -77,9 +75,7 @@ class ICLSuccessDetector(RewardModel):
         self.demo_frames = resize_frames(demo[list(subsample_indices(len(demo), num_demo_frames))], image_size)
 
     def clip_query(self, clip: np.ndarray, instruction: str = INSTRUCTION_SLOT, *, subsample: bool = True) -> Query:
-        clip = np.asarray(clip)
-        if clip.ndim != 4 or clip.shape[0] == 0:
-            raise ValueError(f"{type(self).__name__}: a clip must be uint8 [T, H, W, 3] with T >= 1, got {clip.shape}.")
+        clip = as_clip(clip, type(self).__name__)
         if subsample:
             clip = clip[list(subsample_indices(len(clip), self.num_frames))]
         frames = resize_frames(clip, self.image_size)

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
-from torchrl_d2r.critics.frames import resize_frames
+from torchrl_d2r.critics.frames import as_clip, resize_frames
 from torchrl_d2r.critics.s3d import S3D, load_s3d
 from torchrl_d2r.vlm.base import ScoreResult
 
@@ -74,9 +74,7 @@ class RoboCLIPRewardModel(RewardModel):
     def video_tensor(self, clips: Sequence[np.ndarray], *, subsample: bool = True) -> torch.Tensor:
         out = []
         for clip in clips:
-            clip = np.asarray(clip)
-            if clip.ndim != 4 or clip.shape[0] == 0 or clip.dtype != np.uint8:
-                raise ValueError(f"RoboCLIPRewardModel: a clip must be uint8 [T, H, W, 3], got {clip.dtype} {clip.shape}.")
+            clip = as_clip(clip, "RoboCLIPRewardModel")
             if subsample:  # exactly video_frames frames, uniformly spread, first and last kept
                 clip = clip[np.linspace(0, len(clip) - 1, self.video_frames).round().astype(int)]
             out.append(torch.from_numpy(resize_frames(clip, self.size)))

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
-from torchrl_d2r.critics.frames import resize_frames
+from torchrl_d2r.critics.frames import as_clip, resize_frames
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend, Video
 
 __all__ = ["RoboRewardModel", "ROBOREWARD_PROMPT", "ROBOREWARD_MODEL_ID", "parse_roboreward_answer"]
@@ -88,9 +88,7 @@ class RoboRewardModel(RewardModel):
         self.name = f"RoboReward ({backend.name}, {mode})"
 
     def clip_query(self, clip: np.ndarray, instruction: str) -> Query:
-        clip = np.asarray(clip)
-        if clip.ndim != 4 or clip.shape[0] == 0:
-            raise ValueError(f"RoboRewardModel: a clip must be uint8 [T, H, W, 3], got {clip.shape}.")
+        clip = as_clip(clip, "RoboRewardModel")
         frames = resize_frames(clip, self.image_size) if self.image_size else clip
         if len(frames) < 2:  # Qwen3-VL's video patches span 2 frames (it pads odd counts itself, not a single one)
             frames = np.concatenate([frames, frames[-1:]])

@@ -4,10 +4,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import torch
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
-from torchrl_d2r.critics.frames import resize_frames, subsample_indices
+from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt, parse_final_binary
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, SamplingParams, ScoreResult, VLMBackend
 
@@ -71,9 +70,7 @@ class VLMSuccessDetector(RewardModel):
     def clip_query(self, clip: np.ndarray, instruction: str = INSTRUCTION_SLOT, *, subsample: bool = True) -> Query:
         """The query for one clip (``uint8 [T, H, W, 3]``). With ``subsample=False`` the clip's
         frames are used as given (D_sub clips are already cut)."""
-        clip = np.asarray(clip)
-        if clip.ndim != 4 or clip.shape[0] == 0:
-            raise ValueError(f"{type(self).__name__}: a clip must be uint8 [T, H, W, 3] with T >= 1, got {clip.shape}.")
+        clip = as_clip(clip, type(self).__name__)
         if subsample and self.num_frames is not None:
             clip = clip[list(subsample_indices(len(clip), self.num_frames))]
         frames = resize_frames(clip, self.image_size)

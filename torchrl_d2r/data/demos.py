@@ -11,7 +11,6 @@ import torch
 from tqdm.auto import tqdm
 
 from torchrl_d2r.data.lerobot_io import (
-    DONE_KEY,
     IMAGE_PREFIX,
     REWARD_KEY,
     STATE_KEY,
