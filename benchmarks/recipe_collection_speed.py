@@ -19,11 +19,10 @@ import time
 import warnings
 from pathlib import Path
 
+import torchrl_d2r  # noqa: F401,I001  (sets MUJOCO_GL before anything imports mujoco)
 import torch
 from omegaconf import OmegaConf
 from torchrl.collectors import Collector
-
-import torchrl_d2r  # noqa: F401  (MUJOCO_GL)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes" / "ibrl"))
