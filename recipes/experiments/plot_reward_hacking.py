@@ -55,8 +55,8 @@ def main() -> None:
         algo, rest = name.split("_", 1)
         task, source, seed = rest.rsplit("_", 2)
         groups[(algo, task)][source].append((int(seed[1:]), Path(res["run"]), res))
-    print("| algo | task | reward | seeds | final eval GT success | last 2k frames: train GT success | "
-          "rewarded | monitor FPR | monitor FNR |")
+    print("| algo | task | reward | seeds | final eval GT success (per seed) | train GT success, last 2k frames | "
+          "rewarded, last 2k frames | monitor FPR, whole run | monitor FNR, whole run |")
     print("|---|---|---|---|---|---|---|---|---|")
     for (algo, task), sources in sorted(groups.items()):
         fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharex=True)
@@ -76,11 +76,11 @@ def main() -> None:
                     axes[i].plot(cs[0][0][:n], np.mean([y[:n] for _, y in cs], 0), color=color, lw=2.5,
                                  label=f"{source} ({len(cs)} seeds)")
             finals = [r["final_eval_success"] for _, _, r in runs]
-            last = []
+            last, rewarded = [], []
             for _, run, _ in runs:
-                x, y = read_scalar(run, "train/gt_success")
-                last.append(y[x > x.max() - args.bin].mean() if len(x) else float("nan"))
-            rewarded = [r["rewarded_rate"] for _, _, r in runs]
+                for key, into in (("train/gt_success", last), ("train/reward", rewarded)):
+                    x, y = read_scalar(run, key)
+                    into.append(y[x > x.max() - args.bin].mean() if len(x) else float("nan"))
             fpr = [r["fpr"] for _, _, r in runs]
             fnr = [r["fnr"] for _, _, r in runs]
             per_seed = ", ".join(f"{v:.1f}" for v in finals)

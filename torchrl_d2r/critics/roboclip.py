@@ -90,13 +90,17 @@ class RoboCLIPRewardModel(RewardModel):
         """The raw RoboCLIP reward: target · episode embedding."""
         return (self.embed(clips, subsample=subsample) @ self.target).cpu()
 
-    def calibrate(self, demos: Sequence[np.ndarray], *, batch: int = 8, percentiles=(5.0, 95.0)) -> tuple[float, float]:
+    def calibrate(self, demos: Sequence[np.ndarray], *, batch: int = 8, percentiles=(5.0, 95.0),
+                  progress: bool = True) -> tuple[float, float]:
         """The paper's normalization: similarities of the target with every ``num_frames``-frame window of the
         demos; their ``percentiles`` become the 0 and 1 of the reward. Returns (low, high)."""
         n = self.video_frames
         windows = [np.asarray(d)[s:s + n] for d in demos for s in range(max(1, len(d) - n + 1))]
         # a demo shorter than num_frames gives one window, brought to num_frames frames like an episode
-        sims = torch.cat([self.similarity(windows[i:i + batch]) for i in range(0, len(windows), batch)])
+        from tqdm.auto import tqdm
+
+        starts = tqdm(range(0, len(windows), batch), desc="RoboCLIP calibration", disable=not progress, leave=False)
+        sims = torch.cat([self.similarity(windows[i:i + batch]) for i in starts])
         low, high = np.percentile(sims.numpy(), percentiles)
         if not high > low:
             raise ValueError(f"RoboCLIPRewardModel.calibrate: the demos' similarities do not spread ({low}, {high}).")
