@@ -233,12 +233,12 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     opt_demos = sorted({c.demo for c in d_sub.split("optimize")})
     demo = d_sub.demos[int(rng.choice(opt_demos))].images[d_sub.camera]
+    s3d = (args.s3d_weights, args.s3d_dict) if args.s3d_weights else None
+    demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]  # RoboCLIP's normalization
     rows = []
     for name in args.reward_model:
         # VLM-SD variants read the (optimized) instruction; the baselines read the task description
         text = instruction if name.startswith("vlm-sd") else task
-        s3d = (args.s3d_weights, args.s3d_dict) if args.s3d_weights else None
-        demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]
         model = make_reward_model(name, critic.backend, instruction=text, demo=demo, real_robot=args.real_robot,
                                   seed=args.seed, s3d_files=s3d, calibration_demos=demos)
         for split in ("optimize", "test"):

@@ -48,8 +48,11 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
 
         camera = read_sidecar(cfg["demos"]).get("critic_camera", "corner2")
         index = int(cfg.get("demo_index") or 0)
-        episodes = read_demo_episodes(cfg["demos"], cameras=[camera], progress=False)
-        demo, demos = episodes[index].images[camera], [e.images[camera] for e in episodes]
+        # ICL and GVL show one demo: decode only that one; RoboCLIP's normalization reads them all
+        wanted = None if name == "roboclip" else [index]
+        episodes = read_demo_episodes(cfg["demos"], cameras=[camera], episodes=wanted, progress=False)
+        demo = episodes[index if wanted is None else 0].images[camera]
+        demos = [e.images[camera] for e in episodes]
     s3d = (cfg["s3d_weights"], cfg["s3d_dict"]) if cfg.get("s3d_weights") else None
     backend = None if name == "roboclip" else make_backend(cfg["critic"])
     model = make_reward_model(name, backend, instruction=instruction, demo=demo, threshold=cfg.get("threshold"),

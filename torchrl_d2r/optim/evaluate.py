@@ -55,6 +55,16 @@ class Evaluation:
         return FailureCase(d_sub.frames(self.clips[i]), shown, self.clips[i].label)
 
 
+def _score_cut_clips(critic: VLMSuccessDetector, d_sub: PrefixClipDataset, clips: list[PrefixClip],
+                     instruction: str, who: str):
+    """The critic on D_sub clips as cut (not subsampled again); an unscored clip is a VLMError naming ``who``."""
+    out = critic([d_sub.frames(c) for c in clips], instruction, subsample=False)
+    if not bool(out.scored.all()):
+        bad = next(r.error for r in out.results if not r.scored)
+        raise VLMError(f"{who}: a clip could not be scored: {bad}")
+    return out
+
+
 def evaluate_instruction(
     critic: VLMSuccessDetector,
     d_sub: PrefixClipDataset,
@@ -77,11 +87,7 @@ def evaluate_instruction(
         raise ValueError(f"evaluate_instruction: the {split!r} split of D_sub is empty.")
     p, d, answers = [], [], []
     for start in tqdm(range(0, len(clips), chunk), desc=f"scoring {split} clips", disable=not progress, leave=False):
-        batch = clips[start:start + chunk]
-        out = critic([d_sub.frames(c) for c in batch], instruction, subsample=False)
-        if not bool(out.scored.all()):
-            bad = next(r.error for r in out.results if not r.scored)
-            raise VLMError(f"evaluate_instruction: a clip could not be scored: {bad}")
+        out = _score_cut_clips(critic, d_sub, clips[start:start + chunk], instruction, "evaluate_instruction")
         p.append(out.p_success.numpy())
         d.append(out.decision.numpy())
         answers += [r.answer for r in out.results]
@@ -159,10 +165,7 @@ def race_instruction(
     fp = fn = done = 0
     for start in range(0, len(order), chunk):
         idx = order[start:start + chunk]
-        out = critic([d_sub.frames(clips[i]) for i in idx], instruction, subsample=False)
-        if not bool(out.scored.all()):
-            bad = next(r.error for r in out.results if not r.scored)
-            raise VLMError(f"race_instruction: a clip could not be scored: {bad}")
+        out = _score_cut_clips(critic, d_sub, [clips[i] for i in idx], instruction, "race_instruction")
         for j, i in enumerate(idx):
             p[i], d[i], answers[i] = float(out.p_success[j]), bool(out.decision[j]), out.results[j].answer
             fp += int(d[i] and not labels[i])

@@ -159,28 +159,26 @@ class PrefixScorer:
         deep = [tuple(found[k][1][layer] for k in keys) for layer in range(layers)]
         return BaseModelOutputWithDeepstackFeatures(pooler_output=pooled, deepstack_features=deep)
 
-    def _prefix_key(self, split: SplitPrompt, images: list[np.ndarray]) -> bytes:
+    def prefix_key(self, split: SplitPrompt, images: list) -> bytes:
+        """The identity of a clip's prefix in the store: the prefix text and every frame's content hash."""
         h = hashlib.blake2b(split.prefix.encode(), digest_size=16)
         for im in images:
             h.update(frame_key(im))
         return h.digest()
 
-    def worth_it(self, split: SplitPrompt, images: list, n_suffixes: int) -> bool:
-        """Whether the prefix path saves work for this clip: several instructions now, or a prefix that is (or
-        will be) kept for later calls. One instruction on a clip never seen again is cheaper in one full
-        batched forward (the reward transform's case)."""
-        if n_suffixes > 1:
-            return True
-        key = self._prefix_key(split, [np.asarray(im) for im in images])
-        return key in self.prefixes or len(self.prefixes) < self.prefixes.capacity
+    def worth_it(self, key: bytes, n_suffixes: int) -> bool:
+        """Whether the prefix path saves work for the clip whose prefix is ``key``: several instructions now, or
+        a prefix that is (or will be) kept for later calls. One instruction on a clip never seen again is cheaper
+        in one full batched forward (the reward transform's case)."""
+        return n_suffixes > 1 or key in self.prefixes or len(self.prefixes) < self.prefixes.capacity
 
     @torch.inference_mode()
-    def prefix(self, split: SplitPrompt, images: list) -> _Prefix:
-        """The clip's prefix cache (from the store, or computed once and stored)."""
+    def prefix(self, split: SplitPrompt, images: list, key: bytes) -> _Prefix:
+        """The clip's prefix cache (from the store, or computed once and stored under ``key``,
+        :meth:`prefix_key`)."""
         from transformers import DynamicCache
 
         arrays = [np.asarray(im) for im in images]
-        key = self._prefix_key(split, arrays)
         hit = self.prefixes.get(key)
         if hit is not None:
             self.stats.prefix_hits += 1

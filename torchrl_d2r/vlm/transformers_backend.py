@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import warnings
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -180,34 +181,37 @@ class TransformersVLM(VLMBackend):
         messages, _ = query_messages(query)
         return SplitPrompt.of(self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False))
 
+    def _plan(self, query: Query, n_suffixes: int):
+        """``(split, prefix key)`` if the shared-prefix path pays for this clip, else ``None`` (plain path)."""
+        if self._prefix is None or query.videos:  # videos: the plain path
+            return None
+        split = self._split(query)
+        if split is None:
+            return None
+        key = self._prefix.prefix_key(split, query.images)
+        return (split, key) if self._prefix.worth_it(key, n_suffixes) else None
+
     def _score_pairs(self, pairs: Sequence[tuple[Query, str]]) -> list[ScoreResult]:
         """(slot query, instruction) pairs: the shared-prefix path where the cut is exact, else plain."""
+        counts = Counter(id(query) for query, _ in pairs)
+        plans: dict[int, tuple | None] = {}
+        for query, _ in pairs:  # each distinct query planned once, before any prefix of this call is stored
+            if id(query) not in plans:
+                plans[id(query)] = self._plan(query, counts[id(query)])
         results: list[ScoreResult | None] = [None] * len(pairs)
         rows, row_index, plain = [], [], []
-        splits: dict[int, object] = {}
-        worth: dict[int, bool] = {}
-        per_query: dict[int, int] = {}
-        for query, _ in pairs:
-            per_query[id(query)] = per_query.get(id(query), 0) + 1
+        prefixes: dict[int, object] = {}
         for i, (query, instruction) in enumerate(pairs):
-            split = splits.get(id(query))
-            if split is None and self._prefix is not None and not query.videos:  # videos: the plain path
-                split = splits[id(query)] = self._split(query)
-                worth[id(query)] = split is not None and self._prefix.worth_it(split, query.images,
-                                                                                per_query[id(query)])
-            if worth.get(id(query)) and self._prefix.boundary_ok(split, instruction):
-                rows.append((query, split, instruction))
+            plan = plans[id(query)]
+            if plan is not None and self._prefix.boundary_ok(plan[0], instruction):
+                if id(query) not in prefixes:
+                    prefixes[id(query)] = self._prefix.prefix(plan[0], query.images, plan[1])
+                rows.append((prefixes[id(query)], plan[0].suffix(instruction)))
                 row_index.append(i)
             else:
                 plain.append(i)
         if rows:
-            prefixes: dict[int, object] = {}
-            scored_rows = []
-            for query, split, instruction in rows:
-                if id(query) not in prefixes:
-                    prefixes[id(query)] = self._prefix.prefix(split, query.images)
-                scored_rows.append((prefixes[id(query)], split.suffix(instruction)))
-            for i, logits in zip(row_index, self._prefix.score_rows(scored_rows)):
+            for i, logits in zip(row_index, self._prefix.score_rows(rows)):
                 results[i] = self._result(logits)
         if plain:
             for i, r in zip(plain, self._score([pairs[i][0].with_instruction(pairs[i][1]) for i in plain])):
