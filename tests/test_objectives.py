@@ -1,4 +1,4 @@
-"""IBRLLoss, RLPDLoss, the IBRL acting rule and the network factories, in TorchRL's loss-test style."""
+"""IBRLLoss, EnsembleTD3Loss, RLPDLoss, the IBRL acting rule and the network factories, in TorchRL's loss-test style."""
 from __future__ import annotations
 
 import pytest
@@ -11,6 +11,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl_d2r.objectives import (
     DrQEncoder,
     EnsembleQMLP,
+    EnsembleTD3Loss,
     IBRLActor,
     IBRLLoss,
     RandomShift,
@@ -41,6 +42,13 @@ def _ibrl(**kwargs):
     bc = make_deterministic_actor(OBS, SPEC, hidden=(32, 32))
     q = make_ensemble_qvalue(OBS, ACT, num_heads=H, hidden=(32, 32))
     return IBRLLoss(actor, q, bc, action_spec=SPEC, **kwargs).make_value_estimator(gamma=0.9)
+
+
+def _td3(**kwargs):
+    torch.manual_seed(0)
+    actor = make_deterministic_actor(OBS, SPEC, hidden=(32, 32))
+    q = make_ensemble_qvalue(OBS, ACT, num_heads=H, hidden=(32, 32))
+    return EnsembleTD3Loss(actor, q, action_spec=SPEC, **kwargs).make_value_estimator(gamma=0.9)
 
 
 def _rlpd(**kwargs):
@@ -192,6 +200,44 @@ def test_ibrl_actor_in_a_collector():
     collector.shutdown()
     assert len(batches) == 2 and "ibrl_bc_chosen" in batches[0].keys()
     assert spec.is_in(batches[0]["action"])
+
+
+# ---- ensemble TD3 (the IBRL repo's RLPD agent) -----------------------------------------------
+
+def test_td3_gradients_go_only_to_their_own_network_and_input_unchanged():
+    loss = _td3(num_min_qvalue_nets=2)
+    td = _data()
+    before = td.clone()
+    loss(td)["loss_actor"].backward()
+    assert all(g is not None and g.abs().sum() > 0 for g in _grads(loss.actor_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.qvalue_network_params))
+    _zero(loss)
+    loss(td)["loss_qvalue"].backward()
+    assert all(g is not None for g in _grads(loss.qvalue_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.actor_network_params))
+    assert (td == before).all() and set(td.keys(True)) == set(before.keys(True))
+    assert "bc_action_chosen" not in loss(td).keys()
+
+
+def test_td3_target_matches_a_direct_computation():
+    """y = r + γ·min over the chosen heads of Q̄(s', π̄(s')), with the smoothing noise switched off."""
+    loss = _td3(policy_noise=0.0, actor_noise=False, num_min_qvalue_nets=2)
+    td = _data()
+    out = loss(td)
+    nxt = td["next"].select("observation")
+    with loss.target_actor_network_params.to_module(loss.actor_network):
+        a = loss.actor_network(nxt.clone())["action"]
+    with loss.target_qvalue_network_params.to_module(loss.qvalue_network):
+        q = loss.qvalue_network(nxt.clone().set("action", a))["state_action_value"]
+    r = td["next", "reward"].squeeze(-1)
+    pairs = [(i, j) for i in range(H) for j in range(i + 1, H)]
+    matches = [p for p in pairs if torch.allclose(out["target_value"], r + 0.9 * q[:, p].min(-1).values, atol=1e-6)]
+    assert matches, "the target is the min over no pair of target heads"
+    assert not torch.allclose(out["target_value"], r + 0.9 * q.min(-1).values)  # a pair, not all heads
+    want = r + 0.9 * q[:, matches[0]].min(-1).values
+    with loss.qvalue_network_params.to_module(loss.qvalue_network):
+        pred = loss.qvalue_network(td.select("observation", "action").clone())["state_action_value"]
+    assert torch.allclose(out["loss_qvalue"], ((pred - want[:, None]) ** 2).sum(-1).mean(), atol=1e-6)
 
 
 # ---- RLPD ------------------------------------------------------------------------------------

@@ -16,21 +16,26 @@ COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_suc
 
 
 def _run(algo, source, demo_dataset, tmp_path, extra=()):
+    """``algo``: ibrl, rlpd (SAC, config.yaml) or rlpd_td3 (the IBRL repo's RLPD, config_td3.yaml)."""
     log_dir = tmp_path / "logs"
-    args = [sys.executable, str(ROOT / "recipes" / algo / f"{algo}.py"), f"demos.path={demo_dataset}",
+    script = algo.removesuffix("_td3")
+    args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), f"demos.path={demo_dataset}",
             "env.task=metaworld/coffee-push", "env.max_steps=20", f"reward.source={source}",
             "env.shadows=false", "collector.total_frames=80", "collector.frames_per_batch=40", "optim.updates_per_batch=3",
             "optim.batch_size=32", "eval.episodes=1", "eval.every_frames=40", f"logger.log_dir={log_dir}",
             f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
     if algo == "ibrl":
         args += ["bc.steps=5", "bc.warmup_episodes=1"]
+    if algo == "rlpd_td3":
+        args[2:2] = ["--config-name", "config_td3"]  # hydra reads it before the overrides
+        args += ["collector.warmup_episodes=1"]
     res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     (run,) = [p for p in log_dir.iterdir() if p.is_dir()]
     return run
 
 
-@pytest.mark.parametrize("algo", ["ibrl", "rlpd"])
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3"])
 @pytest.mark.parametrize("source", ["gt", "premature", "strict"])
 def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     run = _run(algo, source, demo_dataset, tmp_path, extra=["reward.fp_rate=0.5", "reward.fn_rate=0.5"])
@@ -38,10 +43,12 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     assert COMMON_KEYS <= logged, COMMON_KEYS - logged
     if algo == "ibrl":
         assert {"train/bc_loss", "train/bc_action_chosen_acting", "train/bc_warmup_gt_success"} <= logged
-    else:
+    elif algo == "rlpd":
         assert {"train/alpha", "train/entropy"} <= logged
+    else:
+        assert "train/warmup_gt_success" in logged and "train/alpha" not in logged
     episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
-    n = 4 + (algo == "ibrl")  # 80 frames of 20-step episodes, plus IBRL's BC warm-up episode
+    n = 4 + (algo != "rlpd")  # 80 frames of 20-step episodes, plus one warm-up episode (BC or random)
     assert len(episodes) == n
     fp = sum(e["reward"] > 0.5 and not e["success"] for e in episodes)
     neg = sum(not e["success"] for e in episodes)
@@ -53,7 +60,7 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     assert (run / "checkpoint.pt").stat().st_size > 0
 
 
-@pytest.mark.parametrize("algo", ["ibrl", "rlpd"])
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3"])
 def test_recipe_with_a_pixel_policy(algo, demo_dataset, tmp_path):
     """Pixel agents: each network behind a DrQ encoder of the 84 px policy camera, demos' policy view in the
     buffer, random-shift augmentation of sampled batches."""

@@ -15,7 +15,7 @@ from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, V
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
            "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
-           "start_run", "finish_run"]
+           "start_run", "finish_run", "warm_up"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
@@ -197,13 +197,43 @@ def _image_features(path) -> list[str]:
 
 
 @torch.no_grad()
+def _episode_length(env) -> int:
+    return env.base_env.max_steps if hasattr(env, "base_env") else env.max_steps
+
+
 def evaluate_success(env, policy, episodes: int) -> float:
     """GT success rate at the last step over ``episodes`` deterministic rollouts."""
     successes = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            td = env.rollout(env.base_env.max_steps if hasattr(env, "base_env") else env.max_steps, policy)
+            td = env.rollout(_episode_length(env), policy)
             successes.append(bool(td["next", "success"][-1]))
+    return sum(successes) / max(1, len(successes))
+
+
+@torch.no_grad()
+def warm_up(env, policy, episodes: int, buffer, to_data, episode_log: "EpisodeLog | None" = None) -> float:
+    """Fills ``buffer`` with ``episodes`` whole episodes of ``policy`` before RL starts (IBRL's warm-up: BC
+    rollouts for IBRL, uniform random actions for its RLPD baseline), with the reward source's rewards.
+
+    Args:
+        env: the training env (its reward source rewards the episodes; its monitor counts them).
+        policy: the acting policy, e.g. the BC policy or :class:`torchrl.envs.utils.RandomPolicy`.
+        episodes: how many episodes.
+        buffer: where the transitions go (``buffer.extend``).
+        to_data: episode tensordict -> the buffer's transitions (e.g. :func:`to_training_data` with its keys).
+        episode_log: logs each episode's reward decision and GT success (frames 0).
+
+    Returns:
+        The episodes' GT success rate at the last step (0.0 for none).
+    """
+    successes = []
+    for _ in range(episodes):
+        td = env.rollout(_episode_length(env), policy)
+        successes.append(bool(td["next", "success"][-1]))
+        buffer.extend(to_data(td))
+        if episode_log is not None:
+            episode_log.write(td, 0)
     return sum(successes) / max(1, len(successes))
 
 

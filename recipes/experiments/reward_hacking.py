@@ -1,6 +1,7 @@
 """The reward-hacking experiment without a VLM: IBRL/RLPD on GT vs. confusion-model rewards.
 
-Runs the recipes one after another (each a subprocess, logs in OUT/<algo>_<task>_<source>_s<seed>/) and
+``--algos``: ibrl, rlpd (SAC, RLPD's own config) or rlpd_td3 (the IBRL repo's RLPD baseline, the one the
+paper ran in simulation: ``recipes/rlpd/config_td3.yaml``). Runs the recipes one after another (each a subprocess, logs in OUT/<algo>_<task>_<source>_s<seed>/) and
 writes OUT/results.json with each run's final GT eval success and the monitor's rates.
 
     python recipes/experiments/reward_hacking.py --out outputs/experiments/reward_hacking \
@@ -15,13 +16,14 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"])}
 SOURCES = {"gt": [], "premature": ["reward.fp_rate=0.26"], "strict": ["reward.fn_rate=0.31"]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True)
-    parser.add_argument("--algos", nargs="+", default=["ibrl", "rlpd"])
+    parser.add_argument("--algos", nargs="+", default=["ibrl", "rlpd_td3"], choices=sorted(RECIPES))
     parser.add_argument("--tasks", nargs="+", default=["assembly", "coffee-push"])
     parser.add_argument("--sources", nargs="+", default=list(SOURCES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
@@ -44,7 +46,9 @@ def main() -> None:
                     if name in results:
                         continue
                     log_dir = out / name
-                    cmd = [sys.executable, str(ROOT / "recipes" / algo / f"{algo}.py"), f"demos.path={demos}",
+                    script, config = RECIPES[algo]
+                    cmd = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config,
+                           f"demos.path={demos}",
                            f"env.task=metaworld/{task}", f"env.seed={seed}", f"reward.source={source}",
                            f"collector.total_frames={args.frames}", f"logger.log_dir={log_dir}",
                            f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]

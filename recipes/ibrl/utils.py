@@ -7,7 +7,7 @@ from torchrl.objectives import BCLoss, SoftUpdate
 
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
-from torchrl_d2r.training import augment_pixels, demo_transitions, to_training_data, transition_keys
+from torchrl_d2r.training import augment_pixels, demo_transitions, to_training_data, transition_keys, warm_up
 # The environment factory is shared by both recipes; the recipe imports it from here.
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
 
@@ -97,18 +97,7 @@ def make_replay_buffer(cfg, demos):
     return rb
 
 
-@torch.no_grad()
 def warm_up_with_bc(cfg, env, bc, rb, keys, episode_log) -> float:
     """IBRL's warm-up: ``bc.warmup_episodes`` episodes of the BC policy go into the replay buffer before RL,
-    with the reward source's rewards (so they are logged in ``episode_log`` and counted by the monitor).
-
-    Returns their GT success rate at the last step.
-    """
-    successes = []
-    for _ in range(cfg.bc.warmup_episodes):
-        td = env.rollout(cfg.env.max_steps, bc)
-        successes.append(bool(td["next", "success"][-1]))
-        rb.extend(make_transitions(cfg, td, keys))
-        episode_log.write(td, 0)
-    return sum(successes) / max(1, len(successes))
-
+    with the reward source's rewards (logged in ``episode_log``). Returns their GT success rate."""
+    return warm_up(env, bc, cfg.bc.warmup_episodes, rb, lambda td: make_transitions(cfg, td, keys), episode_log)

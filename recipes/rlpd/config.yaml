@@ -1,5 +1,7 @@
 # RLPD on a MetaWorld task with a chosen reward source. RLPD's own sizes (256x256, 10 LayerNorm heads, min over
 # a random pair) are small enough for a CPU; its UTD of 20 is optim.updates_per_batch = 20 x frames_per_batch.
+# config_td3.yaml: the RLPD the Demo2Reward paper ran in simulation (the IBRL repo's TD3 baseline).
+agent: sac                # sac: RLPD's SAC | td3: the IBRL repo's RLPD baseline (see config_td3.yaml)
 env:
   task: metaworld/assembly
   max_steps: 100          # policy steps (action repeat 2 inside the env)
@@ -31,11 +33,13 @@ collector:
   total_frames: 20000
   frames_per_batch: 100   # one episode
   init_random_frames: 0
+  warmup_episodes: 0      # uniform-random episodes put in the online buffer before RL (not counted in frames)
 optim:
   lr: 3.0e-4
   batch_size: 256
   updates_per_batch: 2000 # UTD 20 with 100-frame batches
   gamma: 0.99
+  n_steps: 1              # RLPD: 1-step targets
   tau: 0.005
   backup_entropy: true
   alpha_init: 1.0

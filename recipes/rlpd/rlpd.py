@@ -1,6 +1,12 @@
 """RLPD (Ball et al. 2023) with a chosen reward source: GT, the VLM critic, or a confusion-model critic.
 
     python recipes/rlpd/rlpd.py demos.path=outputs/demos/metaworld_assembly reward.source=strict
+
+``config.yaml`` is RLPD itself (SAC, 10 LayerNorm heads, UTD 20). ``config_td3.yaml`` is the RLPD the
+Demo2Reward paper ran in simulation, the IBRL repository's baseline: IBRL's TD3 agent without the BC policy,
+the same 50/50 demo/online batch, n-step 3, UTD 0.5, random warm-up episodes:
+
+    python recipes/rlpd/rlpd.py --config-name config_td3 demos.path=outputs/demos/metaworld_box-close
 """
 from __future__ import annotations
 
@@ -10,8 +16,9 @@ import hydra
 from torchrl.collectors import Collector
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
-                                  log_metrics, reward_monitor, start_run, to_training_data)
-from utils import make_environment, make_loss_module, make_optimizers, make_replay_buffer, make_rlpd_agent
+                                  log_metrics, reward_monitor, start_run)
+from utils import (make_environment, make_loss_module, make_optimizers, make_policy, make_replay_buffer,
+                   make_rlpd_agent, make_transitions, train_metrics, warm_up_randomly)
 
 
 @hydra.main(version_base="1.3", config_path="", config_name="config")
@@ -21,29 +28,32 @@ def main(cfg):
     env, eval_env = make_environment(cfg), make_environment(cfg, train=False)
     actor, qnet = make_rlpd_agent(cfg, env)
     loss, updater = make_loss_module(cfg, env, actor, qnet)
-    critic_optim, actor_optim, alpha_optim = make_optimizers(cfg, loss)
+    policy = make_policy(cfg, env, actor)
+    optimizers = make_optimizers(cfg, loss)
     keys, rb = make_replay_buffer(cfg)
     episodes = EpisodeLog(run_dir / "episodes.jsonl")
+    warmup = warm_up_randomly(cfg, env, rb, keys, episodes)  # before the collector resets the env
     monitor = reward_monitor(env)
-    collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch,
+    collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames)
+    if cfg.collector.warmup_episodes:
+        log_metrics(logger, {"train/warmup_gt_success": warmup}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
     for batch in collector:
         frames += batch.numel()
         episodes.write(batch, frames)
-        rb.extend(to_training_data(batch, keys, terminal_at_end=cfg.demos.terminal_at_end))
+        rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
             out = loss(augment_pixels(rb.sample()))
-            for opt in (critic_optim, actor_optim, alpha_optim):
+            for opt in optimizers:
                 opt.zero_grad()
-            # each loss reaches only its own parameters, so one backward serves all three optimizers
-            (out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]).backward()
-            for opt in (critic_optim, actor_optim, alpha_optim):
+            # each loss reaches only its own parameters, so one backward serves every optimizer
+            sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
+            for opt in optimizers:
                 opt.step()
             updater.step()
-            metrics = {"train/q_loss": out["loss_qvalue"].item(), "train/actor_loss": out["loss_actor"].item(),
-                       "train/alpha": out["alpha"].item(), "train/entropy": out["entropy"].item()}
+            metrics = train_metrics(out)
         metrics.update(batch_metrics(batch, monitor))
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
@@ -51,8 +61,9 @@ def main(cfg):
             next_eval += cfg.eval.every_frames
         log_metrics(logger, metrics, frames)
     collector.shutdown()
-    checkpoint = {"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict(),
-                  "log_alpha": loss.log_alpha.detach()}
+    checkpoint = {"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict()}
+    if cfg.agent == "sac":
+        checkpoint["log_alpha"] = loss.log_alpha.detach()
     finish_run(run_dir, checkpoint, frames=frames, monitor=monitor, last_eval=last_eval)
     eval_env.close(raise_if_closed=False)
 

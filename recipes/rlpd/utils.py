@@ -2,14 +2,19 @@
 from __future__ import annotations
 
 import torch
+from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
+from torchrl.envs.utils import RandomPolicy
+from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
 
-from torchrl_d2r.objectives import (RLPDLoss, make_ensemble_qvalue, make_pixel_encoder, make_tanh_normal_actor,
-                                    with_pixel_encoder)
-from torchrl_d2r.training import demo_transitions, transition_keys
+from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
+                                    make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
+from torchrl_d2r.training import demo_transitions, to_training_data, transition_keys, warm_up
 # The environment factory is shared by both recipes; the recipe imports it from here.
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
+
+AGENTS = ("sac", "td3")
 
 
 # ====================================================================
@@ -17,36 +22,71 @@ from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F4
 # --------------------------------------------------------------------
 
 def make_rlpd_agent(cfg, env):
-    """SAC actor and Q ensemble on the state vector, or (``env.pixels``) each behind its own DrQ encoder of the
-    policy camera (RLPD's pixel agent shares the critic's encoder with the actor under stop-gradient and uses a
-    D4PG CNN; here each network owns a DrQ encoder, as in the IBRL recipe)."""
+    """The actor (SAC: tanh-normal; td3: deterministic) and the Q ensemble on the state vector, or
+    (``env.pixels``) each behind its own DrQ encoder of the policy camera (RLPD's pixel agent shares the
+    critic's encoder with the actor under stop-gradient and uses a D4PG CNN; here each network owns a DrQ
+    encoder, as in the IBRL recipe)."""
+    if cfg.agent not in AGENTS:
+        raise ValueError(f"agent={cfg.agent!r}: use one of {AGENTS} (sac: RLPD's SAC; td3: the IBRL repo's "
+                         "RLPD baseline, recipes/rlpd/config_td3.yaml).")
     hidden = tuple(cfg.network.hidden)
     n_act = env.action_spec.shape[-1]
+
+    def actor_on(dim, **kw):
+        if cfg.agent == "sac":
+            return make_tanh_normal_actor(dim, env.action_spec, hidden=hidden, **kw)
+        return make_deterministic_actor(dim, env.action_spec, hidden=hidden, **kw)
+
     if not cfg.env.pixels:
         obs_dim = env.observation_spec["observation"].shape[-1]
-        actor = make_tanh_normal_actor(obs_dim, env.action_spec, hidden=hidden)
-        qnet = make_ensemble_qvalue(obs_dim, n_act, num_heads=cfg.network.num_heads, hidden=hidden)
-        return actor, qnet
+        return actor_on(obs_dim), make_ensemble_qvalue(obs_dim, n_act, num_heads=cfg.network.num_heads,
+                                                       hidden=hidden)
     size, latent = env.observation_spec["pixels"].shape[-2], cfg.network.latent
-    actor = make_tanh_normal_actor(latent, env.action_spec, obs_key="embedding", hidden=hidden,
-                                   encoder=make_pixel_encoder(size, latent=latent))
+    if cfg.agent == "sac":
+        actor = actor_on(latent, obs_key="embedding", encoder=make_pixel_encoder(size, latent=latent))
+    else:
+        actor = with_pixel_encoder(actor_on(latent, obs_key="embedding"), size, latent=latent)
     q_head = make_ensemble_qvalue(latent, n_act, obs_key="embedding", num_heads=cfg.network.num_heads, hidden=hidden)
-    qnet = with_pixel_encoder(q_head, size, latent=latent)
-    return actor, qnet
+    return actor, with_pixel_encoder(q_head, size, latent=latent)
 
 
 def make_loss_module(cfg, env, actor, qnet):
-    loss = RLPDLoss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
-                    backup_entropy=cfg.optim.backup_entropy, alpha_init=cfg.optim.alpha_init)
+    if cfg.agent == "sac":
+        loss = RLPDLoss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
+                        backup_entropy=cfg.optim.backup_entropy, alpha_init=cfg.optim.alpha_init)
+    else:
+        loss = EnsembleTD3Loss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
+                               policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip)
     loss.make_value_estimator(gamma=cfg.optim.gamma)
     return loss, SoftUpdate(loss, tau=cfg.optim.tau)
 
 
+def make_policy(cfg, env, actor):
+    """The collector's policy: SAC samples from its actor; td3 adds IBRL's constant Gaussian exploration noise
+    (torchrl's AdditiveGaussianModule, off under deterministic evaluation)."""
+    if cfg.agent == "sac":
+        return actor
+    sigma = cfg.optim.exploration_noise
+    return TensorDictSequential(actor, AdditiveGaussianModule(env.action_spec, sigma_init=sigma, sigma_end=sigma))
+
+
 def make_optimizers(cfg, loss):
+    """One Adam per network (and SAC's temperature)."""
     params = lambda p: p.flatten_keys().values()  # noqa: E731
-    return (torch.optim.Adam(params(loss.qvalue_network_params), lr=cfg.optim.lr),
-            torch.optim.Adam(params(loss.actor_network_params), lr=cfg.optim.lr),
-            torch.optim.Adam([loss.log_alpha], lr=cfg.optim.lr))
+    optims = [torch.optim.Adam(params(loss.qvalue_network_params), lr=cfg.optim.lr),
+              torch.optim.Adam(params(loss.actor_network_params), lr=cfg.optim.lr)]
+    if cfg.agent == "sac":
+        optims.append(torch.optim.Adam([loss.log_alpha], lr=cfg.optim.lr))
+    return optims
+
+
+_LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss", "alpha": "train/alpha",
+           "entropy": "train/entropy"}
+
+
+def train_metrics(out) -> dict[str, float]:
+    """The losses (and SAC's temperature and entropy) of one update, as logged scalars."""
+    return {name: out[k].item() for k, name in _LOGGED.items() if k in out.keys()}
 
 
 # ====================================================================
@@ -54,11 +94,25 @@ def make_optimizers(cfg, loss):
 # --------------------------------------------------------------------
 
 def make_replay_buffer(cfg):
-    keys = transition_keys(cfg.env.pixels)
+    keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
     demos = demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
-                             terminal_at_end=cfg.demos.terminal_at_end)
+                             terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
+                             gamma=cfg.optim.gamma)
     offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
     offline.extend(demos)
     rb = OfflineToOnlineReplayBuffer(offline, online_capacity=cfg.replay_buffer.size,
                                      offline_fraction=cfg.optim.offline_fraction, batch_size=cfg.optim.batch_size)
     return keys, rb
+
+
+def make_transitions(cfg, td, keys):
+    """Whole collected episodes -> the buffer's (n-step) transitions."""
+    return to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
+                            gamma=cfg.optim.gamma)
+
+
+def warm_up_randomly(cfg, env, rb, keys, episode_log) -> float:
+    """The IBRL repo's warm-up without a BC policy: ``collector.warmup_episodes`` episodes of uniform random
+    actions into the online buffer before RL. Returns their GT success rate."""
+    return warm_up(env, RandomPolicy(env.action_spec), cfg.collector.warmup_episodes, rb,
+                   lambda td: make_transitions(cfg, td, keys), episode_log)

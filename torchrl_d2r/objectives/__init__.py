@@ -1,8 +1,9 @@
-"""IBRL and RLPD as TorchRL loss modules, the IBRL acting rule, and network factories."""
+"""IBRL, RLPD and ensemble TD3 as TorchRL loss modules, the IBRL acting rule, and network factories."""
 from __future__ import annotations
 
 from torchrl_d2r.objectives.ibrl import IBRLActor, IBRLLoss
 from torchrl_d2r.objectives.rlpd import RLPDLoss
+from torchrl_d2r.objectives.td3 import EnsembleTD3Loss
 from torchrl_d2r.objectives.networks import (
     DrQEncoder,
     EnsembleQMLP,
@@ -17,6 +18,7 @@ from torchrl_d2r.objectives.networks import (
 __all__ = [
     "DrQEncoder",
     "EnsembleQMLP",
+    "EnsembleTD3Loss",
     "IBRLActor",
     "IBRLLoss",
     "RLPDLoss",

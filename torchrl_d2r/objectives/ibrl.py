@@ -2,18 +2,16 @@
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
-from torchrl.data import TensorSpec
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type, step_mdp
-from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, distance_loss
 
-from torchrl_d2r.objectives.common import EnsembleCriticLoss, action_bounds
+from torchrl_d2r.objectives.td3 import EnsembleTD3Loss
 
 __all__ = ["IBRLLoss", "IBRLActor"]
 
 
-class IBRLLoss(EnsembleCriticLoss):
+class IBRLLoss(EnsembleTD3Loss):
     """IBRL's TD3-style loss with a frozen imitation (BC) policy.
 
     Acting and bootstrapping both choose between two proposals — the RL actor's action and the BC
@@ -24,11 +22,12 @@ class IBRLLoss(EnsembleCriticLoss):
     where ā_RL = clamp(π̄(s') + clip(ε, ±noise_clip)), ε ~ N(0, policy_noise²), π̄ and Q̄ are the target
     networks, a_IL is the BC policy's action, and Q̄ is the minimum over ``num_min_qvalue_nets`` randomly
     chosen heads of the target ensemble (all heads by default: min(Q1, Q2) for IBRL's pixel critic; IBRL's
-    state critic uses 10 heads and a random pair). The actor minimizes ``-min_h Q_h(s, π(s) + clipped
-    noise)`` with the critic frozen; the BC policy never trains here (pre-train it with
-    :class:`torchrl.objectives.BCLoss`). IBRL's defaults: noise 0.1 (``stddev_max``), clip 0.3
-    (``stddev_clip``), n-step 3 and γ 0.99 through :meth:`make_value_estimator`, Polyak τ = 0.01 with
-    :class:`torchrl.objectives.SoftUpdate`.
+    state critic uses 10 heads and a random pair; both proposals use the same subset). The actor minimizes
+    ``-min_h Q_h(s, π(s) + clipped noise)`` with the critic frozen; the BC policy never trains here
+    (pre-train it with :class:`torchrl.objectives.BCLoss`). IBRL's defaults: noise 0.1 (``stddev_max``),
+    clip 0.3 (``stddev_clip``), n-step 3 and γ 0.99 through :meth:`make_value_estimator`, Polyak τ = 0.01
+    with :class:`torchrl.objectives.SoftUpdate`. Without the BC proposal this is
+    :class:`~torchrl_d2r.objectives.EnsembleTD3Loss`, which it extends.
 
     The critic is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
     it writes ``state_action_value`` of shape ``[..., num_heads]``.
@@ -42,96 +41,23 @@ class IBRLLoss(EnsembleCriticLoss):
         bc_actor_network: the frozen imitation policy (deterministic, writes ``action``).
 
     Keyword Args:
-        action_spec / bounds: the action bounds (one of the two).
-        num_min_qvalue_nets: heads in the random subset the target takes the min over (None: all).
-        policy_noise: target policy smoothing noise σ.
-        noise_clip: its clip.
-        actor_noise: add clipped noise to the actor's action in the actor loss (IBRL: yes).
-        loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
-        delay_actor, delay_qvalue: keep target networks.
+        Those of :class:`~torchrl_d2r.objectives.EnsembleTD3Loss`.
     """
 
-    out_keys = ["loss_actor", "loss_qvalue", "pred_value", "state_action_value_actor", "next_state_value",
-                "target_value", "bc_action_chosen"]
+    out_keys = [*EnsembleTD3Loss.out_keys, "bc_action_chosen"]
 
-    actor_network: TensorDictModule
-    qvalue_network: TensorDictModule
-    actor_network_params: TensorDictParams
-    qvalue_network_params: TensorDictParams
-    target_actor_network_params: TensorDictParams
-    target_qvalue_network_params: TensorDictParams
-
-    def __init__(
-        self,
-        actor_network: TensorDictModule,
-        qvalue_network: TensorDictModule,
-        bc_actor_network: TensorDictModule,
-        *,
-        action_spec: TensorSpec | None = None,
-        bounds: tuple | None = None,
-        num_min_qvalue_nets: int | None = None,
-        policy_noise: float = 0.1,
-        noise_clip: float = 0.3,
-        actor_noise: bool = True,
-        loss_function: str = "l2",
-        delay_actor: bool = True,
-        delay_qvalue: bool = True,
-        gamma: float | None = None,
-        reduction: str = "mean",
-    ) -> None:
-        if gamma is not None:
-            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
-        super().__init__()
-        self._in_keys = None
-        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
-        self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=delay_qvalue)
+    def __init__(self, actor_network: TensorDictModule, qvalue_network: TensorDictModule,
+                 bc_actor_network: TensorDictModule, **kwargs) -> None:
+        super().__init__(actor_network, qvalue_network, **kwargs)
         # The BC policy is frozen: no functional params, no gradients, no target.
         self.bc_actor_network = bc_actor_network.requires_grad_(False)
-        low, high = action_bounds(action_spec, bounds)
-        self.register_buffer("min_action", low)
-        self.register_buffer("max_action", high)
-        self.num_min_qvalue_nets = num_min_qvalue_nets
-        self.policy_noise = policy_noise
-        self.noise_clip = noise_clip
-        self.actor_noise = actor_noise
-        self.loss_function = loss_function
-        self.reduction = reduction
-
-    # ---- pieces ---------------------------------------------------------------------------------
-    def _noise(self, like: torch.Tensor) -> torch.Tensor:
-        return (torch.randn_like(like) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
-
-    def _act(self, td: TensorDictBase, params) -> torch.Tensor:
-        with params.to_module(self.actor_network):
-            return self.actor_network(td.select(*self.actor_network.in_keys, strict=False))[self.tensor_keys.action]
-
-    def _subset_min(self, q: torch.Tensor, idx: torch.Tensor | None) -> torch.Tensor:
-        return (q if idx is None else q[..., idx]).min(-1).values
-
-    def _subset(self, num_heads: int) -> torch.Tensor | None:
-        if self.num_min_qvalue_nets is None or self.num_min_qvalue_nets >= num_heads:
-            return None
-        return torch.randperm(num_heads)[: self.num_min_qvalue_nets]
-
-    # ---- losses ---------------------------------------------------------------------------------
-    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """``-min_h Q_h(s, π(s) + clipped noise)`` with the critic's parameters detached."""
-        action = self._act(tensordict, self.actor_network_params)
-        if self.actor_noise:
-            action = (action + self._noise(action)).clamp(self.min_action, self.max_action)
-        q = self._q(tensordict, action, self.qvalue_network_params.detach())
-        q_min = q.min(-1).values
-        loss = self._reduce_loss(-q_min, tensordict)
-        return loss, {"state_action_value_actor": q.detach()}
 
     @torch.no_grad()
-    def next_state_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """max(Q̄(s', ā_RL), Q̄(s', a_IL)) and whether the BC proposal won, per sample."""
+    def next_state_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """max(Q̄(s', ā_RL), Q̄(s', a_IL)) per sample, and the fraction where the BC proposal won."""
         next_td = step_mdp(tensordict, keep_other=False)
-        target_actor = getattr(self, "target_actor_network_params", self.actor_network_params)
-        target_q = getattr(self, "target_qvalue_network_params", self.qvalue_network_params)
-        a_rl = self._act(next_td, target_actor)
-        a_rl = (a_rl + self._noise(a_rl)).clamp(self.min_action, self.max_action)
+        target_actor, target_q = self._target_params()
+        a_rl = self._smoothed_target_action(next_td, target_actor)
         a_il = self.bc_actor_network(next_td.select(*self.bc_actor_network.in_keys, strict=False).clone())[
             self.tensor_keys.action]
         q_rl = self._q(next_td, a_rl, target_q)
@@ -139,27 +65,7 @@ class IBRLLoss(EnsembleCriticLoss):
         v_rl = self._subset_min(q_rl, idx)
         v_il = self._subset_min(self._q(next_td, a_il, target_q), idx)
         bc_wins = v_il > v_rl
-        return torch.where(bc_wins, v_il, v_rl), bc_wins
-
-    def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """Every head regresses on the IBRL target."""
-        td = tensordict.clone(False)
-        next_value, bc_wins = self.next_state_value(td)
-        td.set(("next", self.tensor_keys.state_action_value), next_value.unsqueeze(-1))
-        target = self.value_estimator.value_estimate(td).squeeze(-1)  # [...]
-        pred = self._q(td, td.get(self.tensor_keys.action), self.qvalue_network_params)  # [..., H]
-        loss = distance_loss(pred, target.unsqueeze(-1).expand_as(pred), loss_function=self.loss_function).sum(-1)
-        td_error = (pred.detach() - target.unsqueeze(-1)).pow(2).max(-1).values
-        loss = self._reduce_loss(loss, tensordict)
-        return loss, {"pred_value": pred.detach(), "next_state_value": next_value, "target_value": target.detach(),
-                      "bc_action_chosen": bc_wins.float().mean(), "td_error": td_error}
-
-    @dispatch
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        loss_actor, meta_actor = self.actor_loss(tensordict)
-        loss_qvalue, meta_value = self.value_loss(tensordict)
-        meta_value.pop("td_error")
-        return TensorDict(loss_actor=loss_actor, loss_qvalue=loss_qvalue, **meta_actor, **meta_value)
+        return torch.where(bc_wins, v_il, v_rl), {"bc_action_chosen": bc_wins.float().mean()}
 
 
 class IBRLActor(TensorDictModuleBase):

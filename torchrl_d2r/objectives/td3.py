@@ -1,0 +1,158 @@
+"""TD3 with a Q ensemble: IBRL's actor-critic without the imitation policy."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, dispatch
+from torchrl.data import TensorSpec
+from torchrl.envs.utils import step_mdp
+from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, distance_loss
+
+from torchrl_d2r.objectives.common import EnsembleCriticLoss, action_bounds
+
+__all__ = ["EnsembleTD3Loss"]
+
+
+class EnsembleTD3Loss(EnsembleCriticLoss):
+    """TD3 on a Q ensemble whose target takes the min over a random subset of heads.
+
+    This is the agent of the IBRL repository (``rl/q_agent.py`` with ``act_method="rl"``), which its
+    MetaWorld "RLPD" baseline trains with a 50/50 demo/online batch — the RLPD the Demo2Reward paper ran in
+    simulation. The Q target at ``s'`` is
+
+        y = r + γ (1 - terminated) · Q̄(s', ā),   ā = clamp(π̄(s') + clip(ε, ±noise_clip)),  ε ~ N(0, σ²),
+
+    with π̄, Q̄ the target networks and Q̄ the minimum over ``num_min_qvalue_nets`` randomly chosen heads of
+    the target ensemble (all heads by default). The actor minimizes ``-min_h Q_h(s, π(s) + clipped noise)``
+    with the critic frozen. :class:`torchrl.objectives.TD3Loss` takes the min over all its critic copies; the
+    random-subset min of IBRL's 10-head state critic is why this class exists.
+
+    The critic is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
+    it writes ``state_action_value`` of shape ``[..., num_heads]``.
+
+    Args:
+        actor_network: the actor (deterministic, writes ``action``).
+        qvalue_network: the Q ensemble.
+
+    Keyword Args:
+        action_spec / bounds: the action bounds (one of the two).
+        num_min_qvalue_nets: heads in the random subset the target takes the min over (None: all).
+        policy_noise: target policy smoothing noise σ (IBRL: 0.1, ``stddev_max``).
+        noise_clip: its clip (IBRL: 0.3, ``stddev_clip``).
+        actor_noise: add clipped noise to the actor's action in the actor loss (IBRL: yes).
+        loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        delay_actor, delay_qvalue: keep target networks.
+
+    Examples:
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_d2r.objectives import EnsembleTD3Loss, make_deterministic_actor, make_ensemble_qvalue
+        >>> spec = Bounded(-1, 1, (4,))
+        >>> loss = EnsembleTD3Loss(make_deterministic_actor(39, spec), make_ensemble_qvalue(39, 4),
+        ...                        action_spec=spec, num_min_qvalue_nets=2)
+        >>> _ = loss.make_value_estimator(gamma=0.99)
+    """
+
+    out_keys = ["loss_actor", "loss_qvalue", "pred_value", "state_action_value_actor", "next_state_value",
+                "target_value"]
+
+    actor_network: TensorDictModule
+    qvalue_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    qvalue_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    target_qvalue_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        qvalue_network: TensorDictModule,
+        *,
+        action_spec: TensorSpec | None = None,
+        bounds: tuple | None = None,
+        num_min_qvalue_nets: int | None = None,
+        policy_noise: float = 0.1,
+        noise_clip: float = 0.3,
+        actor_noise: bool = True,
+        loss_function: str = "l2",
+        delay_actor: bool = True,
+        delay_qvalue: bool = True,
+        gamma: float | None = None,
+        reduction: str = "mean",
+    ) -> None:
+        if gamma is not None:
+            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
+        super().__init__()
+        self._in_keys = None
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
+        self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=delay_qvalue)
+        low, high = action_bounds(action_spec, bounds)
+        self.register_buffer("min_action", low)
+        self.register_buffer("max_action", high)
+        self.num_min_qvalue_nets = num_min_qvalue_nets
+        self.policy_noise = policy_noise
+        self.noise_clip = noise_clip
+        self.actor_noise = actor_noise
+        self.loss_function = loss_function
+        self.reduction = reduction
+
+    # ---- pieces ---------------------------------------------------------------------------------
+    def _noise(self, like: torch.Tensor) -> torch.Tensor:
+        return (torch.randn_like(like) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
+
+    def _act(self, td: TensorDictBase, params) -> torch.Tensor:
+        with params.to_module(self.actor_network):
+            return self.actor_network(td.select(*self.actor_network.in_keys, strict=False))[self.tensor_keys.action]
+
+    def _subset_min(self, q: torch.Tensor, idx: torch.Tensor | None) -> torch.Tensor:
+        return (q if idx is None else q[..., idx]).min(-1).values
+
+    def _subset(self, num_heads: int) -> torch.Tensor | None:
+        if self.num_min_qvalue_nets is None or self.num_min_qvalue_nets >= num_heads:
+            return None
+        return torch.randperm(num_heads)[: self.num_min_qvalue_nets]
+
+    def _target_params(self):
+        return (getattr(self, "target_actor_network_params", self.actor_network_params),
+                getattr(self, "target_qvalue_network_params", self.qvalue_network_params))
+
+    def _smoothed_target_action(self, next_td: TensorDictBase, target_actor) -> torch.Tensor:
+        a = self._act(next_td, target_actor)
+        return (a + self._noise(a)).clamp(self.min_action, self.max_action)
+
+    # ---- losses ---------------------------------------------------------------------------------
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """``-min_h Q_h(s, π(s) + clipped noise)`` with the critic's parameters detached."""
+        action = self._act(tensordict, self.actor_network_params)
+        if self.actor_noise:
+            action = (action + self._noise(action)).clamp(self.min_action, self.max_action)
+        q = self._q(tensordict, action, self.qvalue_network_params.detach())
+        loss = self._reduce_loss(-q.min(-1).values, tensordict)
+        return loss, {"state_action_value_actor": q.detach()}
+
+    @torch.no_grad()
+    def next_state_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """Q̄(s', ā) (min over a random subset of target heads) per sample, and extra outputs (none here)."""
+        next_td = step_mdp(tensordict, keep_other=False)
+        target_actor, target_q = self._target_params()
+        q = self._q(next_td, self._smoothed_target_action(next_td, target_actor), target_q)
+        return self._subset_min(q, self._subset(q.shape[-1])), {}
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """Every head regresses on the same target."""
+        td = tensordict.clone(False)
+        next_value, extra = self.next_state_value(td)
+        td.set(("next", self.tensor_keys.state_action_value), next_value.unsqueeze(-1))
+        target = self.value_estimator.value_estimate(td).squeeze(-1)  # [...]
+        pred = self._q(td, td.get(self.tensor_keys.action), self.qvalue_network_params)  # [..., H]
+        loss = distance_loss(pred, target.unsqueeze(-1).expand_as(pred), loss_function=self.loss_function).sum(-1)
+        td_error = (pred.detach() - target.unsqueeze(-1)).pow(2).max(-1).values
+        loss = self._reduce_loss(loss, tensordict)
+        return loss, {"pred_value": pred.detach(), "next_state_value": next_value, "target_value": target.detach(),
+                      **extra, "td_error": td_error}
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loss_actor, meta_actor = self.actor_loss(tensordict)
+        loss_qvalue, meta_value = self.value_loss(tensordict)
+        meta_value.pop("td_error")
+        return TensorDict(loss_actor=loss_actor, loss_qvalue=loss_qvalue, **meta_actor, **meta_value)
