@@ -1,10 +1,12 @@
-"""Gradient updates/s of IBRLLoss and RLPDLoss (state and pixel inputs, CPU, batch 256).
+"""Gradient updates/s of IBRLLoss, EnsembleTD3Loss and RLPDLoss (state and pixel inputs, CPU, batch 256).
 
 Usage:
     .venv/bin/python benchmarks/loss_speed.py [--updates 30] [--batch 256] [--threads 1]
 
 One update = loss forward, backward of all loss terms, an Adam step per network and a soft target update.
-State: 39-d MetaWorld observations, 256x256 networks (IBRL: 2 Q heads; RLPD: 10 heads). Pixel: 84 px HWC
+State: 39-d MetaWorld observations, 256x256 networks, 10 Q heads each (the recipes' defaults; IBRL and TD3 take
+the min over a random pair in the target). TD3 is the IBRL repo's RLPD agent (recipes/rlpd/config_td3.yaml).
+Pixel: 84 px HWC
 uint8 frames through a DrQ encoder (4 conv layers of 32 channels) in front of each network, with random-shift
 augmentation. Ratios are to the IBRL state update in the same run. torch.compile is not used.
 """
@@ -20,8 +22,8 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.objectives import SoftUpdate
 
-from torchrl_d2r.objectives import (DrQEncoder, IBRLLoss, RandomShift, RLPDLoss, make_deterministic_actor,
-                                    make_ensemble_qvalue, make_tanh_normal_actor)
+from torchrl_d2r.objectives import (DrQEncoder, EnsembleTD3Loss, IBRLLoss, RandomShift, RLPDLoss,
+                                    make_deterministic_actor, make_ensemble_qvalue, make_tanh_normal_actor)
 
 OBS, ACT = 39, 4
 SPEC = Bounded(-torch.ones(ACT), torch.ones(ACT))
@@ -35,14 +37,14 @@ def _encoder(key: str = "pixels") -> TensorDictModule:
 
 def _nets(kind: str, pixels: bool, heads: int):
     obs_key, dim = ("embedding", 50) if pixels else ("observation", OBS)
-    if kind == "ibrl":
+    if kind != "rlpd":
         actor = make_deterministic_actor(dim, SPEC, obs_key=obs_key)
     else:
         actor = make_tanh_normal_actor(dim, SPEC, obs_key=obs_key)
     q = make_ensemble_qvalue(dim, ACT, obs_key=obs_key, num_heads=heads)
     bc = make_deterministic_actor(dim, SPEC, obs_key=obs_key)
     if pixels:
-        actor = TensorDictSequential(_encoder(), actor) if kind == "ibrl" else _pixel_sac_actor()
+        actor = TensorDictSequential(_encoder(), actor) if kind != "rlpd" else _pixel_sac_actor()
         q = TensorDictSequential(_encoder(), q)
         bc = TensorDictSequential(_encoder(), bc)
     return actor, q, bc
@@ -70,15 +72,18 @@ def _batch(n: int, pixels: bool) -> TensorDict:
                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
 
 
-def updates_per_second(kind: str, pixels: bool, n_updates: int, batch: int) -> float:
+def updates_per_second(kind: str, pixels: bool, n_updates: int, batch: int, heads: int = 10) -> float:
     torch.manual_seed(0)
+    actor, q, bc = _nets(kind, pixels, heads=heads)
     if kind == "ibrl":
-        actor, q, bc = _nets("ibrl", pixels, heads=2)
-        loss = IBRLLoss(actor, q, bc, action_spec=SPEC)
+        loss = IBRLLoss(actor, q, bc, action_spec=SPEC, num_min_qvalue_nets=2)
+        keys = ("loss_actor", "loss_qvalue")
+        tau = 0.01
+    elif kind == "td3":
+        loss = EnsembleTD3Loss(actor, q, action_spec=SPEC, num_min_qvalue_nets=2)
         keys = ("loss_actor", "loss_qvalue")
         tau = 0.01
     else:
-        actor, q, _ = _nets("rlpd", pixels, heads=10)
         loss = RLPDLoss(actor, q, action_spec=SPEC)
         keys = ("loss_actor", "loss_qvalue", "loss_alpha")
         tau = 0.005
@@ -110,7 +115,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"{'loss':<10} {'input':<7} {'updates/s':>10} {'ratio':>7}")
     base = None
-    for kind in ("ibrl", "rlpd"):
+    for kind in ("ibrl", "td3", "rlpd"):
         for pixels in (False, True):
             n = args.updates if not pixels else max(3, args.updates // 10)
             ups = updates_per_second(kind, pixels, n, args.batch)
