@@ -206,3 +206,34 @@ def test_keep_failures_writes_unsuccessful_episodes(tmp_path):
     assert (result.accepted, result.rejected) == (2, 0)
     eps = read_demo_episodes(result.path, cameras=[], progress=False)
     assert [len(e) for e in eps] == [5, 5] and not any(e.success.any() for e in eps)
+
+
+def test_demo_actions_are_the_executed_ones(demo_dataset, demo_episodes):
+    """The scripted policies emit actions outside [-1, 1] that MetaWorld clips: the dataset stores the
+    clipped (executed) action, and re-executing the stored actions reproduces the stored states."""
+    actions = torch.as_tensor(np.concatenate([ep.action for ep in demo_episodes]))
+    assert actions.abs().max() <= 1.0 and (actions.abs() == 1.0).any()  # clipped, and clipping did happen
+    first = demo_episodes[0]
+    env = make_env(DEMO_TASK, seed=DEMO_SEED, max_steps=T)
+    td = env.reset()
+    states = []
+    for a in torch.as_tensor(first.action):
+        states.append(td["observation"])
+        td["action"] = a
+        td = env.step(td)["next"]
+    assert torch.allclose(torch.stack(states), torch.as_tensor(first.state), atol=1e-5)
+
+
+def test_out_of_range_demo_actions_are_refused(demo_dataset):
+    from torchrl.data import Bounded
+
+    from torchrl_d2r.training import check_demo_actions, demo_transitions, transition_keys
+
+    spec = Bounded(-torch.ones(4), torch.ones(4))
+    data = demo_transitions(demo_dataset, transition_keys(False), pixels=False, action_spec=spec)
+    assert data["action"].abs().max() <= 1.0
+    raw = data["action"].clone()
+    raw[7, 2] = 3.5  # what a dataset from before the fix held
+    with pytest.raises(ValueError, match=r"1 of \d+ demo actions lie outside the action space.*row 7, dim 2: "
+                                         r"3\.500.*d2r collect --overwrite"):
+        check_demo_actions(raw, spec, "old-demos")

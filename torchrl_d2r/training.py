@@ -15,7 +15,7 @@ from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, V
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
            "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
-           "start_run", "finish_run", "warm_up"]
+           "start_run", "finish_run", "warm_up", "check_demo_actions"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
@@ -169,9 +169,14 @@ def augment_pixels(batch: TensorDictBase, *, pad: int = 4) -> TensorDictBase:
 
 
 def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: int | None = None,
-                     terminal_at_end: bool = True, n_steps: int = 1, gamma: float = 0.99) -> TensorDictBase:
+                     terminal_at_end: bool = True, n_steps: int = 1, gamma: float = 0.99,
+                     action_spec=None) -> TensorDictBase:
     """Demo transitions from a LeRobot dataset (``d2r collect``), with their GT sparse rewards (n-step ones
-    with ``n_steps > 1``, see :func:`to_training_data`)."""
+    with ``n_steps > 1``, see :func:`to_training_data`).
+
+    With ``action_spec`` (the env's), demo actions outside its bounds are refused: a learner that acts in
+    the action space must not train its critic or BC policy on actions it can never take.
+    """
     from torchrl_d2r.data import load_demo_buffer
     from torchrl_d2r.data.lerobot_io import read_sidecar
 
@@ -185,7 +190,24 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
             raise ValueError(f"{path}: no policy view recorded (features: {_image_features(path)}); "
                              "collect with `d2r collect --policy-pixels`.")
     buffer = load_demo_buffer(path, policy_camera=policy_cam, episodes=episodes, progress=False)
-    return to_training_data(buffer[:], keys, terminal_at_end=terminal_at_end, n_steps=n_steps, gamma=gamma)
+    data = buffer[:]
+    if action_spec is not None:
+        check_demo_actions(data["action"], action_spec, path)
+    return to_training_data(data, keys, terminal_at_end=terminal_at_end, n_steps=n_steps, gamma=gamma)
+
+
+def check_demo_actions(actions: torch.Tensor, action_spec, path="the demos") -> None:
+    """Raises ``ValueError`` naming the worst offender when demo actions leave ``action_spec``'s bounds."""
+    low, high = action_spec.space.low.to(actions), action_spec.space.high.to(actions)
+    excess = torch.maximum(low - actions, actions - high).clamp_min(0)
+    if (excess > 1e-5).any():
+        row, dim = divmod(int(excess.argmax()), actions.shape[-1])
+        raise ValueError(
+            f"{path}: {int((excess > 1e-5).any(-1).sum())} of {actions.shape[0]} demo actions lie outside the "
+            f"action space [{low.min().item():g}, {high.max().item():g}] (e.g. row {row}, dim {dim}: "
+            f"{actions[row, dim].item():.3f}). The simulator clips them, so they are not the actions it executed; "
+            "datasets from `d2r collect` before 2026-12-12 stored the scripted policy's raw output: collect "
+            "them again (`d2r collect --overwrite ...`), or clip the actions to the action space.")
 
 
 def _image_features(path) -> list[str]:

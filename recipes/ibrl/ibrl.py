@@ -20,7 +20,7 @@ def main(cfg):  # noqa: C901
     run_dir, logger = start_run(cfg, "IBRL")
 
     env, eval_env = make_environment(cfg), make_environment(cfg, train=False)
-    keys, demos = make_demo_data(cfg)
+    keys, demos = make_demo_data(cfg, env)
     actor, bc, qnet = make_ibrl_agent(cfg, env)
     bc_loss = pretrain_bc(cfg, bc, demos)
     loss, updater = make_loss_module(cfg, env, actor, bc, qnet)

@@ -59,11 +59,11 @@ def make_optimizers(cfg, loss):
 # Demos, BC pre-training, replay buffer
 # --------------------------------------------------------------------
 
-def make_demo_data(cfg):
+def make_demo_data(cfg, env):
     keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
     return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
                                   terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                                  gamma=cfg.optim.gamma)
+                                  gamma=cfg.optim.gamma, action_spec=env.action_spec)
 
 
 def make_transitions(cfg, td, keys):

@@ -30,7 +30,7 @@ def main(cfg):
     loss, updater = make_loss_module(cfg, env, actor, qnet)
     policy = make_policy(cfg, env, actor)
     optimizers = make_optimizers(cfg, loss)
-    keys, rb = make_replay_buffer(cfg)
+    keys, rb = make_replay_buffer(cfg, env)
     episodes = EpisodeLog(run_dir / "episodes.jsonl")
     warmup = warm_up_randomly(cfg, env, rb, keys, episodes)  # before the collector resets the env
     monitor = reward_monitor(env)

@@ -93,11 +93,11 @@ def train_metrics(out) -> dict[str, float]:
 # Demos and the 50/50 replay buffer
 # --------------------------------------------------------------------
 
-def make_replay_buffer(cfg):
+def make_replay_buffer(cfg, env):
     keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
     demos = demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
                              terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                             gamma=cfg.optim.gamma)
+                             gamma=cfg.optim.gamma, action_spec=env.action_spec)
     offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
     offline.extend(demos)
     rb = OfflineToOnlineReplayBuffer(offline, online_capacity=cfg.replay_buffer.size,

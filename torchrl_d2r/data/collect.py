@@ -40,13 +40,16 @@ def rollout_scripted_episode(env, policy) -> dict[str, np.ndarray]:
     """One fixed-length episode of a MetaWorld scripted policy, as LeRobot columns.
 
     Row ``t`` holds the observation at ``s_t``, the action ``a_t`` and the GT ``next.*`` signals
-    after it (see :mod:`torchrl_d2r.data.lerobot_io`).
+    after it (see :mod:`torchrl_d2r.data.lerobot_io`). ``a_t`` is the action the simulator executed: the
+    scripted policies emit actions far outside [-1, 1] (up to ~7 on stick-pull) that MetaWorld clips, and a
+    learner acting in the action space must see the clipped one.
     """
+    low, high = env.action_spec.space.low.numpy(), env.action_spec.space.high.numpy()
     td = env.reset()
     rows: dict[str, list] = {}
     image_keys = {k: cam for k, cam in env.cameras.items()}
     for t in range(env.max_steps):
-        action = np.asarray(policy.get_action(env.last_sim_obs), dtype=np.float32)
+        action = np.clip(np.asarray(policy.get_action(env.last_sim_obs), dtype=np.float32), low, high)
         rows.setdefault(STATE_KEY, []).append(td["observation"].numpy())
         for key, cam in image_keys.items():
             name = cam.camera if key == "critic_pixels" else policy_image_key(cam.camera, cam.size)
