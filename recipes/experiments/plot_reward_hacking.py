@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)"}
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "strict": "tab:purple", "vlm": "tab:green"}
 
 
@@ -28,6 +29,18 @@ def read_scalar(run: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
     rows = [(float(a), float(b)) for a, b in csv.reader(path.open())]
     x, y = (np.array(v) for v in zip(*rows)) if rows else (np.zeros(0), np.zeros(0))
     return x, y
+
+
+def parse_run_name(name: str) -> tuple[str, str, str, str]:
+    """``<algo>_<task>_<source>_s<seed>`` -> its parts (algo names may contain "_", e.g. rlpd_td3)."""
+    from reward_hacking import RECIPES
+
+    rest, source, seed = name.rsplit("_", 2)
+    algo = max((a for a in RECIPES if rest.startswith(a + "_")), key=len, default=None)
+    if algo is None:
+        raise ValueError(f"results.json: run {name!r} is not <algo>_<task>_<source>_s<seed> with algo in "
+                         f"{sorted(RECIPES)}.")
+    return algo, rest[len(algo) + 1:], source, seed
 
 
 def binned(x: np.ndarray, y: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
@@ -52,8 +65,7 @@ def main() -> None:
     results = json.loads((Path(args.out) / "results.json").read_text())
     groups: dict[tuple[str, str], dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for name, res in results.items():
-        algo, rest = name.split("_", 1)
-        task, source, seed = rest.rsplit("_", 2)
+        algo, task, source, seed = parse_run_name(name)
         groups[(algo, task)][source].append((int(seed[1:]), Path(res["run"]), res))
     print("| algo | task | reward | seeds | final eval GT success (per seed) | train GT success, last 2k frames | "
           "rewarded, last 2k frames | monitor FPR, whole run | monitor FNR, whole run |")
@@ -93,7 +105,7 @@ def main() -> None:
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
         axes[0].legend()
-        fig.suptitle(f"{algo.upper()} on MetaWorld {task}: GT vs confusion-model rewards (state policy, 3 demos)")
+        fig.suptitle(f"{ALGO_NAMES.get(algo, algo)} on MetaWorld {task}: GT vs confusion-model rewards (state policy, 3 demos)")
         fig.tight_layout()
         png = Path(args.png)
         if len(groups) > 1:
