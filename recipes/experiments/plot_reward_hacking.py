@@ -58,11 +58,13 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, help="the experiment folder (results.json)")
+    parser.add_argument("--out", required=True, nargs="+", help="experiment folders (their results.json merged)")
     parser.add_argument("--png", required=True, help="where the figure goes (one per algo/task: suffixed)")
     parser.add_argument("--bin", type=float, default=2000)
     args = parser.parse_args()
-    results = json.loads((Path(args.out) / "results.json").read_text())
+    results = {}
+    for folder in args.out:
+        results.update(json.loads((Path(folder) / "results.json").read_text()))
     groups: dict[tuple[str, str], dict[str, list]] = defaultdict(lambda: defaultdict(list))
     for name, res in results.items():
         algo, task, source, seed = parse_run_name(name)

@@ -2,7 +2,8 @@
 
 ``--algos``: ibrl, rlpd (SAC, RLPD's own config) or rlpd_td3 (the IBRL repo's RLPD baseline, the one the
 paper ran in simulation: ``recipes/rlpd/config_td3.yaml``). Runs the recipes one after another (each a subprocess, logs in OUT/<algo>_<task>_<source>_s<seed>/) and
-writes OUT/results.json with each run's final GT eval success and the monitor's rates.
+writes OUT/results.json with each run's final GT eval success and the monitor's rates. Re-running the same
+command resumes: runs in results.json, or whose folder holds a finished run, are not run again.
 
     python recipes/experiments/reward_hacking.py --out outputs/experiments/reward_hacking \
         --algos ibrl --tasks assembly coffee-push --seeds 0 1 --frames 20000
@@ -46,6 +47,11 @@ def main() -> None:
                     if name in results:
                         continue
                     log_dir = out / name
+                    finished = sorted(log_dir.glob("*/summary.json"))
+                    if finished:  # its runner was stopped after the run ended: record it, do not run it again
+                        results[name] = {"run": str(finished[-1].parent), **json.loads(finished[-1].read_text())}
+                        results_path.write_text(json.dumps(results, indent=2))
+                        continue
                     script, config = RECIPES[algo]
                     cmd = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config,
                            f"demos.path={demos}",
@@ -54,7 +60,8 @@ def main() -> None:
                            f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
                     print("running", name, flush=True)
                     subprocess.run(cmd, check=True, cwd=ROOT)
-                    (run,) = [p for p in log_dir.iterdir() if p.is_dir() and p.name != "hydra"]
+                    run = max((p for p in log_dir.iterdir() if p.is_dir() and p.name != "hydra"),
+                              key=lambda p: p.stat().st_mtime)  # the newest, if an interrupted run left one
                     results[name] = {"run": str(run), **json.loads((run / "summary.json").read_text())}
                     results_path.write_text(json.dumps(results, indent=2))
 
