@@ -21,6 +21,14 @@ RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--
 SOURCES = {"gt": [], "premature": ["reward.fp_rate=0.26"], "strict": ["reward.fn_rate=0.31"]}
 
 
+def record(results_path: Path, name: str, run: Path) -> None:
+    """Adds one finished run to results.json, re-reading the file first so runners sharing a folder keep
+    each other's entries."""
+    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+    results[name] = {"run": str(run), **json.loads((run / "summary.json").read_text())}
+    results_path.write_text(json.dumps(results, indent=2))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True)
@@ -49,8 +57,7 @@ def main() -> None:
                     log_dir = out / name
                     finished = sorted(log_dir.glob("*/summary.json"))
                     if finished:  # its runner was stopped after the run ended: record it, do not run it again
-                        results[name] = {"run": str(finished[-1].parent), **json.loads(finished[-1].read_text())}
-                        results_path.write_text(json.dumps(results, indent=2))
+                        record(results_path, name, finished[-1].parent)
                         continue
                     script, config = RECIPES[algo]
                     cmd = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config,
@@ -62,8 +69,7 @@ def main() -> None:
                     subprocess.run(cmd, check=True, cwd=ROOT)
                     run = max((p for p in log_dir.iterdir() if p.is_dir() and p.name != "hydra"),
                               key=lambda p: p.stat().st_mtime)  # the newest, if an interrupted run left one
-                    results[name] = {"run": str(run), **json.loads((run / "summary.json").read_text())}
-                    results_path.write_text(json.dumps(results, indent=2))
+                    record(results_path, name, run)
 
 
 if __name__ == "__main__":
