@@ -69,9 +69,10 @@ def main() -> None:
     for name, res in results.items():
         algo, task, source, seed = parse_run_name(name)
         groups[(algo, task)][source].append((int(seed[1:]), Path(res["run"]), res))
-    print("| algo | task | reward | seeds | final eval GT success (per seed) | train GT success, last 2k frames | "
-          "rewarded, last 2k frames | monitor FPR, whole run | monitor FNR, whole run |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| algo | task | reward | seeds | final eval GT success (per seed) | eval GT success, last 2 evals | "
+          "train GT success, last 2k frames | rewarded, last 2k frames | monitor FPR, whole run | "
+          "monitor FNR, whole run |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for (algo, task), sources in sorted(groups.items()):
         fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharex=True)
         for source, runs in sorted(sources.items()):
@@ -90,6 +91,8 @@ def main() -> None:
                     axes[i].plot(cs[0][0][:n], np.mean([y[:n] for _, y in cs], 0), color=color, lw=2.5,
                                  label=f"{source} ({len(cs)} seeds)")
             finals = [r["final_eval_success"] for _, _, r in runs]
+            # one 10-episode evaluation is noisy (binomial sd ~0.16 at p = 0.5): also the mean of the last two
+            last_two = [read_scalar(run, "eval/success_rate")[1][-2:].mean() for _, run, _ in runs]
             last, rewarded = [], []
             for _, run, _ in runs:
                 for key, into in (("train/gt_success", last), ("train/reward", rewarded)):
@@ -99,7 +102,7 @@ def main() -> None:
             fnr = [r["fnr"] for _, _, r in runs]
             per_seed = ", ".join(f"{v:.1f}" for v in finals)
             print(f"| {algo} | {task} | {source} | {len(runs)} | {np.mean(finals):.2f} ({per_seed}) "
-                  f"| {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.2f} | {np.mean(fnr):.2f} |")
+                  f"| {np.mean(last_two):.2f} | {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.2f} | {np.mean(fnr):.2f} |")
         for ax, title in zip(axes, ("held-out GT eval success", "GT success of training episodes",
                                     "reward trained on (rewarded fraction)")):
             ax.set_title(title)
