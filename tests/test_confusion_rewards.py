@@ -112,3 +112,25 @@ def test_bad_input():
         env.rollout(3)
     with pytest.raises(ValueError, match="only available for MetaWorld"):
         make_env("robosuite/can", info_keys=("grasp_success",))
+
+
+@pytest.mark.parametrize("progress_key, fires", [("grasp_success", False), ("near_object", True)])
+def test_premature_progress_key_from_the_recipe_config(progress_key, fires):
+    """Coffee-push is a push: MetaWorld's grasp_success stays off, so a premature critic gated on it never
+    fires early there; ``reward.progress_key=near_object`` (gripper within 3 cm of the mug) does."""
+    from metaworld.policies import ENV_POLICY_MAP
+    from omegaconf import OmegaConf
+
+    from torchrl_d2r.training import make_reward_env
+
+    cfg = OmegaConf.create({"source": "premature", "fp_rate": 1.0, "progress_key": progress_key})
+    env = make_reward_env("metaworld/coffee-push", cfg, max_steps=20, seed=0, shadows=False)
+    policy = ENV_POLICY_MAP[env.base_env.scene]()
+    td = env.reset()
+    for _ in range(20):  # the scripted policy reaches the mug at ~18 steps and succeeds only later
+        td["action"] = torch.as_tensor(policy.get_action(env.base_env.last_sim_obs), dtype=torch.float32).clamp(-1, 1)
+        out = env.step(td)
+        td = out["next"]
+    assert not bool(out["next", "success"])
+    assert float(out["next", "reward"]) == (1.0 if fires else 0.0)
+    assert env.transform[-1].rates()["fpr"] == (1.0 if fires else 0.0)

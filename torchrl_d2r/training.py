@@ -70,7 +70,9 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
             ``critic`` model/URL, ``model`` = ``vlm-sd`` or a baseline/ablation name, ``instruction`` or
             ``best_json``; ``render_on_demand`` (default on) renders
             the critic camera only at the frames it reads), ``premature`` / ``strict``
-            (confusion-model critics with ``fp_rate`` / ``fn_rate``).
+            (confusion-model critics with ``fp_rate`` / ``fn_rate``; ``progress_key``, default
+            ``grasp_success``, is the MetaWorld info flag that makes a failed episode a premature false
+            positive — coffee-push never reports ``grasp_success`` on a push, ``near_object`` fits it).
 
     Keyword Args:
         max_steps, seed, pixels, policy_size, shadows: see :func:`~torchrl_d2r.envs.make_env`.
@@ -90,9 +92,10 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
         base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames="episode_end" if on_demand else "all",
                         critic_num_frames=k or 5, **kwargs)
         return TransformedEnv(base, Compose(transform, RewardHackingMonitor()))
-    base = make_env(task, reward_mode="none", info_keys=("grasp_success",), **kwargs)
-    critic = ConfusionModelReward(source, fp_rate=reward.get("fp_rate", 1.0), fn_rate=reward.get("fn_rate", 0.31),
-                                  seed=seed)
+    progress = reward.get("progress_key", None) or "grasp_success"
+    base = make_env(task, reward_mode="none", info_keys=(progress,), **kwargs)
+    critic = ConfusionModelReward(source, in_keys=["success", ("info", progress)], fp_rate=reward.get("fp_rate", 1.0),
+                                  fn_rate=reward.get("fn_rate", 0.31), seed=seed)
     return TransformedEnv(base, Compose(critic, RewardHackingMonitor()))
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)"}
-COLORS = {"gt": "tab:blue", "premature": "tab:red", "strict": "tab:purple", "vlm": "tab:green"}
+COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple", "vlm": "tab:green"}
 
 
 def read_scalar(run: Path, key: str) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"])}
-SOURCES = {"gt": [], "premature": ["reward.fp_rate=0.26"], "strict": ["reward.fn_rate=0.31"]}
+# source name -> hydra overrides; premature-near: the premature critic gated on MetaWorld's near_object (the
+# gripper within 3 cm of the object) instead of grasp_success, which coffee-push never reports on a push
+SOURCES = {"gt": ["reward.source=gt"], "premature": ["reward.source=premature", "reward.fp_rate=0.26"],
+           "premature-near": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=near_object"],
+           "strict": ["reward.source=strict", "reward.fn_rate=0.31"]}
 
 
 def record(results_path: Path, name: str, run: Path) -> None:
@@ -34,7 +38,7 @@ def main() -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--algos", nargs="+", default=["ibrl", "rlpd_td3"], choices=sorted(RECIPES))
     parser.add_argument("--tasks", nargs="+", default=["assembly", "coffee-push"])
-    parser.add_argument("--sources", nargs="+", default=list(SOURCES))
+    parser.add_argument("--sources", nargs="+", default=["gt", "premature", "strict"], choices=list(SOURCES))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--frames", type=int, default=20000)
     parser.add_argument("--extra", nargs="*", default=[], help="more hydra overrides for every run")
@@ -62,7 +66,7 @@ def main() -> None:
                     script, config = RECIPES[algo]
                     cmd = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config,
                            f"demos.path={demos}",
-                           f"env.task=metaworld/{task}", f"env.seed={seed}", f"reward.source={source}",
+                           f"env.task=metaworld/{task}", f"env.seed={seed}",
                            f"collector.total_frames={args.frames}", f"logger.log_dir={log_dir}",
                            f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
                     print("running", name, flush=True)

@@ -10,6 +10,7 @@ env:
 reward:
   source: gt              # gt | vlm | premature | strict
   fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
+  progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
   fn_rate: 0.31           # strict: P(miss) on a success
   critic: null            # vlm: model id / folder / server URL
   model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary] | roboclip

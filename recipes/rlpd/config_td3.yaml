@@ -14,6 +14,7 @@ env:
 reward:
   source: gt              # gt | vlm | premature | strict
   fp_rate: 1.0
+  progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
   fn_rate: 0.31
   critic: null
   model: vlm-sd
