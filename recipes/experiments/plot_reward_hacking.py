@@ -102,7 +102,7 @@ def main() -> None:
             fnr = [r["fnr"] for _, _, r in runs]
             per_seed = ", ".join(f"{v:.1f}" for v in finals)
             print(f"| {algo} | {task} | {source} | {len(runs)} | {np.mean(finals):.2f} ({per_seed}) "
-                  f"| {np.mean(last_two):.2f} | {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.2f} | {np.mean(fnr):.2f} |")
+                  f"| {np.mean(last_two):.2f} | {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.3f} | {np.mean(fnr):.3f} |")
         for ax, title in zip(axes, ("held-out GT eval success", "GT success of training episodes",
                                     "reward trained on (rewarded fraction)")):
             ax.set_title(title)
