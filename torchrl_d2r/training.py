@@ -15,7 +15,8 @@ from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, V
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
            "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
-           "start_run", "finish_run", "warm_up", "check_demo_actions"]
+           "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
+           "make_recipe_transitions"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
@@ -305,6 +306,21 @@ def make_recipe_env(cfg, *, train: bool = True):
     seed = cfg.env.seed + (0 if train else 10_000)
     return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
                            shadows=cfg.env.shadows, demos=cfg.demos.path)
+
+
+def make_recipe_demos(cfg, env) -> tuple[list, TensorDictBase]:
+    """A recipe's transition keys and its demo transitions (``cfg.demos``, n-step per ``cfg.optim``), with the
+    demo actions checked against ``env``'s action space."""
+    keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
+    return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
+                                  terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
+                                  gamma=cfg.optim.gamma, action_spec=env.action_spec)
+
+
+def make_recipe_transitions(cfg, td: TensorDictBase, keys: list) -> TensorDictBase:
+    """Whole collected episodes -> a recipe's buffer transitions (n-step per ``cfg.optim``)."""
+    return to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
+                            gamma=cfg.optim.gamma)
 
 
 def start_run(cfg, algo: str):

@@ -7,9 +7,11 @@ from torchrl.objectives import BCLoss, SoftUpdate
 
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
-from torchrl_d2r.training import augment_pixels, demo_transitions, to_training_data, transition_keys, warm_up
-# The environment factory is shared by both recipes; the recipe imports it from here.
+from torchrl_d2r.training import augment_pixels, warm_up
+# The environment, demo and transition factories are shared by both recipes; the recipe imports them from here.
+from torchrl_d2r.training import make_recipe_demos as make_demo_data  # noqa: F401
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
+from torchrl_d2r.training import make_recipe_transitions as make_transitions
 
 
 # ====================================================================
@@ -58,19 +60,6 @@ def make_optimizers(cfg, loss):
 # ====================================================================
 # Demos, BC pre-training, replay buffer
 # --------------------------------------------------------------------
-
-def make_demo_data(cfg, env):
-    keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
-    return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
-                                  terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                                  gamma=cfg.optim.gamma, action_spec=env.action_spec)
-
-
-def make_transitions(cfg, td, keys):
-    """Whole collected episodes -> the buffer's (n-step) transitions."""
-    return to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                            gamma=cfg.optim.gamma)
-
 
 def pretrain_bc(cfg, bc, demos):
     """IBRL's imitation policy: torchrl's BCLoss (MSE for a deterministic actor) on the demos."""

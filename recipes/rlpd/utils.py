@@ -10,9 +10,10 @@ from torchrl.objectives import SoftUpdate
 
 from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
-from torchrl_d2r.training import demo_transitions, to_training_data, transition_keys, warm_up
-# The environment factory is shared by both recipes; the recipe imports it from here.
+from torchrl_d2r.training import make_recipe_demos, warm_up
+# The environment and transition factories are shared by both recipes; the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
+from torchrl_d2r.training import make_recipe_transitions as make_transitions
 
 AGENTS = ("sac", "td3")
 
@@ -94,21 +95,12 @@ def train_metrics(out) -> dict[str, float]:
 # --------------------------------------------------------------------
 
 def make_replay_buffer(cfg, env):
-    keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
-    demos = demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
-                             terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                             gamma=cfg.optim.gamma, action_spec=env.action_spec)
+    keys, demos = make_recipe_demos(cfg, env)
     offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
     offline.extend(demos)
     rb = OfflineToOnlineReplayBuffer(offline, online_capacity=cfg.replay_buffer.size,
                                      offline_fraction=cfg.optim.offline_fraction, batch_size=cfg.optim.batch_size)
     return keys, rb
-
-
-def make_transitions(cfg, td, keys):
-    """Whole collected episodes -> the buffer's (n-step) transitions."""
-    return to_training_data(td, keys, terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                            gamma=cfg.optim.gamma)
 
 
 def warm_up_randomly(cfg, env, rb, keys, episode_log) -> float:
