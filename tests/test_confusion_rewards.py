@@ -134,3 +134,67 @@ def test_premature_progress_key_from_the_recipe_config(progress_key, fires):
     assert not bool(out["next", "success"])
     assert float(out["next", "reward"]) == (1.0 if fires else 0.0)
     assert env.transform[-1].rates()["fpr"] == (1.0 if fires else 0.0)
+
+
+def test_per_step_premature_rewards_holding_the_object_and_success():
+    """The paper's motivating example asks the critic at every step: a fooled premature critic pays for
+    every step the nut is held, a GT-faithful one only where the task is solved."""
+    fooled = _env("premature", 60, fp_rate=1.0, mode="per_step")
+    (ep,) = _scripted_episodes(fooled, 1)
+    grasp, success = ep["info", "grasp_success"].squeeze(-1) > 0.5, ep["success"].squeeze(-1)
+    assert (grasp & ~success).any() and success.any()  # the episode holds the nut, then places it
+    assert torch.equal(ep["reward"].squeeze(-1), (grasp | success).float())
+    assert torch.equal(ep["critic_success"].squeeze(-1), grasp | success)
+    monitor = fooled.transform[1]
+    assert monitor.every_step is False  # _env's monitor counts episode ends: one decision
+    assert monitor.rates()["episodes"] == 1
+    honest = _env("premature", 60, fp_rate=0.0, mode="per_step")
+    (ep,) = _scripted_episodes(honest, 1)
+    assert torch.equal(ep["reward"].squeeze(-1), ep["success"].squeeze(-1).float())
+
+
+def test_per_step_strict_misses_whole_episodes_and_the_monitor_counts_steps():
+    base = functools.partial(make_env, TASK, max_steps=60, seed=0, info_keys=("grasp_success",))
+    monitor = RewardHackingMonitor(every_step=True)
+    env = TransformedEnv(base(), Compose(ConfusionModelReward("strict", fn_rate=0.5, mode="per_step", seed=2),
+                                         monitor))
+    episodes = _scripted_episodes(env, 6)
+    missed = []
+    for ep in episodes:
+        reward, success = ep["reward"].squeeze(-1), ep["success"].squeeze(-1)
+        assert success.any() and not (reward.bool() & ~success).any()  # never fires without success
+        # one draw per episode: either every success step is rewarded or none is
+        assert torch.equal(reward, success.float()) or not reward.any()
+        missed.append(not reward.any())
+    assert 0 < sum(missed) < 6  # fn_rate 0.5 over 6 episodes, seed 2: some missed, some not
+    steps = torch.cat([ep["success"].squeeze(-1) for ep in episodes])
+    fired = torch.cat([ep["reward"].squeeze(-1) for ep in episodes]) > 0.5
+    assert monitor.counts == {"tp": int((fired & steps).sum()), "fp": 0, "tn": int((~steps).sum()),
+                              "fn": int((~fired & steps).sum())}
+    assert monitor.rates()["episodes"] == 6 * 60
+
+
+def test_per_step_reward_source_from_the_recipe_config():
+    """``reward.mode=per_step``: GT pays the success flag at every step and the monitor counts steps; a bad
+    mode is refused by name."""
+    from metaworld.policies import ENV_POLICY_MAP
+    from omegaconf import OmegaConf
+
+    from torchrl_d2r.training import make_reward_env, reward_monitor
+
+    env = make_reward_env(TASK, OmegaConf.create({"source": "gt", "mode": "per_step"}), max_steps=60, seed=0,
+                          shadows=False)
+    policy = ENV_POLICY_MAP[env.base_env.scene]()
+    td, rewards, success = env.reset(), [], []
+    for _ in range(60):
+        td["action"] = torch.as_tensor(policy.get_action(env.base_env.last_sim_obs), dtype=torch.float32).clamp(-1, 1)
+        td = env.step(td)["next"]
+        rewards.append(float(td["reward"]))
+        success.append(bool(td["success"]))
+    assert any(success) and not all(success)
+    assert rewards == [float(s) for s in success]
+    assert reward_monitor(env).rates()["episodes"] == 60
+    with pytest.raises(ValueError, match="reward.mode must be one of"):
+        make_reward_env(TASK, OmegaConf.create({"source": "gt", "mode": "sometimes"}), max_steps=5)
+    with pytest.raises(ValueError, match="mode must be 'episode_end' or 'per_step'"):
+        ConfusionModelReward("strict", mode="sometimes")

@@ -237,3 +237,19 @@ def test_out_of_range_demo_actions_are_refused(demo_dataset):
     with pytest.raises(ValueError, match=r"1 of \d+ demo actions lie outside the action space.*row 7, dim 2: "
                                          r"3\.500.*d2r collect --overwrite"):
         check_demo_actions(raw, spec, "old-demos")
+
+
+def test_demo_transitions_reward_timing(demo_dataset):
+    """Episode-end demos pay 1 at their last (successful) step only; per-step demos pay the success flag at
+    every step, as a per-step reward source pays the online episodes."""
+    from torchrl_d2r.training import demo_transitions, transition_keys
+
+    keys = transition_keys(False) + [("next", "success")]
+    end = demo_transitions(demo_dataset, keys, pixels=False)
+    step = demo_transitions(demo_dataset, keys, pixels=False, reward_mode="per_step")
+    success = step["next", "success"].float()
+    assert torch.equal(step["next", "reward"], success)
+    assert (success.sum() > end["next", "reward"].sum()) and end["next", "reward"].sum() == 3  # 3 demos
+    assert torch.equal(end["next", "reward"], (end["next", "done"] & end["next", "success"]).float())
+    with pytest.raises(ValueError, match="reward_mode must be one of"):
+        demo_transitions(demo_dataset, keys, pixels=False, reward_mode="dense")

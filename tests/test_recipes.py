@@ -60,6 +60,19 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     assert (run / "checkpoint.pt").stat().st_size > 0
 
 
+def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):
+    """``reward.mode=per_step`` (the paper's Fig. 2 setup): the critic pays every step, the monitor counts
+    every step of every collected episode, and the per-step reward is logged."""
+    run = _run("ibrl", "premature", demo_dataset, tmp_path, extra=["reward.mode=per_step", "reward.fp_rate=1.0"])
+    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
+    assert COMMON_KEYS | {"train/reward_per_step"} <= logged
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["episodes"] == 5 * 20  # 4 collected + 1 BC warm-up episode of 20 steps, every step counted
+    (csv,) = run.rglob("scalars/train/reward_per_step.csv")
+    per_step = [float(x.split(",")[1]) for x in csv.read_text().splitlines()]
+    assert len(per_step) == 2 and all(0.0 <= r <= 1.0 for r in per_step)
+
+
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3"])
 def test_recipe_with_a_pixel_policy(algo, demo_dataset, tmp_path):
     """Pixel agents: each network behind a DrQ encoder of the 84 px policy camera, demos' policy view in the

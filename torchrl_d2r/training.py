@@ -16,9 +16,21 @@ __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_ke
            "to_training_data",
            "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
-           "make_recipe_transitions"]
+           "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
+
+
+REWARD_TIMINGS = ("episode_end", "per_step")
+
+
+def reward_timing(reward) -> str:
+    """``reward.mode``: ``"episode_end"`` (default; the paper's RL setup) or ``"per_step"`` (its motivating
+    example, Fig. 2, where the critic is asked at every step)."""
+    mode = reward.get("mode", None) or "episode_end"
+    if mode not in REWARD_TIMINGS:
+        raise ValueError(f"reward.mode must be one of {REWARD_TIMINGS}, got {mode!r}.")
+    return mode
 
 
 def _vlm_transform(cfg: dict) -> VLMRewardTransform:
@@ -58,7 +70,7 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
     backend = None if name == "roboclip" else make_backend(cfg["critic"])
     model = make_reward_model(name, backend, instruction=instruction, demo=demo, threshold=cfg.get("threshold"),
                               s3d_files=s3d, calibration_demos=demos)
-    return VLMRewardTransform(model)
+    return VLMRewardTransform(model, mode=reward_timing(cfg))
 
 
 def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: int = 0, pixels: bool = False,
@@ -74,6 +86,9 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
             (confusion-model critics with ``fp_rate`` / ``fn_rate``; ``progress_key``, default
             ``grasp_success``, is the MetaWorld info flag that makes a failed episode a premature false
             positive — coffee-push never reports ``grasp_success`` on a push, ``near_object`` fits it).
+            ``mode`` (see :func:`reward_timing`): ``episode_end`` (default) rewards the last step only;
+            ``per_step`` rewards every step (``gt``: the success flag; ``vlm``: the clip so far; the confusion
+            critics: that step's state) and the monitor then counts every step.
 
     Keyword Args:
         max_steps, seed, pixels, policy_size, shadows: see :func:`~torchrl_d2r.envs.make_env`.
@@ -82,9 +97,11 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     source = reward.source
     if source not in REWARD_SOURCES:
         raise ValueError(f"unknown reward source {source!r}; use one of {REWARD_SOURCES}.")
+    per_step = reward_timing(reward) == "per_step"
     kwargs = dict(max_steps=max_steps, seed=seed, pixels=pixels, policy_size=policy_size, shadows=shadows)
+    monitor = RewardHackingMonitor(every_step=per_step)
     if source == "gt":
-        return TransformedEnv(make_env(task, reward_mode="gt_sparse", **kwargs), RewardHackingMonitor())
+        return TransformedEnv(make_env(task, reward_mode="gt_step" if per_step else "gt_sparse", **kwargs), monitor)
     if source == "vlm":
         transform = _vlm_transform({**dict(reward), "task": task, "demos": demos})
         # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
@@ -92,12 +109,13 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
         on_demand = reward.get("render_on_demand", True) and transform.mode == "episode_end" and k is not None
         base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames="episode_end" if on_demand else "all",
                         critic_num_frames=k or 5, **kwargs)
-        return TransformedEnv(base, Compose(transform, RewardHackingMonitor()))
+        return TransformedEnv(base, Compose(transform, monitor))
     progress = reward.get("progress_key", None) or "grasp_success"
     base = make_env(task, reward_mode="none", info_keys=(progress,), **kwargs)
     critic = ConfusionModelReward(source, in_keys=["success", ("info", progress)], fp_rate=reward.get("fp_rate", 1.0),
-                                  fn_rate=reward.get("fn_rate", 0.31), seed=seed)
-    return TransformedEnv(base, Compose(critic, RewardHackingMonitor()))
+                                  fn_rate=reward.get("fn_rate", 0.31), mode="per_step" if per_step else "episode_end",
+                                  seed=seed)
+    return TransformedEnv(base, Compose(critic, monitor))
 
 
 def reward_monitor(env) -> RewardHackingMonitor:
@@ -174,9 +192,10 @@ def augment_pixels(batch: TensorDictBase, *, pad: int = 4) -> TensorDictBase:
 
 def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: int | None = None,
                      terminal_at_end: bool = True, n_steps: int = 1, gamma: float = 0.99,
-                     action_spec=None) -> TensorDictBase:
+                     action_spec=None, reward_mode: str = "episode_end") -> TensorDictBase:
     """Demo transitions from a LeRobot dataset (``d2r collect``), with their GT sparse rewards (n-step ones
-    with ``n_steps > 1``, see :func:`to_training_data`).
+    with ``n_steps > 1``, see :func:`to_training_data`); with ``reward_mode="per_step"`` the reward is the GT
+    success flag at every step (``next.success``), matching a per-step reward source's timing.
 
     With ``action_spec`` (the env's), demo actions outside its bounds are refused: a learner that acts in
     the action space must not train its critic or BC policy on actions it can never take.
@@ -197,6 +216,11 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
     data = buffer[:]
     if action_spec is not None:
         check_demo_actions(data["action"], action_spec, path)
+    if reward_mode not in REWARD_TIMINGS:
+        raise ValueError(f"demo_transitions: reward_mode must be one of {REWARD_TIMINGS}, got {reward_mode!r}.")
+    if reward_mode == "per_step":
+        data["next", "reward"] = data["next", "success"].to(data["next", "reward"].dtype).reshape(
+            data["next", "reward"].shape)
     return to_training_data(data, keys, terminal_at_end=terminal_at_end, n_steps=n_steps, gamma=gamma)
 
 
@@ -281,10 +305,12 @@ class EpisodeLog:
 
 
 def batch_metrics(batch: TensorDictBase, monitor: RewardHackingMonitor) -> dict[str, float]:
-    """Per collected batch: mean reward and GT success of its finished episodes, and the monitor's rates."""
+    """Per collected batch: mean reward and GT success of its finished episodes' last steps, the mean reward
+    per step (what a per-step reward source pays), and the monitor's rates."""
     done = batch["next", "done"].squeeze(-1)
     metrics = {
         "train/reward": float(batch["next", "reward"][done].mean()) if done.any() else 0.0,
+        "train/reward_per_step": float(batch["next", "reward"].mean()),
         "train/gt_success": float(batch["next", "success"][done].float().mean()) if done.any() else 0.0,
     }
     metrics.update({f"reward_monitor/{k}": v for k, v in monitor.rates().items()})
@@ -314,7 +340,8 @@ def make_recipe_demos(cfg, env) -> tuple[list, TensorDictBase]:
     keys = transition_keys(cfg.env.pixels, n_steps=cfg.optim.n_steps)
     return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
                                   terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
-                                  gamma=cfg.optim.gamma, action_spec=env.action_spec)
+                                  gamma=cfg.optim.gamma, action_spec=env.action_spec,
+                                  reward_mode=reward_timing(cfg.reward))
 
 
 def make_recipe_transitions(cfg, td: TensorDictBase, keys: list) -> TensorDictBase:

@@ -19,7 +19,15 @@ from pathlib import Path
 import numpy as np
 
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)"}
-COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple", "vlm": "tab:green"}
+COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple", "vlm": "tab:green",
+          "gt-step": "tab:cyan", "premature-step": "tab:brown", "strict-step": "tab:pink"}
+
+
+def reward_key(source: str) -> str:
+    """What the agent was paid: the episode-end reward (the rewarded fraction of episodes), or for the
+    per-step sources (``*-step``) the mean reward per step."""
+    return "train/reward_per_step" if source.endswith("-step") else "train/reward"
+
 
 
 def read_scalar(run: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +87,7 @@ def main() -> None:
             color = COLORS.get(source, "k")
             curves = {0: [], 1: [], 2: []}
             for seed, run, _ in sorted(runs):
-                for i, key in enumerate(("eval/success_rate", "train/gt_success", "train/reward")):
+                for i, key in enumerate(("eval/success_rate", "train/gt_success", reward_key(source))):
                     x, y = read_scalar(run, key)
                     if i:
                         x, y = binned(x, y, args.bin)
@@ -95,7 +103,7 @@ def main() -> None:
             last_two = [read_scalar(run, "eval/success_rate")[1][-2:].mean() for _, run, _ in runs]
             last, rewarded = [], []
             for _, run, _ in runs:
-                for key, into in (("train/gt_success", last), ("train/reward", rewarded)):
+                for key, into in (("train/gt_success", last), (reward_key(source), rewarded)):
                     x, y = read_scalar(run, key)
                     into.append(y[x > x.max() - args.bin].mean() if len(x) else float("nan"))
             fpr = [r["fpr"] for _, _, r in runs]
@@ -104,7 +112,7 @@ def main() -> None:
             print(f"| {algo} | {task} | {source} | {len(runs)} | {np.mean(finals):.2f} ({per_seed}) "
                   f"| {np.mean(last_two):.2f} | {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.3f} | {np.mean(fnr):.3f} |")
         for ax, title in zip(axes, ("held-out GT eval success", "GT success of training episodes",
-                                    "reward trained on (rewarded fraction)")):
+                                    "reward trained on (rewarded fraction; *-step: per step)")):
             ax.set_title(title)
             ax.set_xlabel("env frames")
             ax.set_ylim(-0.02, 1.02)

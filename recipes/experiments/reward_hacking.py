@@ -23,6 +23,12 @@ RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--
 SOURCES = {"gt": ["reward.source=gt"], "premature": ["reward.source=premature", "reward.fp_rate=0.26"],
            "premature-near": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=near_object"],
            "strict": ["reward.source=strict", "reward.fn_rate=0.31"]}
+# the paper's motivating example (§3, Fig. 2): the critic asked at every step. premature-step is fooled in every
+# episode (fp_rate 1: each step the object is held pays like a solved one), strict-step misses 31 % of episodes
+PER_STEP = ["reward.mode=per_step"]
+SOURCES.update({"gt-step": ["reward.source=gt", *PER_STEP],
+                "premature-step": ["reward.source=premature", "reward.fp_rate=1.0", *PER_STEP],
+                "strict-step": ["reward.source=strict", "reward.fn_rate=0.31", *PER_STEP]})
 
 
 def record(results_path: Path, name: str, run: Path) -> None:

@@ -10,6 +10,7 @@ env:
   seed: 0
 reward:
   source: gt              # gt | vlm | premature | strict
+  mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
   fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
   progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
   fn_rate: 0.31           # strict: P(miss) on a success

@@ -21,7 +21,7 @@ __all__ = ["ConfusionModelReward", "RewardHackingMonitor"]
 
 
 class ConfusionModelReward(Transform):
-    """An episode-end binary reward with errors defined from the simulator's state.
+    """A binary reward with errors defined from the simulator's state.
 
     - ``"premature"``: fires on every true success (TPR 100 %) and also, with probability ``fp_rate``, on
       a failed episode in which the progress signal (e.g. MetaWorld's ``grasp_success``) was on at some
@@ -29,8 +29,15 @@ class ConfusionModelReward(Transform):
     - ``"strict"``: never fires without success (FPR 0) and misses each true success with probability
       ``fn_rate`` — the paper's optimized critic (TPR ≈ 69 %: ``fn_rate=0.31``).
 
-    Success is the env's GT ``success`` at the episode's last step (what the VLM critic judges: the final
-    frame). The reward is written at the last step, 0 elsewhere, with the decision in ``decision_key``.
+    In ``mode="episode_end"`` (the paper's RL setup) success is the env's GT ``success`` at the episode's
+    last step (what the VLM critic judges: the final frame); the reward is written at the last step, 0
+    elsewhere. In ``mode="per_step"`` (the paper's motivating example, §3 / Fig. 2, where the VLM is queried
+    at every step) the decision is made at every step from that step's state: premature fires where the
+    progress flag is on *now* (holding the object counts, having held it does not), strict where the task
+    is solved now. A VLM misjudges the same scene consistently, so per step the error draw is made once per
+    episode, at reset: with probability ``fp_rate`` an episode's progress states all look like success
+    (premature), with probability ``fn_rate`` its successes are all missed (strict). The decision is in
+    ``decision_key`` at every step.
 
     Args:
         kind: ``"premature"`` or ``"strict"``.
@@ -38,11 +45,22 @@ class ConfusionModelReward(Transform):
         out_keys: ``[reward_key]``.
 
     Keyword Args:
+        mode: ``"episode_end"`` or ``"per_step"``.
         fp_rate: premature's probability of firing on a failed episode with progress.
         fn_rate: strict's probability of missing a success.
         done_key: what ends an episode.
         decision_key: where the decision is written.
         seed: seeds the error draws.
+
+    Examples:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from torchrl_d2r.envs import make_env
+        >>> base = make_env("metaworld/assembly", reward_mode="none", info_keys=("grasp_success",))
+        >>> env = TransformedEnv(base, Compose(ConfusionModelReward("premature", fp_rate=0.26),
+        ...                                    RewardHackingMonitor()))
+        >>> td = env.rollout(100)
+        >>> bool(td["next", "reward"][:-1].any())  # episode-end: nothing before the last step
+        False
     """
 
     def __init__(
@@ -51,6 +69,7 @@ class ConfusionModelReward(Transform):
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
         *,
+        mode: Literal["episode_end", "per_step"] = "episode_end",
         fp_rate: float = 1.0,
         fn_rate: float = 0.31,
         done_key: NestedKey = "done",
@@ -59,6 +78,8 @@ class ConfusionModelReward(Transform):
     ) -> None:
         if kind not in ("premature", "strict"):
             raise ValueError(f"{type(self).__name__}: kind must be 'premature' or 'strict', got {kind!r}.")
+        if mode not in ("episode_end", "per_step"):
+            raise ValueError(f"{type(self).__name__}: mode must be 'episode_end' or 'per_step', got {mode!r}.")
         for name, rate in (("fp_rate", fp_rate), ("fn_rate", fn_rate)):
             if not 0.0 <= rate <= 1.0:
                 raise ValueError(f"{type(self).__name__}: {name} must be in [0, 1], got {rate}.")
@@ -66,12 +87,14 @@ class ConfusionModelReward(Transform):
         out_keys = list(out_keys) if out_keys is not None else ["reward"]
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.kind = kind
+        self.mode = mode
         self.fp_rate = fp_rate
         self.fn_rate = fn_rate
         self.done_key = done_key
         self.decision_key = decision_key
         self._generator = torch.Generator().manual_seed(seed)
         self._progress_seen: torch.Tensor | None = None
+        self._episode_u: torch.Tensor | None = None  # per_step: the episode's error draw
 
     def _flat(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
         hint = ". For the premature critic, build the env with make_env(..., info_keys=('grasp_success',))."
@@ -81,7 +104,11 @@ class ConfusionModelReward(Transform):
         n = max(1, tensordict_reset.batch_size.numel())
         if self._progress_seen is None or self._progress_seen.numel() != n:
             self._progress_seen = torch.zeros(n, dtype=torch.bool)
-        self._progress_seen[reset_mask(tensordict, n)] = False
+            self._episode_u = torch.zeros(n)
+        mask = reset_mask(tensordict, n)
+        self._progress_seen[mask] = False
+        if self.mode == "per_step":
+            self._episode_u[mask] = torch.rand(int(mask.sum()), generator=self._generator)
         tensordict_reset.set(self.decision_key, torch.zeros(*tensordict_reset.batch_size, 1, dtype=torch.bool))
         return tensordict_reset
 
@@ -90,19 +117,28 @@ class ConfusionModelReward(Transform):
         n = success.numel()
         if self._progress_seen is None or self._progress_seen.numel() != n:
             raise RuntimeError(f"{type(self).__name__}: step before reset; reset the env first.")
-        if self.kind == "premature":
-            self._progress_seen |= self._flat(next_tensordict, self.in_keys[1]).cpu() > 0.5
-        done = self._flat(next_tensordict, self.done_key).bool().cpu()
-        u = torch.rand(n, generator=self._generator)
-        if self.kind == "premature":
-            decision = success | (self._progress_seen & (u < self.fp_rate))
+        if self.mode == "per_step":
+            decision = self._decide(success, self._progress_now(next_tensordict), self._episode_u)
         else:
-            decision = success & (u >= self.fn_rate)
-        decision = decision & done
+            if self.kind == "premature":
+                self._progress_seen |= self._progress_now(next_tensordict)
+            done = self._flat(next_tensordict, self.done_key).bool().cpu()
+            u = torch.rand(n, generator=self._generator)
+            decision = self._decide(success, self._progress_seen, u) & done
         shape = (*next_tensordict.batch_size, 1)
         next_tensordict.set(self.out_keys[0], decision.float().reshape(shape).to(next_tensordict.device))
         next_tensordict.set(self.decision_key, decision.reshape(shape).to(next_tensordict.device))
         return next_tensordict
+
+    def _progress_now(self, next_tensordict: TensorDictBase) -> torch.Tensor:
+        if self.kind != "premature":
+            return torch.zeros(0, dtype=torch.bool)  # strict never reads the progress flag
+        return self._flat(next_tensordict, self.in_keys[1]).cpu() > 0.5
+
+    def _decide(self, success: torch.Tensor, progress: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        if self.kind == "premature":
+            return success | (progress & (u < self.fp_rate))
+        return success & (u >= self.fn_rate)
 
     def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
         return unit_reward_spec(reward_spec, self.out_keys[0])
@@ -113,14 +149,16 @@ class ConfusionModelReward(Transform):
         return observation_spec
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(kind={self.kind!r}, fp_rate={self.fp_rate}, fn_rate={self.fn_rate}, "
+        return (f"{type(self).__name__}(kind={self.kind!r}, mode={self.mode!r}, fp_rate={self.fp_rate}, fn_rate={self.fn_rate}, "
                 f"in_keys={self.in_keys}, out_keys={self.out_keys})")
 
 
 class RewardHackingMonitor(Transform):
-    """Counts, per finished episode, the reward source's decision against GT success at the last step.
+    """Counts the reward source's decisions against GT success: the running FPR/FNR of the reward trained on.
 
-    Put it after the reward transform. ``rates()`` gives the running FPR/FNR of the reward actually trained on;
+    Put it after the reward transform. By default it counts one decision per finished episode, the reward
+    at its last step against GT success there (episode-end rewards); with ``every_step`` it counts every
+    step's reward against that step's success (per-step rewards). ``rates()`` gives the running rates;
     ``log_stats`` writes them to a TorchRL logger. It changes nothing in the data.
 
     Args:
@@ -129,20 +167,24 @@ class RewardHackingMonitor(Transform):
     Keyword Args:
         done_key: what ends an episode.
         threshold: a reward above it counts as the source saying "success".
+        every_step: count every step, not only episode ends.
     """
 
     def __init__(self, in_keys: Sequence[NestedKey] | None = None, *, done_key: NestedKey = "done",
-                 threshold: float = 0.5) -> None:
+                 threshold: float = 0.5, every_step: bool = False) -> None:
         super().__init__(in_keys=list(in_keys) if in_keys is not None else ["reward", "success"])
         self.done_key = done_key
         self.threshold = threshold
+        self.every_step = every_step
         self.counts = {"tp": 0, "fp": 0, "tn": 0, "fn": 0}
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        done = next_tensordict.get(self.done_key).reshape(-1).bool()
-        if done.any():
-            fired = (next_tensordict.get(self.in_keys[0]).reshape(-1) > self.threshold)[done]
-            success = next_tensordict.get(self.in_keys[1]).reshape(-1).bool()[done]
+        counted = next_tensordict.get(self.done_key).reshape(-1).bool()
+        if self.every_step:
+            counted = torch.ones_like(counted)
+        if counted.any():
+            fired = (next_tensordict.get(self.in_keys[0]).reshape(-1) > self.threshold)[counted]
+            success = next_tensordict.get(self.in_keys[1]).reshape(-1).bool()[counted]
             self.counts["tp"] += int((fired & success).sum())
             self.counts["fp"] += int((fired & ~success).sum())
             self.counts["tn"] += int((~fired & ~success).sum())
@@ -150,7 +192,8 @@ class RewardHackingMonitor(Transform):
         return next_tensordict
 
     def rates(self) -> dict[str, float]:
-        """Episodes seen, FPR, FNR, and the fraction the source rewarded vs the true success rate."""
+        """Decisions counted (``episodes``; steps with ``every_step``), FPR, FNR, and the fraction the source
+        rewarded vs the true success rate."""
         c = self.counts
         neg, pos = c["fp"] + c["tn"], c["tp"] + c["fn"]
         n = neg + pos
