@@ -73,6 +73,25 @@ def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):
     assert len(per_step) == 2 and all(0.0 <= r <= 1.0 for r in per_step)
 
 
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3"])
+def test_probe_reads_a_finished_run(algo, demo_dataset, tmp_path):
+    """recipes/experiments/probe_critic.py rebuilds the trained agent from the run's hydra config and
+    checkpoint: the actor's actions on the demo states differ from the demos' (a barely trained actor), and
+    the critic's values are finite."""
+    sys.path.insert(0, str(ROOT / "recipes" / "experiments"))
+    from probe_critic import load_agent, probe
+
+    _run(algo, "gt", demo_dataset, tmp_path)
+    cfg, _, actor, _ = load_agent(tmp_path)
+    checkpoint = torch.load(next(tmp_path.rglob("checkpoint.pt")))
+    name, value = next(iter(checkpoint["actor"].items()))
+    assert torch.equal(dict(actor.named_parameters())[name].detach(), value)  # the trained weights, not fresh ones
+    rows = probe(tmp_path)
+    assert len(rows) == 3
+    for row in rows:
+        assert row["gap"] > 0 and all(torch.isfinite(torch.tensor(v)) for v in row.values())
+
+
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3"])
 def test_recipe_with_a_pixel_policy(algo, demo_dataset, tmp_path):
     """Pixel agents: each network behind a DrQ encoder of the 84 px policy camera, demos' policy view in the
