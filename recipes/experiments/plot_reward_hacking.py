@@ -77,8 +77,9 @@ def main() -> None:
     for name, res in results.items():
         algo, task, source, seed = parse_run_name(name)
         groups[(algo, task)][source].append((int(seed[1:]), Path(res["run"]), res))
+    last_k = f"last {args.bin / 1000:g}k frames"
     print("| algo | task | reward | seeds | final eval GT success (per seed) | eval GT success, last 2 evals | "
-          "train GT success, last 2k frames | rewarded, last 2k frames | monitor FPR, whole run | "
+          f"train GT success, {last_k} | rewarded, {last_k} | monitor FPR, whole run | "
           "monitor FNR, whole run |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for (algo, task), sources in sorted(groups.items()):

@@ -89,7 +89,7 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for run in args.runs:
         for third, row in zip(("first third", "middle third", "last third"), probe(run)):
-            print(f"| {run.name} | {third} | {row['gap']:.3f} | {row['q_demo']:.3f} | {row['q_actor']:.3f} |")
+            print(f"| {run} | {third} | {row['gap']:.3f} | {row['q_demo']:.3f} | {row['q_actor']:.3f} |")
 
 
 if __name__ == "__main__":
