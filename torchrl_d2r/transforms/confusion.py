@@ -149,8 +149,8 @@ class ConfusionModelReward(Transform):
         return observation_spec
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(kind={self.kind!r}, mode={self.mode!r}, fp_rate={self.fp_rate}, fn_rate={self.fn_rate}, "
-                f"in_keys={self.in_keys}, out_keys={self.out_keys})")
+        return (f"{type(self).__name__}(kind={self.kind!r}, mode={self.mode!r}, fp_rate={self.fp_rate}, "
+                f"fn_rate={self.fn_rate}, in_keys={self.in_keys}, out_keys={self.out_keys})")
 
 
 class RewardHackingMonitor(Transform):
