@@ -10,7 +10,7 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_d2r.envs import make_env
-from torchrl_d2r.transforms import ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
+from torchrl_d2r.transforms import REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
 
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
@@ -19,9 +19,6 @@ __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_ke
            "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
-
-
-REWARD_TIMINGS = ("episode_end", "per_step")
 
 
 def reward_timing(reward) -> str:
@@ -97,7 +94,8 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     source = reward.source
     if source not in REWARD_SOURCES:
         raise ValueError(f"unknown reward source {source!r}; use one of {REWARD_SOURCES}.")
-    per_step = reward_timing(reward) == "per_step"
+    mode = reward_timing(reward)
+    per_step = mode == "per_step"
     kwargs = dict(max_steps=max_steps, seed=seed, pixels=pixels, policy_size=policy_size, shadows=shadows)
     monitor = RewardHackingMonitor(every_step=per_step)
     if source == "gt":
@@ -113,8 +111,7 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     progress = reward.get("progress_key", None) or "grasp_success"
     base = make_env(task, reward_mode="none", info_keys=(progress,), **kwargs)
     critic = ConfusionModelReward(source, in_keys=["success", ("info", progress)], fp_rate=reward.get("fp_rate", 1.0),
-                                  fn_rate=reward.get("fn_rate", 0.31), mode="per_step" if per_step else "episode_end",
-                                  seed=seed)
+                                  fn_rate=reward.get("fn_rate", 0.31), mode=mode, seed=seed)
     return TransformedEnv(base, Compose(critic, monitor))
 
 
@@ -200,6 +197,8 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
     With ``action_spec`` (the env's), demo actions outside its bounds are refused: a learner that acts in
     the action space must not train its critic or BC policy on actions it can never take.
     """
+    if reward_mode not in REWARD_TIMINGS:
+        raise ValueError(f"demo_transitions: reward_mode must be one of {REWARD_TIMINGS}, got {reward_mode!r}.")
     from torchrl_d2r.data import load_demo_buffer
     from torchrl_d2r.data.lerobot_io import read_sidecar
 
@@ -216,8 +215,6 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
     data = buffer[:]
     if action_spec is not None:
         check_demo_actions(data["action"], action_spec, path)
-    if reward_mode not in REWARD_TIMINGS:
-        raise ValueError(f"demo_transitions: reward_mode must be one of {REWARD_TIMINGS}, got {reward_mode!r}.")
     if reward_mode == "per_step":
         data["next", "reward"] = data["next", "success"].to(data["next", "reward"].dtype).reshape(
             data["next", "reward"].shape)

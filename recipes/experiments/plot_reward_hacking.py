@@ -29,7 +29,6 @@ def reward_key(source: str) -> str:
     return "train/reward_per_step" if source.endswith("-step") else "train/reward"
 
 
-
 def read_scalar(run: Path, key: str) -> tuple[np.ndarray, np.ndarray]:
     path = next(run.glob(f"*/scalars/{key}.csv"), None)
     if path is None:

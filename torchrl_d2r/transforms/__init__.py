@@ -1,7 +1,8 @@
 """TorchRL transforms: the VLM critic as a reward, confusion-model critics, the reward-hacking monitor."""
 from __future__ import annotations
 
+from torchrl_d2r.transforms._episode import REWARD_TIMINGS, RewardTiming
 from torchrl_d2r.transforms.confusion import ConfusionModelReward, RewardHackingMonitor
 from torchrl_d2r.transforms.vlm_reward import VLMRewardTransform
 
-__all__ = ["ConfusionModelReward", "RewardHackingMonitor", "VLMRewardTransform"]
+__all__ = ["ConfusionModelReward", "RewardHackingMonitor", "VLMRewardTransform", "REWARD_TIMINGS", "RewardTiming"]

@@ -1,13 +1,19 @@
-"""Helpers the episode-end reward transforms share: per-env views of a batched tensordict, the partial-reset
-mask, and the reward spec they write."""
+"""Helpers the episode-end reward transforms share: their reward timings, per-env views of a batched
+tensordict, the partial-reset mask, and the reward spec they write."""
 from __future__ import annotations
+
+from typing import Literal, get_args
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, TensorSpec
 
-__all__ = ["per_env", "reset_mask", "unit_reward_spec"]
+__all__ = ["RewardTiming", "REWARD_TIMINGS", "per_env", "reset_mask", "unit_reward_spec"]
+
+# when a reward transform decides: once, at the episode's last step, or at every step
+RewardTiming = Literal["episode_end", "per_step"]
+REWARD_TIMINGS: tuple[str, ...] = get_args(RewardTiming)
 
 
 def per_env(transform, td: TensorDictBase, key: NestedKey, hint: str = "") -> torch.Tensor:

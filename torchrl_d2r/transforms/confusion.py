@@ -15,7 +15,8 @@ from tensordict.utils import NestedKey
 from torchrl.data import Binary, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
-from torchrl_d2r.transforms._episode import per_env, reset_mask, unit_reward_spec
+from torchrl_d2r.transforms._episode import (REWARD_TIMINGS, RewardTiming, per_env, reset_mask,
+                                             unit_reward_spec)
 
 __all__ = ["ConfusionModelReward", "RewardHackingMonitor"]
 
@@ -69,7 +70,7 @@ class ConfusionModelReward(Transform):
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
         *,
-        mode: Literal["episode_end", "per_step"] = "episode_end",
+        mode: RewardTiming = "episode_end",
         fp_rate: float = 1.0,
         fn_rate: float = 0.31,
         done_key: NestedKey = "done",
@@ -78,7 +79,7 @@ class ConfusionModelReward(Transform):
     ) -> None:
         if kind not in ("premature", "strict"):
             raise ValueError(f"{type(self).__name__}: kind must be 'premature' or 'strict', got {kind!r}.")
-        if mode not in ("episode_end", "per_step"):
+        if mode not in REWARD_TIMINGS:
             raise ValueError(f"{type(self).__name__}: mode must be 'episode_end' or 'per_step', got {mode!r}.")
         for name, rate in (("fp_rate", fp_rate), ("fn_rate", fn_rate)):
             if not 0.0 <= rate <= 1.0:

@@ -14,12 +14,11 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_d2r.critics.frames import subsample_indices
 from torchrl_d2r.critics.base import RewardModel
-from torchrl_d2r.transforms._episode import per_env, reset_mask, unit_reward_spec
+from torchrl_d2r.transforms._episode import REWARD_TIMINGS, RewardTiming, per_env, reset_mask, unit_reward_spec
 from torchrl_d2r.vlm.base import VLMError
 
 __all__ = ["VLMRewardTransform"]
 
-Mode = Literal["episode_end", "per_step"]
 
 
 class VLMRewardTransform(Transform):
@@ -66,7 +65,7 @@ class VLMRewardTransform(Transform):
         out_keys: Sequence[NestedKey] | None = None,
         *,
         instruction: str | None = None,
-        mode: Mode = "episode_end",
+        mode: RewardTiming = "episode_end",
         done_key: NestedKey = "done",
         p_success_key: NestedKey = "vlm_p_success",
         success_key: NestedKey = "vlm_success",
@@ -77,7 +76,7 @@ class VLMRewardTransform(Transform):
         out_keys = list(out_keys) if out_keys is not None else ["reward"]
         if len(in_keys) != 1 or len(out_keys) != 1:
             raise ValueError(f"{type(self).__name__} takes one frame key and one reward key, got {in_keys}, {out_keys}.")
-        if mode not in ("episode_end", "per_step"):
+        if mode not in REWARD_TIMINGS:
             raise ValueError(f"{type(self).__name__}: mode must be 'episode_end' or 'per_step', got {mode!r}.")
         if on_unscored not in ("raise", "mark"):
             raise ValueError(f"{type(self).__name__}: on_unscored must be 'raise' or 'mark', got {on_unscored!r}.")
