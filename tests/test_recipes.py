@@ -31,6 +31,8 @@ def _run(algo, source, demo_dataset, tmp_path, extra=()):
         args += ["collector.warmup_episodes=1"]
     res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
+    # the recipes' collectors leave the env's transforms alone (make_recipe_collector), so torchrl does not warn
+    assert "missing transforms required by the policy" not in res.stderr
     (run,) = [p for p in log_dir.iterdir() if p.is_dir()]
     return run
 

@@ -331,6 +331,21 @@ def make_recipe_env(cfg, *, train: bool = True):
                            shadows=cfg.env.shadows, demos=cfg.demos.path)
 
 
+def make_recipe_collector(cfg, env, policy):
+    """A recipe's :class:`~torchrl.collectors.Collector` (``cfg.collector``): whole episodes per batch from
+    ``env`` with ``policy``.
+
+    The policies here are not recurrent, so the collector is told not to add transforms to ``env``: torchrl
+    0.14 otherwise warns on every non-recurrent policy that it "needs" an InitTracker, and from v0.15 would
+    append one, changing the env's specs under the user.
+    """
+    from torchrl.collectors import Collector
+
+    return Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
+                     total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames,
+                     auto_register_policy_transforms=False)
+
+
 def make_recipe_demos(cfg, env) -> tuple[list, TensorDictBase]:
     """A recipe's transition keys and its demo transitions (``cfg.demos``, n-step per ``cfg.optim``), with the
     demo actions checked against ``env``'s action space."""

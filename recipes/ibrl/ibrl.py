@@ -7,12 +7,11 @@ from __future__ import annotations
 import time
 
 import hydra
-from torchrl.collectors import Collector
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
                                   log_metrics, reward_monitor, start_run)
-from utils import (make_demo_data, make_environment, make_ibrl_agent, make_loss_module, make_optimizers,
-                   make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
+from utils import (make_collector, make_demo_data, make_environment, make_ibrl_agent, make_loss_module,
+                   make_optimizers, make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
 
 @hydra.main(version_base="1.3", config_path="", config_name="config")
@@ -30,8 +29,7 @@ def main(cfg):  # noqa: C901
     episodes = EpisodeLog(run_dir / "episodes.jsonl")
     warmup = warm_up_with_bc(cfg, env, bc, rb, keys, episodes)  # before the collector resets the env
     monitor = reward_monitor(env)
-    collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
-                          total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames)
+    collector = make_collector(cfg, env, policy)
     log_metrics(logger, {"train/bc_loss": bc_loss, "train/bc_warmup_gt_success": warmup}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
     for batch in collector:

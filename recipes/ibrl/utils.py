@@ -10,6 +10,7 @@ from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_acto
 from torchrl_d2r.training import augment_pixels, warm_up
 # The environment, demo and transition factories are shared by both recipes; the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_demos as make_demo_data  # noqa: F401
+from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
 from torchrl_d2r.training import make_recipe_transitions as make_transitions
 

@@ -13,11 +13,10 @@ from __future__ import annotations
 import time
 
 import hydra
-from torchrl.collectors import Collector
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
                                   log_metrics, reward_monitor, start_run)
-from utils import (make_environment, make_loss_module, make_optimizers, make_policy, make_replay_buffer,
+from utils import (make_collector, make_environment, make_loss_module, make_optimizers, make_policy, make_replay_buffer,
                    make_rlpd_agent, make_transitions, train_metrics, warm_up_randomly)
 
 
@@ -34,8 +33,7 @@ def main(cfg):
     episodes = EpisodeLog(run_dir / "episodes.jsonl")
     warmup = warm_up_randomly(cfg, env, rb, keys, episodes)  # before the collector resets the env
     monitor = reward_monitor(env)
-    collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
-                          total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames)
+    collector = make_collector(cfg, env, policy)
     if cfg.collector.warmup_episodes:
         log_metrics(logger, {"train/warmup_gt_success": warmup}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
