@@ -97,7 +97,7 @@ def main() -> None:
                 n = min((len(x) for x, _ in cs), default=0)
                 if n:
                     axes[i].plot(cs[0][0][:n], np.mean([y[:n] for _, y in cs], 0), color=color, lw=2.5,
-                                 label=f"{source} ({len(cs)} seeds)")
+                                 label=f"{source} ({len(cs)} seed{'s' if len(cs) > 1 else ''})")
             finals = [r["final_eval_success"] for _, _, r in runs]
             # one 10-episode evaluation is noisy (binomial sd ~0.16 at p = 0.5): also the mean of the last two
             last_two = [read_scalar(run, "eval/success_rate")[1][-2:].mean() for _, run, _ in runs]
