@@ -105,8 +105,8 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
         # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
         k = transform.critic.num_frames
         on_demand = reward.get("render_on_demand", True) and transform.mode == "episode_end" and k is not None
-        base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames="episode_end" if on_demand else "all",
-                        critic_num_frames=k or 5, **kwargs)
+        base = make_env(task, reward_mode="none", critic_pixels=True,
+                        critic_frames="episode_end" if on_demand else "all", critic_num_frames=k or 5, **kwargs)
         return TransformedEnv(base, Compose(transform, monitor))
     progress = reward.get("progress_key", None) or "grasp_success"
     base = make_env(task, reward_mode="none", info_keys=(progress,), **kwargs)

@@ -8,7 +8,8 @@ from torchrl.objectives import BCLoss, SoftUpdate
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
 from torchrl_d2r.training import augment_pixels, warm_up
-# The environment, demo and transition factories are shared by both recipes; the recipe imports them from here.
+# The environment, demo, collector and transition factories are shared by both recipes;
+# the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_demos as make_demo_data  # noqa: F401
 from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401

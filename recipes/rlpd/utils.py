@@ -11,7 +11,8 @@ from torchrl.objectives import SoftUpdate
 from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
 from torchrl_d2r.training import make_recipe_demos, warm_up
-# The environment and transition factories are shared by both recipes; the recipe imports them from here.
+# The environment, collector and transition factories are shared by both recipes;
+# the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
 from torchrl_d2r.training import make_recipe_transitions as make_transitions
