@@ -20,7 +20,6 @@ from torchrl_d2r.vlm.base import VLMError
 __all__ = ["VLMRewardTransform"]
 
 
-
 class VLMRewardTransform(Transform):
     """Makes a VLM critic the environment's reward.
 
