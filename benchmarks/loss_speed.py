@@ -1,14 +1,16 @@
 """Gradient updates/s of IBRLLoss, EnsembleTD3Loss and RLPDLoss (state and pixel inputs, CPU, batch 256).
 
 Usage:
-    .venv/bin/python benchmarks/loss_speed.py [--updates 30] [--batch 256] [--threads 1]
+    .venv/bin/python benchmarks/loss_speed.py [--updates 30] [--batch 256] [--threads 1] [--wide 1024]
 
 One update = loss forward, backward of all loss terms, an Adam step per network and a soft target update.
 State: 39-d MetaWorld observations, 256x256 networks, 10 Q heads each (the recipes' defaults; IBRL and TD3 take
 the min over a random pair in the target). TD3 is the IBRL repo's RLPD agent (recipes/rlpd/config_td3.yaml).
 Pixel: 84 px HWC
 uint8 frames through a DrQ encoder (4 conv layers of 32 channels) in front of each network, with random-shift
-augmentation. Ratios are to the IBRL state update in the same run. torch.compile is not used.
+augmentation. ``--wide W`` adds state rows with W x W networks (the IBRL repo's MetaWorld agents are 1024 wide),
+to price what the reference width would cost on this CPU. Ratios are to the IBRL state update (256 wide) in the
+same run. torch.compile is not used.
 """
 from __future__ import annotations
 
@@ -35,14 +37,15 @@ def _encoder(key: str = "pixels") -> TensorDictModule:
                                           nn.Tanh()), in_keys=[key], out_keys=["embedding"])
 
 
-def _nets(kind: str, pixels: bool, heads: int):
+def _nets(kind: str, pixels: bool, heads: int, width: int = 256):
     obs_key, dim = ("embedding", 50) if pixels else ("observation", OBS)
+    hidden = (width, width)
     if kind != "rlpd":
-        actor = make_deterministic_actor(dim, SPEC, obs_key=obs_key)
+        actor = make_deterministic_actor(dim, SPEC, obs_key=obs_key, hidden=hidden)
     else:
-        actor = make_tanh_normal_actor(dim, SPEC, obs_key=obs_key)
-    q = make_ensemble_qvalue(dim, ACT, obs_key=obs_key, num_heads=heads)
-    bc = make_deterministic_actor(dim, SPEC, obs_key=obs_key)
+        actor = make_tanh_normal_actor(dim, SPEC, obs_key=obs_key, hidden=hidden)
+    q = make_ensemble_qvalue(dim, ACT, obs_key=obs_key, num_heads=heads, hidden=hidden)
+    bc = make_deterministic_actor(dim, SPEC, obs_key=obs_key, hidden=hidden)
     if pixels:
         actor = TensorDictSequential(_encoder(), actor) if kind != "rlpd" else _pixel_sac_actor()
         q = TensorDictSequential(_encoder(), q)
@@ -72,9 +75,10 @@ def _batch(n: int, pixels: bool) -> TensorDict:
                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
 
 
-def updates_per_second(kind: str, pixels: bool, n_updates: int, batch: int, heads: int = 10) -> float:
+def updates_per_second(kind: str, pixels: bool, n_updates: int, batch: int, heads: int = 10,
+                       width: int = 256) -> float:
     torch.manual_seed(0)
-    actor, q, bc = _nets(kind, pixels, heads=heads)
+    actor, q, bc = _nets(kind, pixels, heads=heads, width=width)
     if kind == "ibrl":
         loss = IBRLLoss(actor, q, bc, action_spec=SPEC, num_min_qvalue_nets=2)
         keys = ("loss_actor", "loss_qvalue")
@@ -111,16 +115,20 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=30)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--wide", type=int, nargs="*", default=[], metavar="W",
+                        help="also time the state losses with W x W networks")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"{'loss':<10} {'input':<7} {'updates/s':>10} {'ratio':>7}")
+    print(f"{'loss':<10} {'input':<7} {'width':>6} {'updates/s':>10} {'ratio':>7}")
     base = None
-    for kind in ("ibrl", "td3", "rlpd"):
-        for pixels in (False, True):
-            n = args.updates if not pixels else max(3, args.updates // 10)
-            ups = updates_per_second(kind, pixels, n, args.batch)
-            base = base or ups
-            print(f"{kind:<10} {'pixels' if pixels else 'state':<7} {ups:10.2f} {ups / base:7.3f}", flush=True)
+    rows = [(kind, pixels, 256) for kind in ("ibrl", "td3", "rlpd") for pixels in (False, True)]
+    rows += [(kind, False, w) for w in args.wide for kind in ("ibrl", "td3", "rlpd")]
+    for kind, pixels, width in rows:
+        n = args.updates if not pixels else max(3, args.updates // 10)
+        ups = updates_per_second(kind, pixels, n, args.batch, width=width)
+        base = base or ups
+        print(f"{kind:<10} {'pixels' if pixels else 'state':<7} {width:>6} {ups:10.2f} {ups / base:7.3f}",
+              flush=True)
 
 
 if __name__ == "__main__":
