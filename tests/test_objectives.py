@@ -195,7 +195,9 @@ def test_ibrl_actor_in_a_collector():
     spec = env.action_spec
     loss = IBRLLoss(make_deterministic_actor(obs_dim, spec, hidden=(16,)), make_ensemble_qvalue(obs_dim, 4, hidden=(16,)),
                     make_deterministic_actor(obs_dim, spec, hidden=(16,)), action_spec=spec)
-    collector = Collector(env, IBRLActor(loss), frames_per_batch=5, total_frames=10)
+    # IBRLActor keeps no recurrent state: opt out of torchrl 0.14's InitTracker auto-registration, as the recipes do
+    collector = Collector(env, IBRLActor(loss), frames_per_batch=5, total_frames=10,
+                          auto_register_policy_transforms=False)
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2 and "ibrl_bc_chosen" in batches[0].keys()
