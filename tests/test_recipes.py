@@ -60,6 +60,32 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     if source == "strict":
         assert fp == 0
     assert (run / "checkpoint.pt").stat().st_size > 0
+    counts = _plot_module().episode_counts(run / "episodes.jsonl", chunk=40)
+    assert (counts["episodes"], counts["false_positives"]) == (n, fp)
+    assert counts["successes"] == sum(e["success"] for e in episodes) == sum(counts["per_chunk"])
+    assert counts["false_negatives"] == sum(e["success"] and e["reward"] < 0.5 for e in episodes)
+
+
+def _plot_module():
+    sys.path.insert(0, str(ROOT / "recipes" / "experiments"))
+    import plot_reward_hacking
+
+    return plot_reward_hacking
+
+
+def test_episode_counts_of_a_hand_written_log(tmp_path):
+    """The experiment table's episode counts: false positives/negatives, the frame of the first of each, and
+    the successes per chunk of frames (an episode logged at a chunk's last frame belongs to that chunk)."""
+    rows = [(100, 0.0, False), (200, 1.0, False), (300, 0.0, True), (300, 1.0, True), (400, 1.0, False),
+            (500, 0.0, True)]
+    path = tmp_path / "episodes.jsonl"
+    path.write_text("\n".join(json.dumps({"frames": f, "reward": r, "success": s}) for f, r, s in rows) + "\n")
+    counts = _plot_module().episode_counts(path, chunk=200)
+    assert counts == {"episodes": 6, "successes": 3, "rewarded": 3, "false_positives": 2, "false_negatives": 2,
+                      "first_fp": 200, "first_fn": 300, "per_chunk": [0, 2, 1]}
+    path.write_text("")
+    with pytest.raises(ValueError, match="no episodes logged"):
+        _plot_module().episode_counts(path)
 
 
 def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):

@@ -6,7 +6,9 @@
 Per (algorithm, task): three panels over env frames — held-out GT eval success, GT success of the training
 episodes, and the reward the agent was trained on (rewarded fraction of training episodes) — one colour per
 reward source, thin lines per seed, thick the mean over seeds. Training curves are averaged over 2,000-frame
-bins. Prints a Markdown table of the final numbers.
+bins. Prints a Markdown table of the final numbers, and one of the training episodes each run logged
+(``episodes.jsonl``): GT successes, rewarded episodes, rewarded failures (false positives) and unpaid successes
+(false negatives), the frame of the first of each, and the GT successes per ``--chunk`` frames.
 """
 from __future__ import annotations
 
@@ -58,6 +60,59 @@ def binned(x: np.ndarray, y: np.ndarray, width: float) -> tuple[np.ndarray, np.n
     return (keys + 1) * width, np.array([y[bins == k].mean() for k in keys])
 
 
+def episode_counts(path: Path, *, chunk: float = 20000) -> dict:
+    """Counts of one run's training episodes from its ``episodes.jsonl`` (one line per finished episode:
+    ``frames`` collected when it was logged, the ``reward`` its source paid at the last step, GT ``success``).
+
+    Returns ``episodes``, ``successes``, ``rewarded``, ``false_positives`` (paid, not successful),
+    ``false_negatives`` (successful, not paid), ``first_fp`` / ``first_fn`` (frames, None if never) and
+    ``per_chunk`` (GT successes in frames ``(0, chunk]``, ``(chunk, 2·chunk]``, …, up to the last episode's).
+    Only for episode-end rewards: a per-step source's last-step reward is not its decision for the episode.
+
+    Examples:
+        >>> import json, tempfile
+        >>> f = Path(tempfile.mkdtemp()) / "episodes.jsonl"
+        >>> _ = f.write_text("\\n".join(json.dumps(e) for e in [{"frames": 100, "reward": 1.0, "success": False},
+        ...                                                  {"frames": 200, "reward": 0.0, "success": True}]))
+        >>> c = episode_counts(f, chunk=100); (c["false_positives"], c["first_fn"], c["per_chunk"])
+        (1, 200, [0, 1])
+    """
+    episodes = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if not episodes:
+        raise ValueError(f"{path}: no episodes logged (an empty episodes.jsonl: the run never finished an episode).")
+    paid = [e["reward"] > 0.5 for e in episodes]
+    fp = [e["frames"] for e, r in zip(episodes, paid) if r and not e["success"]]
+    fn = [e["frames"] for e, r in zip(episodes, paid) if e["success"] and not r]
+    per_chunk = [0] * (int(np.ceil(max(e["frames"] for e in episodes) / chunk)))
+    for e in episodes:
+        if e["success"]:
+            per_chunk[max(int(np.ceil(e["frames"] / chunk)) - 1, 0)] += 1
+    return {"episodes": len(episodes), "successes": sum(e["success"] for e in episodes), "rewarded": sum(paid),
+            "false_positives": len(fp), "false_negatives": len(fn), "first_fp": min(fp, default=None),
+            "first_fn": min(fn, default=None), "per_chunk": per_chunk}
+
+
+def print_episode_table(groups: dict, chunk: float) -> None:
+    """The training-episode counts of every episode-end run, one row per run (see :func:`episode_counts`)."""
+    print(f"\n| run | episodes | GT successes | rewarded | rewarded failures (first at frame) | unpaid successes "
+          f"(first at frame) | GT successes per {chunk / 1000:g}k frames |")
+    print("|---|---|---|---|---|---|---|")
+    for (algo, task), sources in sorted(groups.items()):
+        for source, runs in sorted(sources.items()):
+            if source.endswith("-step"):
+                continue
+            for seed, run, _ in sorted(runs):
+                path = run / "episodes.jsonl"
+                if not path.is_file():
+                    print(f"| {algo}_{task}_{source}_s{seed} | (no episodes.jsonl in {run}) | | | | | |")
+                    continue
+                c = episode_counts(path, chunk=chunk)
+                first = lambda f: "" if f is None else f" ({f / 1000:g}k)"  # noqa: E731
+                print(f"| {algo}_{task}_{source}_s{seed} | {c['episodes']} | {c['successes']} | {c['rewarded']} | "
+                      f"{c['false_positives']}{first(c['first_fp'])} | {c['false_negatives']}{first(c['first_fn'])} "
+                      f"| {', '.join(map(str, c['per_chunk']))} |")
+
+
 def main() -> None:
     import matplotlib
 
@@ -68,6 +123,7 @@ def main() -> None:
     parser.add_argument("--out", required=True, nargs="+", help="experiment folders (their results.json merged)")
     parser.add_argument("--png", required=True, help="where the figure goes (one per algo/task: suffixed)")
     parser.add_argument("--bin", type=float, default=2000)
+    parser.add_argument("--chunk", type=float, default=20000, help="frames per column of the success counts")
     args = parser.parse_args()
     results = {}
     for folder in args.out:
@@ -127,6 +183,7 @@ def main() -> None:
         fig.savefig(png, dpi=110)
         plt.close(fig)
         print(f"wrote {png}")
+    print_episode_table(groups, args.chunk)
 
 
 if __name__ == "__main__":
