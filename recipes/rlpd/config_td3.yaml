@@ -51,7 +51,8 @@ optim:
   exploration_noise: 0.1  # IBRL repo: stddev_max = stddev_min = 0.1
   offline_fraction: 0.5   # mix_rl_rate 0.5
 replay_buffer:
-  size: 100000
+  size: 50000            # transitions; IBRL repo: replay_buffer_size 500 (episodes: its replay stores whole
+                         # episodes) of 100 steps. Runs before 2026-12-16 used 100000.
 eval:
   every_frames: 2000
   episodes: 5
