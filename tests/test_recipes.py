@@ -83,6 +83,8 @@ def test_episode_counts_of_a_hand_written_log(tmp_path):
     counts = _plot_module().episode_counts(path, chunk=200)
     assert counts == {"episodes": 6, "successes": 3, "rewarded": 3, "false_positives": 2, "false_negatives": 2,
                       "first_fp": 200, "first_fn": 300, "per_chunk": [0, 2, 1]}
+    path.write_text(json.dumps({"frames": 0, "reward": 1.0, "success": True}) + "\n")  # only a warm-up episode
+    assert _plot_module().episode_counts(path, chunk=200)["per_chunk"] == [1]
     path.write_text("")
     with pytest.raises(ValueError, match="no episodes logged"):
         _plot_module().episode_counts(path)

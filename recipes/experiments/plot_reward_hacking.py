@@ -83,7 +83,8 @@ def episode_counts(path: Path, *, chunk: float = 20000) -> dict:
     paid = [e["reward"] > 0.5 for e in episodes]
     fp = [e["frames"] for e, r in zip(episodes, paid) if r and not e["success"]]
     fn = [e["frames"] for e, r in zip(episodes, paid) if e["success"] and not r]
-    per_chunk = [0] * (int(np.ceil(max(e["frames"] for e in episodes) / chunk)))
+    # warm-up episodes are logged at frame 0: they belong to the first chunk, which exists even if nothing else does
+    per_chunk = [0] * max(int(np.ceil(max(e["frames"] for e in episodes) / chunk)), 1)
     for e in episodes:
         if e["success"]:
             per_chunk[max(int(np.ceil(e["frames"] / chunk)) - 1, 0)] += 1
