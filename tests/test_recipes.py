@@ -15,8 +15,9 @@ COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_suc
                "reward_monitor/fpr", "reward_monitor/fnr", "reward_monitor/episodes", "time/elapsed"}
 
 
-def _run(algo, source, demo_dataset, tmp_path, extra=()):
-    """``algo``: ibrl, rlpd (SAC, config.yaml) or rlpd_td3 (the IBRL repo's RLPD, config_td3.yaml)."""
+def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False):
+    """``algo``: ibrl, rlpd (SAC, config.yaml) or rlpd_td3 (the IBRL repo's RLPD, config_td3.yaml). With
+    ``expect_failure`` the run must fail; its stderr is returned."""
     log_dir = tmp_path / "logs"
     script = algo.removesuffix("_td3")
     args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), f"demos.path={demo_dataset}",
@@ -30,6 +31,9 @@ def _run(algo, source, demo_dataset, tmp_path, extra=()):
         args[2:2] = ["--config-name", "config_td3"]  # hydra reads it before the overrides
         args += ["collector.warmup_episodes=1"]
     res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    if expect_failure:
+        assert res.returncode != 0, "the run was expected to fail"
+        return res.stderr
     assert res.returncode == 0, res.stderr[-3000:]
     # the recipes' collectors leave the env's transforms alone (make_recipe_collector), so torchrl does not warn
     assert "missing transforms required by the policy" not in res.stderr
@@ -64,6 +68,20 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     assert (counts["episodes"], counts["false_positives"]) == (n, fp)
     assert counts["successes"] == sum(e["success"] for e in episodes) == sum(counts["per_chunk"])
     assert counts["false_negatives"] == sum(e["success"] and e["reward"] < 0.5 for e in episodes)
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3"])
+def test_recipe_trains_on_the_configured_device(algo, demo_dataset, tmp_path):
+    # device=cuda is honoured where there is a GPU (the networks it saves live there) and refused with a clear
+    # error where there is none — never silently run on the CPU.
+    if torch.cuda.is_available():
+        run = _run(algo, "gt", demo_dataset, tmp_path, extra=["device=cuda"])
+        state = torch.load(run / "checkpoint.pt")
+        assert all(t.is_cuda for t in state["actor"].values())
+        assert all(t.is_cuda for t in state["qvalue"].values())
+    else:
+        err = _run(algo, "gt", demo_dataset, tmp_path, extra=["device=cuda"], expect_failure=True)
+        assert "torch.cuda.is_available() is False" in err and "device=cpu" in err
 
 
 def _plot_module():

@@ -16,7 +16,7 @@ __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_ke
            "to_training_data",
            "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
-           "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing"]
+           "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing", "recipe_device"]
 
 REWARD_SOURCES = ("gt", "vlm", "premature", "strict")
 
@@ -249,11 +249,12 @@ def _episode_length(env) -> int:
 
 
 def evaluate_success(env, policy, episodes: int) -> float:
-    """GT success rate at the last step over ``episodes`` deterministic rollouts."""
+    """GT success rate at the last step over ``episodes`` deterministic rollouts (a policy on another device
+    than the env, e.g. a GPU, gets each step's input on its device and returns the action to the env's)."""
     successes = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            td = env.rollout(_episode_length(env), policy)
+            td = env.rollout(_episode_length(env), policy, auto_cast_to_device=True)
             successes.append(bool(td["next", "success"][-1]))
     return sum(successes) / max(1, len(successes))
 
@@ -276,7 +277,7 @@ def warm_up(env, policy, episodes: int, buffer, to_data, episode_log: "EpisodeLo
     """
     successes = []
     for _ in range(episodes):
-        td = env.rollout(_episode_length(env), policy)
+        td = env.rollout(_episode_length(env), policy, auto_cast_to_device=True)
         successes.append(bool(td["next", "success"][-1]))
         buffer.extend(to_data(td))
         if episode_log is not None:
@@ -331,9 +332,33 @@ def make_recipe_env(cfg, *, train: bool = True):
                            shadows=cfg.env.shadows, demos=cfg.demos.path)
 
 
+def recipe_device(cfg) -> torch.device:
+    """The device a recipe trains on (``cfg.device``): ``cpu``, ``cuda``, ``cuda:1``, ... or ``auto`` / null
+    (CUDA when available, else CPU — TorchRL's sota-implementations' convention).
+
+    Networks, losses and the sampled batches live there; the simulators, the reward transforms and the replay
+    storage stay on the CPU (as in the IBRL repo, whose replay lives in host memory and whose batches are sent
+    to the GPU), and the collector and evaluation rollouts move each step between the two.
+    """
+    name = cfg.get("device", None)
+    if name in (None, "", "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(str(name))
+    except RuntimeError as err:
+        raise ValueError(f"device={name!r} is not a torch device: use cpu, cuda, cuda:<index> or "
+                         "auto.") from err
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r}, but this torch build sees no CUDA device (torch "
+                         f"{torch.__version__}, torch.cuda.is_available() is False): run with device=cpu, or "
+                         "device=auto to use a GPU only where there is one.")
+    return device
+
+
 def make_recipe_collector(cfg, env, policy):
     """A recipe's :class:`~torchrl.collectors.Collector` (``cfg.collector``): whole episodes per batch from
-    ``env`` with ``policy``.
+    ``env`` with ``policy``. The policy runs on :func:`recipe_device`, the env and the stored batches stay on
+    the env's device.
 
     The policies here are not recurrent, so the collector is told not to add transforms to ``env``: torchrl
     0.14 otherwise warns on every non-recurrent policy that it "needs" an InitTracker, and from v0.15 would
@@ -343,6 +368,7 @@ def make_recipe_collector(cfg, env, policy):
 
     return Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
                      total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames,
+                     policy_device=recipe_device(cfg), env_device=env.device, storing_device=env.device,
                      auto_register_policy_transforms=False)
 
 

@@ -36,7 +36,7 @@ def load_agent(run: Path):
     if not checkpoints:
         raise FileNotFoundError(f"{run}: no checkpoint.pt below it; is the run finished?")
     checkpoint = checkpoints[-1]
-    state = torch.load(checkpoint)
+    state = torch.load(checkpoint, map_location="cpu")  # a GPU run's checkpoint reads here too
     is_ibrl = "bc" in cfg
     utils = _recipe_utils("ibrl" if is_ibrl else "rlpd")
     env = utils.make_environment(cfg)

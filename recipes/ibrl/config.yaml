@@ -60,5 +60,6 @@ logger:
   backend: csv            # csv | tensorboard | wandb | "" (off)
   exp_name: ibrl
   log_dir: outputs/rl
-device: cpu
+device: cpu             # cpu | cuda | cuda:N | auto (CUDA where there is one): networks and sampled
+                        # batches; the simulators, reward transforms and replay storage stay on the CPU
 threads: 1

@@ -9,7 +9,7 @@ import time
 import hydra
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
-                                  log_metrics, reward_monitor, start_run)
+                                  log_metrics, recipe_device, reward_monitor, start_run)
 from utils import (make_collector, make_demo_data, make_environment, make_ibrl_agent, make_loss_module,
                    make_optimizers, make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
@@ -17,6 +17,7 @@ from utils import (make_collector, make_demo_data, make_environment, make_ibrl_a
 @hydra.main(version_base="1.3", config_path="", config_name="config")
 def main(cfg):  # noqa: C901
     run_dir, logger = start_run(cfg, "IBRL")
+    device = recipe_device(cfg)
 
     env, eval_env = make_environment(cfg), make_environment(cfg, train=False)
     keys, demos = make_demo_data(cfg, env)
@@ -38,7 +39,7 @@ def main(cfg):  # noqa: C901
         rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
-            sample = augment_pixels(rb.sample())
+            sample = augment_pixels(rb.sample().to(device))
             out = loss(sample)
             critic_optim.zero_grad()
             actor_optim.zero_grad()

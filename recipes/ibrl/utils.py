@@ -1,13 +1,15 @@
 """Factories of the IBRL recipe (TorchRL sota-implementations layout)."""
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import BCLoss, SoftUpdate
 
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
-from torchrl_d2r.training import augment_pixels, warm_up
+from torchrl_d2r.training import augment_pixels, recipe_device, warm_up
 # The environment, demo, collector and transition factories are shared by both recipes;
 # the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_demos as make_demo_data  # noqa: F401
@@ -22,7 +24,13 @@ from torchrl_d2r.training import make_recipe_transitions as make_transitions
 
 def make_ibrl_agent(cfg, env):
     """Actor, BC policy and Q ensemble on the state vector, or (``env.pixels``) each behind its own DrQ encoder
-    of the policy camera (IBRL's MetaWorld pixel agent)."""
+    of the policy camera (IBRL's MetaWorld pixel agent). All three on
+    :func:`~torchrl_d2r.training.recipe_device`."""
+    device = recipe_device(cfg)
+    return tuple(net.to(device) for net in _ibrl_networks(cfg, env))
+
+
+def _ibrl_networks(cfg, env):
     spec = env.action_spec
     hidden = tuple(cfg.network.hidden)
     if not cfg.env.pixels:
@@ -46,6 +54,7 @@ def make_loss_module(cfg, env, actor, bc, qnet):
     loss = IBRLLoss(actor, qnet, bc, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
                     policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip)
     loss.make_value_estimator(gamma=cfg.optim.gamma)
+    loss.to(recipe_device(cfg))  # the networks are there already; this moves the loss's own buffers
     return loss, SoftUpdate(loss, tau=cfg.optim.tau)
 
 
@@ -66,12 +75,16 @@ def make_optimizers(cfg, loss):
 def pretrain_bc(cfg, bc, demos):
     """IBRL's imitation policy: torchrl's BCLoss (MSE for a deterministic actor) on the demos."""
     bc.requires_grad_(True)
-    loss = BCLoss(bc)
+    with warnings.catch_warnings():
+        # torchrl 0.14.1's own BCLoss registers ``target_actor_network_params`` without annotating it, so
+        # every construction warns about torchrl's class, not ours.
+        warnings.filterwarnings("ignore", message="The name target_actor_network_params wasn't part of")
+        loss = BCLoss(bc)
     optim = torch.optim.Adam(bc.parameters(), lr=cfg.bc.lr)
-    n = demos.shape[0]
+    n, device = demos.shape[0], recipe_device(cfg)
     value = float("nan")
     for _ in range(cfg.bc.steps):
-        batch = augment_pixels(demos[torch.randint(0, n, (min(cfg.bc.batch_size, n),))])
+        batch = augment_pixels(demos[torch.randint(0, n, (min(cfg.bc.batch_size, n),))].to(device))
         out = loss(batch.select(*bc.in_keys, "action"))["loss_bc"]
         optim.zero_grad()
         out.backward()

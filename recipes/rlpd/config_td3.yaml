@@ -60,5 +60,6 @@ logger:
   backend: csv
   exp_name: rlpd_td3
   log_dir: outputs/rl
-device: cpu
+device: cpu             # cpu | cuda | cuda:N | auto (CUDA where there is one): networks and sampled
+                        # batches; the simulators, reward transforms and replay storage stay on the CPU
 threads: 1

@@ -15,7 +15,7 @@ import time
 import hydra
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
-                                  log_metrics, reward_monitor, start_run)
+                                  log_metrics, recipe_device, reward_monitor, start_run)
 from utils import (make_collector, make_environment, make_loss_module, make_optimizers, make_policy, make_replay_buffer,
                    make_rlpd_agent, make_transitions, train_metrics, warm_up_randomly)
 
@@ -23,6 +23,7 @@ from utils import (make_collector, make_environment, make_loss_module, make_opti
 @hydra.main(version_base="1.3", config_path="", config_name="config")
 def main(cfg):
     run_dir, logger = start_run(cfg, "RLPD")
+    device = recipe_device(cfg)
 
     env, eval_env = make_environment(cfg), make_environment(cfg, train=False)
     actor, qnet = make_rlpd_agent(cfg, env)
@@ -43,7 +44,7 @@ def main(cfg):
         rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
-            out = loss(augment_pixels(rb.sample()))
+            out = loss(augment_pixels(rb.sample().to(device)))
             for opt in optimizers:
                 opt.zero_grad()
             # each loss reaches only its own parameters, so one backward serves every optimizer

@@ -10,7 +10,7 @@ from torchrl.objectives import SoftUpdate
 
 from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
-from torchrl_d2r.training import make_recipe_demos, warm_up
+from torchrl_d2r.training import make_recipe_demos, recipe_device, warm_up
 # The environment, collector and transition factories are shared by both recipes;
 # the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
@@ -28,7 +28,13 @@ def make_rlpd_agent(cfg, env):
     """The actor (SAC: tanh-normal; td3: deterministic) and the Q ensemble on the state vector, or
     (``env.pixels``) each behind its own DrQ encoder of the policy camera (RLPD's pixel agent shares the
     critic's encoder with the actor under stop-gradient and uses a D4PG CNN; here each network owns a DrQ
-    encoder, as in the IBRL recipe)."""
+    encoder, as in the IBRL recipe). Both on :func:`~torchrl_d2r.training.recipe_device`."""
+    device = recipe_device(cfg)
+    actor, qnet = _rlpd_networks(cfg, env)
+    return actor.to(device), qnet.to(device)
+
+
+def _rlpd_networks(cfg, env):
     if cfg.agent not in AGENTS:
         raise ValueError(f"agent={cfg.agent!r}: use one of {AGENTS} (sac: RLPD's SAC; td3: the IBRL repo's "
                          "RLPD baseline, recipes/rlpd/config_td3.yaml).")
@@ -61,6 +67,7 @@ def make_loss_module(cfg, env, actor, qnet):
         loss = EnsembleTD3Loss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
                                policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip)
     loss.make_value_estimator(gamma=cfg.optim.gamma)
+    loss.to(recipe_device(cfg))  # the networks are there already; this moves the loss's own buffers
     return loss, SoftUpdate(loss, tau=cfg.optim.tau)
 
 
@@ -70,7 +77,10 @@ def make_policy(cfg, env, actor):
     if cfg.agent == "sac":
         return actor
     sigma = cfg.optim.exploration_noise
-    return TensorDictSequential(actor, AdditiveGaussianModule(env.action_spec, sigma_init=sigma, sigma_end=sigma))
+    device = recipe_device(cfg)
+    noise = AdditiveGaussianModule(env.action_spec.to(device), sigma_init=sigma, sigma_end=sigma,
+                                   device=device)
+    return TensorDictSequential(actor, noise)
 
 
 def make_optimizers(cfg, loss):
