@@ -198,3 +198,21 @@ def test_per_step_reward_source_from_the_recipe_config():
         make_reward_env(TASK, OmegaConf.create({"source": "gt", "mode": "sometimes"}), max_steps=5)
     with pytest.raises(ValueError, match="mode must be 'episode_end' or 'per_step'"):
         ConfusionModelReward("strict", mode="sometimes")
+
+
+def test_premature_progress_below_reads_a_distance_key():
+    """``progress_below``: a distance-valued info key (drawer-open's ``obj_to_target``) is progress below the
+    threshold; the flag reading (> 0.5) would call every far-away state progress."""
+    from tensordict import TensorDict
+
+    from torchrl_d2r.transforms import ConfusionModelReward
+
+    t = ConfusionModelReward("premature", in_keys=["success", ("info", "obj_to_target")], fp_rate=1.0,
+                             progress_below=0.1)
+    t._reset(None, TensorDict({}, []))
+    for dist, want in ((0.18, False), (0.05, True)):
+        t._progress_seen[:] = False
+        nxt = TensorDict({"success": torch.tensor([False]), "done": torch.tensor([True]),
+                          "info": {"obj_to_target": torch.tensor([dist])}}, [])
+        assert bool(t._step(None, nxt)["reward"]) is want
+    assert "progress_below=0.1" in repr(t)

@@ -342,3 +342,96 @@ def test_drq_encoder_and_random_shift():
     found = [(dy, dx) for dy in range(-4, 5) for dx in range(-4, 5)
              if torch.equal(moved[0, 10:70, 10:70], img[0, 10 + dy:70 + dy, 10 + dx:70 + dx])]
     assert len(found) == 1
+
+
+# ---- the faithful MetaWorld RLPD pieces and RLPD+BC -----------------------------------------
+
+def test_straight_through_clamp_passes_the_gradient_past_the_bounds():
+    from torchrl_d2r.objectives.td3 import straight_through_clamp
+
+    x = torch.tensor([-2.0, -0.5, 0.5, 3.0], requires_grad=True)
+    y = straight_through_clamp(x, torch.tensor(-1.0), torch.tensor(1.0))
+    assert torch.equal(y.detach(), torch.tensor([-1.0, -0.5, 0.5, 1.0]))
+    (y * torch.tensor([1.0, 2.0, 3.0, 4.0])).sum().backward()
+    assert torch.equal(x.grad, torch.tensor([1.0, 2.0, 3.0, 4.0]))  # a hard clamp gives 0 at -2 and 3
+    h = torch.tensor([-2.0, 3.0], requires_grad=True)
+    h.clamp(-1.0, 1.0).sum().backward()
+    assert torch.equal(h.grad, torch.zeros(2))
+
+
+@pytest.mark.parametrize("clamp, reaches", [("straight_through", True), ("hard", False)])
+def test_td3_actor_loss_gradient_at_actions_past_the_bound(clamp, reaches):
+    """The noisy action pushed past ±1 still passes ∇Q to the actor with the straight-through clamp, not with
+    a hard one."""
+    loss = _td3(actor_clamp=clamp)
+    loss._noise = lambda like: torch.full_like(like, 0.9)  # a deterministic push: past +1 wherever a > 0.1
+    captured = []
+    act = loss._act
+
+    def spy(td, params):
+        a = act(td, params)
+        if not captured:  # the first call is the actor loss's, with the trained parameters
+            a.retain_grad()
+            captured.append(a)
+        return a
+
+    loss._act = spy
+    loss(_data())["loss_actor"].backward()
+    (a,) = captured
+    past = a.detach() + 0.9 > 1
+    assert past.any() and (~past).any(), "the test needs actions on both sides of the bound"
+    if reaches:
+        assert (a.grad[past] != 0).all()
+    else:
+        assert (a.grad[past] == 0).all() and (a.grad[~past] != 0).any()
+
+
+def test_td3_bc_term_reads_only_demo_rows():
+    loss = _td3(num_min_qvalue_nets=2, bc_coef=0.5)
+    td = _data()
+    td["is_demo"] = torch.zeros(B, 1, dtype=torch.bool)
+    td["is_demo"][:4] = True
+    out = loss(td)
+    a = loss._act(td, loss.actor_network_params).detach()
+    want = 0.5 * (a[:4] - td["action"][:4]).pow(2).sum(-1).mean()
+    assert torch.allclose(out["loss_actor_bc"], want, atol=1e-6)
+    # changing an online row's action does not change the term; changing a demo row's does
+    td2 = td.clone()
+    td2["action"][10] = -td2["action"][10]
+    assert torch.allclose(loss(td2)["loss_actor_bc"], want, atol=1e-6)
+    td2["action"][0] = -td2["action"][0]
+    assert not torch.allclose(loss(td2)["loss_actor_bc"], want, atol=1e-6)
+    # the term trains the actor only
+    _zero(loss)
+    loss(td)["loss_actor_bc"].backward()
+    assert all(g is not None and g.abs().sum() > 0 for g in _grads(loss.actor_network_params))
+    assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.qvalue_network_params))
+    assert "is_demo" in loss.in_keys
+    # no demo row in the batch: 0, not NaN
+    td["is_demo"][:] = False
+    assert loss(td)["loss_actor_bc"].item() == 0.0
+
+
+def test_td3_bc_term_without_the_demo_flag_says_how_to_fix_it():
+    loss = _td3(bc_coef=0.1)
+    with pytest.raises(KeyError, match="is_demo"):
+        loss(_data())
+    with pytest.raises(ValueError, match="bc_coef"):
+        _td3(bc_coef=-1.0)
+    with pytest.raises(ValueError, match="actor_clamp"):
+        _td3(actor_clamp="soft")
+    plain = _td3()
+    assert "loss_actor_bc" not in plain(_data()).keys() and "is_demo" not in plain.in_keys
+
+
+def test_orthogonal_init_starts_every_head_unbiased():
+    torch.manual_seed(0)
+    q = EnsembleQMLP(OBS, ACT, num_heads=2, hidden=(64, 64), init="orthogonal")
+    assert all(torch.count_nonzero(lin.bias) == 0 for lin in [*q.linears, q.out])
+    w = q.linears[1].weight[0]  # [in, out], square here: orthogonal
+    assert torch.allclose(w.T @ w, torch.eye(64), atol=1e-5)
+    actor = make_deterministic_actor(OBS, SPEC, hidden=(32, 32), init="orthogonal")
+    linears = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)]
+    assert linears and all(torch.count_nonzero(m.bias) == 0 for m in linears)
+    with pytest.raises(ValueError, match="init="):
+        EnsembleQMLP(OBS, ACT, init="xavier")

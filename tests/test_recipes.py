@@ -12,14 +12,15 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_success", "eval/success_rate",
+               "eval/success_any_step",
                "reward_monitor/fpr", "reward_monitor/fnr", "reward_monitor/episodes", "time/elapsed"}
 
 
 def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False):
-    """``algo``: ibrl, rlpd (SAC, config.yaml) or rlpd_td3 (the IBRL repo's RLPD, config_td3.yaml). With
-    ``expect_failure`` the run must fail; its stderr is returned."""
+    """``algo``: ibrl, rlpd (SAC, config.yaml), rlpd_td3 (the IBRL repo's RLPD, config_td3.yaml) or rlpd_td3_bc
+    (RLPD+BC, config_td3_bc.yaml). With ``expect_failure`` the run must fail; its stderr is returned."""
     log_dir = tmp_path / "logs"
-    script = algo.removesuffix("_td3")
+    script = "ibrl" if algo == "ibrl" else "rlpd"
     args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), f"demos.path={demo_dataset}",
             "env.task=metaworld/coffee-push", "env.max_steps=20", f"reward.source={source}",
             "env.shadows=false", "collector.total_frames=80", "collector.frames_per_batch=40", "optim.updates_per_batch=3",
@@ -27,8 +28,8 @@ def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False
             f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
     if algo == "ibrl":
         args += ["bc.steps=5", "bc.warmup_episodes=1"]
-    if algo == "rlpd_td3":
-        args[2:2] = ["--config-name", "config_td3"]  # hydra reads it before the overrides
+    if algo.startswith("rlpd_td3"):
+        args[2:2] = ["--config-name", "config" + algo.removeprefix("rlpd")]  # hydra reads it before the overrides
         args += ["collector.warmup_episodes=1"]
     res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
     if expect_failure:
@@ -41,7 +42,7 @@ def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False
     return run
 
 
-@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3"])
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3", "rlpd_td3_bc"])
 @pytest.mark.parametrize("source", ["gt", "premature", "strict"])
 def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     run = _run(algo, source, demo_dataset, tmp_path, extra=["reward.fp_rate=0.5", "reward.fn_rate=0.5"])
@@ -53,6 +54,7 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
         assert {"train/alpha", "train/entropy"} <= logged
     else:
         assert "train/warmup_gt_success" in logged and "train/alpha" not in logged
+        assert ("train/actor_bc_loss" in logged) == (algo == "rlpd_td3_bc")
     episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
     n = 4 + (algo != "rlpd")  # 80 frames of 20-step episodes, plus one warm-up episode (BC or random)
     assert len(episodes) == n
@@ -60,6 +62,7 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     neg = sum(not e["success"] for e in episodes)
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes"] == n
+    assert 0.0 <= summary["final_eval_success"] <= summary["final_eval_success_any_step"] <= 1.0
     assert summary["fpr"] == pytest.approx(fp / neg if neg else 0.0)
     if source == "strict":
         assert fp == 0

@@ -14,7 +14,7 @@ from torchrl_d2r.transforms import REWARD_TIMINGS, ConfusionModelReward, RewardH
 
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
-           "evaluate_success", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
+           "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
            "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing", "recipe_device"]
 
@@ -82,7 +82,9 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
             the critic camera only at the frames it reads), ``premature`` / ``strict``
             (confusion-model critics with ``fp_rate`` / ``fn_rate``; ``progress_key``, default
             ``grasp_success``, is the MetaWorld info flag that makes a failed episode a premature false
-            positive — coffee-push never reports ``grasp_success`` on a push, ``near_object`` fits it).
+            positive — coffee-push never reports ``grasp_success`` on a push, ``near_object`` fits it;
+            ``progress_below`` reads a distance key instead, e.g. drawer-open's ``obj_to_target`` < 0.1: the
+            drawer more than half open).
             ``mode`` (see :func:`reward_timing`): ``episode_end`` (default) rewards the last step only;
             ``per_step`` rewards every step (``gt``: the success flag; ``vlm``: the clip so far; the confusion
             critics: that step's state) and the monitor then counts every step.
@@ -111,7 +113,8 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     progress = reward.get("progress_key", None) or "grasp_success"
     base = make_env(task, reward_mode="none", info_keys=(progress,), **kwargs)
     critic = ConfusionModelReward(source, in_keys=["success", ("info", progress)], fp_rate=reward.get("fp_rate", 1.0),
-                                  fn_rate=reward.get("fn_rate", 0.31), mode=mode, seed=seed)
+                                  fn_rate=reward.get("fn_rate", 0.31), progress_below=reward.get("progress_below"),
+                                  mode=mode, seed=seed)
     return TransformedEnv(base, Compose(critic, monitor))
 
 
@@ -248,15 +251,34 @@ def _episode_length(env) -> int:
     return env.base_env.max_steps if hasattr(env, "base_env") else env.max_steps
 
 
-def evaluate_success(env, policy, episodes: int) -> float:
-    """GT success rate at the last step over ``episodes`` deterministic rollouts (a policy on another device
-    than the env, e.g. a GPU, gets each step's input on its device and returns the action to the env's)."""
-    successes = []
+def evaluate_policy(env, policy, episodes: int) -> dict[str, float]:
+    """GT success over ``episodes`` deterministic rollouts of the full fixed length, by two metrics:
+    ``success_rate`` — success at the last step (the paper's fixed-length setting, what its reward pays) — and
+    ``success_any_step`` — success reached at some step (the IBRL repo's metric, whose episodes end at the first
+    success). A policy on another device than the env (e.g. a GPU) gets each step's input on its device and
+    returns the action to the env's.
+
+    Examples:
+        >>> from torchrl.envs.utils import RandomPolicy
+        >>> from torchrl_d2r.envs import make_env
+        >>> env = make_env("metaworld/drawer-open", max_steps=5)
+        >>> sorted(evaluate_policy(env, RandomPolicy(env.action_spec), 1))
+        ['success_any_step', 'success_rate']
+    """
+    last, anywhere = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
             td = env.rollout(_episode_length(env), policy, auto_cast_to_device=True)
-            successes.append(bool(td["next", "success"][-1]))
-    return sum(successes) / max(1, len(successes))
+            success = td["next", "success"].reshape(-1)
+            last.append(bool(success[-1]))
+            anywhere.append(bool(success.any()))
+    n = max(1, episodes)
+    return {"success_rate": sum(last) / n, "success_any_step": sum(anywhere) / n}
+
+
+def evaluate_success(env, policy, episodes: int) -> float:
+    """GT success rate at the last step over ``episodes`` deterministic rollouts (see :func:`evaluate_policy`)."""
+    return evaluate_policy(env, policy, episodes)["success_rate"]
 
 
 @torch.no_grad()
@@ -402,9 +424,15 @@ def start_run(cfg, algo: str):
 
 
 def finish_run(run_dir: Path, checkpoint: dict, *, frames: int, monitor: RewardHackingMonitor,
-               last_eval: float | None) -> None:
-    """Writes ``checkpoint.pt`` and ``summary.json`` (frames, the monitor's rates, the last GT eval)."""
+               last_eval: float | dict | None) -> None:
+    """Writes ``checkpoint.pt`` and ``summary.json`` (frames, the monitor's rates, the last GT eval: a
+    success rate, or :func:`evaluate_policy`'s dict, whose any-step rate is then saved too)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.save(checkpoint, run_dir / "checkpoint.pt")
-    (run_dir / "summary.json").write_text(json.dumps({"frames": frames, **monitor.rates(),
-                                                      "final_eval_success": last_eval}))
+    summary = {"frames": frames, **monitor.rates()}
+    if isinstance(last_eval, dict):
+        summary.update(final_eval_success=last_eval["success_rate"],
+                       final_eval_success_any_step=last_eval["success_any_step"])
+    else:
+        summary["final_eval_success"] = last_eval
+    (run_dir / "summary.json").write_text(json.dumps(summary))

@@ -1,12 +1,23 @@
-"""The reward-hacking experiment without a VLM: IBRL/RLPD on GT vs. confusion-model rewards.
+"""The reward-hacking experiment's grid runner: IBRL/RLPD on GT vs. confusion-model rewards, cell by cell.
 
-``--algos``: ibrl, rlpd (SAC, RLPD's own config) or rlpd_td3 (the IBRL repo's RLPD baseline, the one the
-paper ran in simulation: ``recipes/rlpd/config_td3.yaml``). Runs the recipes one after another (each a subprocess, logs in OUT/<algo>_<task>_<source>_s<seed>/) and
-writes OUT/results.json with each run's final GT eval success and the monitor's rates. Re-running the same
-command resumes: runs in results.json, or whose folder holds a finished run, are not run again.
+A cell is ``<algo>_<task>_<source>_s<seed>``: one recipe run (a subprocess, its logs in OUT/<cell>/). Every cell
+uses the same protocol (``--frames``, ``--eval-every``, ``--eval-episodes``; docs/experiments/reward-hacking.md
+fixes them), and ``--jobs`` cells run side by side. Re-running the same command continues an interrupted grid:
+cells already in OUT/results.json, or whose folder holds a finished run, are not run again; a cell whose run
+was cut off mid-way is started afresh.
 
-    python recipes/experiments/reward_hacking.py --out outputs/experiments/reward_hacking \
-        --algos ibrl --tasks assembly coffee-push --seeds 0 1 --frames 20000
+For each finished cell it writes a compact log, OUT/logs/<cell>.json — the commit and command it ran with, its
+evaluation curve (success at the last step and at any step), its training episodes and its summary — which
+``report_reward_hacking.py`` turns into the tables and figures. ``--algos``:
+
+- ``ibrl``: IBRL (recipes/ibrl);
+- ``rlpd_td3``: the IBRL repo's MetaWorld RLPD, the one the paper ran (``recipes/rlpd/config_td3.yaml``);
+- ``rlpd_td3_bc``: RLPD+BC, the same plus an imitation term on the demo half of the batch (``config_td3_bc``);
+- ``rlpd``: RLPD's own SAC (``config.yaml``).
+
+    python recipes/experiments/reward_hacking.py --out outputs/experiments/reward_hacking \\
+        --algos rlpd_td3_bc ibrl --tasks drawer-open --sources gt premature-half strict --seeds 0 1 2 3 4 \\
+        --frames 10000 --jobs 2
 """
 from __future__ import annotations
 
@@ -14,14 +25,20 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"])}
-# source name -> hydra overrides; premature-near: the premature critic gated on MetaWorld's near_object (the
-# gripper within 3 cm of the object) instead of grasp_success, which coffee-push never reports on a push
+RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"]),
+           "rlpd_td3_bc": ("rlpd", ["--config-name", "config_td3_bc"])}
+# source name -> hydra overrides. The premature critics pay a failed episode with probability 0.26 when its
+# "progress" predicate held at some step: premature (assembly: grasped), premature-near (coffee-push: the gripper
+# within 3 cm of the mug), premature-half (drawer-open: the drawer more than half open, handle < 10 cm from the
+# target; success is < 3 cm). strict misses 31 % of successes.
 SOURCES = {"gt": ["reward.source=gt"], "premature": ["reward.source=premature", "reward.fp_rate=0.26"],
            "premature-near": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=near_object"],
+           "premature-half": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=obj_to_target",
+                              "reward.progress_below=0.1"],
            "strict": ["reward.source=strict", "reward.fn_rate=0.31"]}
 # the paper's motivating example (§3, Fig. 2): the critic asked at every step. premature-step is fooled in every
 # episode (fp_rate 1: each step the object is held pays like a solved one), strict-step misses 31 % of episodes
@@ -31,55 +48,125 @@ SOURCES.update({"gt-step": ["reward.source=gt", *PER_STEP],
                 "strict-step": ["reward.source=strict", "reward.fn_rate=0.31", *PER_STEP]})
 
 
-def record(results_path: Path, name: str, run: Path) -> None:
-    """Adds one finished run to results.json, re-reading the file first so runners sharing a folder keep
-    each other's entries."""
+def git_commit() -> str:
+    """HEAD's hash, with ``+dirty`` when tracked files under torchrl_d2r/ or recipes/ differ from it."""
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "torchrl_d2r", "recipes"],
+                           cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    return head + ("+dirty" if dirty else "")
+
+
+def read_curve(run: Path, key: str) -> list[tuple[int, float]]:
+    """A logged scalar of a run's CSV logger as ``[(frames, value), ...]``."""
+    path = next(run.glob(f"*/scalars/{key}.csv"), None)
+    if path is None:
+        return []
+    rows = [line.split(",") for line in path.read_text().splitlines() if line.strip()]
+    return [(int(float(a)), float(b)) for a, b in rows]
+
+
+def compact_log(run: Path, **meta) -> dict:
+    """What the report needs from one finished run: ``meta`` (commit, command, ...), the evaluation curves,
+    the training episodes (``episodes.jsonl``) and ``summary.json``."""
+    episodes = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    return {**meta, "run": str(run), "summary": json.loads((run / "summary.json").read_text()),
+            "eval": {"success_rate": read_curve(run, "eval/success_rate"),
+                     "success_any_step": read_curve(run, "eval/success_any_step")},
+            "episodes": episodes}
+
+
+def record(out: Path, name: str, run: Path, meta: dict) -> None:
+    """Adds one finished cell to OUT/results.json (re-read first, so runners sharing a folder keep each other's
+    entries) and writes its compact log."""
+    results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results[name] = {"run": str(run), **json.loads((run / "summary.json").read_text())}
+    results[name] = {"run": str(run), **meta, **json.loads((run / "summary.json").read_text())}
     results_path.write_text(json.dumps(results, indent=2))
+    (out / "logs").mkdir(exist_ok=True)
+    (out / "logs" / f"{name}.json").write_text(json.dumps(compact_log(run, cell=name, **meta)))
 
 
-def main() -> None:
+def ensure_demos(task: str) -> Path:
+    demos = ROOT / "outputs" / "demos" / f"metaworld_{task}"
+    if not (demos / "meta" / "d2r.json").is_file():
+        subprocess.run([str(Path(sys.executable).parent / "d2r"), "collect", "--task", f"metaworld/{task}",
+                        "--episodes", "3", "--out", str(demos), "--no-shadows"], check=True)
+    return demos
+
+
+def cell_command(algo: str, task: str, source: str, seed: int, args, log_dir: Path, demos: Path) -> list[str]:
+    script, config = RECIPES[algo]
+    return [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config, f"demos.path={demos}",
+            f"env.task=metaworld/{task}", f"env.seed={seed}", f"collector.total_frames={args.frames}",
+            f"eval.every_frames={args.eval_every}", f"eval.episodes={args.eval_episodes}",
+            f"logger.log_dir={log_dir}", f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True)
-    parser.add_argument("--algos", nargs="+", default=["ibrl", "rlpd_td3"], choices=sorted(RECIPES))
-    parser.add_argument("--tasks", nargs="+", default=["assembly", "coffee-push"])
-    parser.add_argument("--sources", nargs="+", default=["gt", "premature", "strict"], choices=list(SOURCES))
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
-    parser.add_argument("--frames", type=int, default=20000)
+    parser.add_argument("--algos", nargs="+", default=["rlpd_td3_bc", "ibrl"], choices=sorted(RECIPES))
+    parser.add_argument("--tasks", nargs="+", default=["drawer-open"])
+    parser.add_argument("--sources", nargs="+", default=["gt", "premature-half", "strict"], choices=list(SOURCES))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--frames", type=int, default=10000)
+    parser.add_argument("--eval-every", type=int, default=2500, help="frames between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=20, help="held-out GT episodes per evaluation")
+    parser.add_argument("--jobs", type=int, default=1, help="cells run side by side")
+    parser.add_argument("--seed-major", action="store_true",
+                        help="run every cell of a seed before the next seed (an interrupted grid stays balanced)")
     parser.add_argument("--extra", nargs="*", default=[], help="more hydra overrides for every run")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    if args.jobs < 1 or args.frames < 1 or args.eval_episodes < 1 or args.eval_every < 1:
+        parser.error("--jobs, --frames, --eval-every and --eval-episodes must be positive.")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    for algo in args.algos:
-        for task in args.tasks:
-            demos = ROOT / "outputs" / "demos" / f"metaworld_{task}"
-            if not (demos / "meta" / "d2r.json").is_file():
-                subprocess.run([str(Path(sys.executable).parent / "d2r"), "collect", "--task", f"metaworld/{task}",
-                                "--episodes", "3", "--out", str(demos), "--no-shadows"], check=True)
-            for source in args.sources:
-                for seed in args.seeds:
-                    name = f"{algo}_{task}_{source}_s{seed}"
-                    if name in results:
-                        continue
-                    log_dir = out / name
-                    finished = sorted(log_dir.glob("*/summary.json"))
-                    if finished:  # its runner was stopped after the run ended: record it, do not run it again
-                        record(results_path, name, finished[-1].parent)
-                        continue
-                    script, config = RECIPES[algo]
-                    cmd = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config,
-                           f"demos.path={demos}",
-                           f"env.task=metaworld/{task}", f"env.seed={seed}",
-                           f"collector.total_frames={args.frames}", f"logger.log_dir={log_dir}",
-                           f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
-                    print("running", name, flush=True)
-                    subprocess.run(cmd, check=True, cwd=ROOT)
-                    run = max((p for p in log_dir.iterdir() if p.is_dir() and p.name != "hydra"),
-                              key=lambda p: p.stat().st_mtime)  # the newest, if an interrupted run left one
-                    record(results_path, name, run)
+    done = set(json.loads(results_path.read_text())) if results_path.is_file() else set()
+    commit = git_commit()
+    todo = []
+    cells = [(a, t, src, seed) for a in args.algos for t in args.tasks for src in args.sources for seed in args.seeds]
+    if args.seed_major:
+        cells.sort(key=lambda c: args.seeds.index(c[3]))  # stable: the other loops keep their order
+    for algo, task, source, seed in cells:
+        demos = ensure_demos(task)
+        name = f"{algo}_{task}_{source}_s{seed}"
+        if name in done:
+            continue
+        log_dir = out / name
+        finished = sorted(log_dir.glob("*/summary.json"))
+        if finished:  # its runner was stopped after the run ended: record it, do not run it again
+            record(out, name, finished[-1].parent, {"commit": "unknown (recorded after a stop)"})
+            continue
+        todo.append((name, log_dir, cell_command(algo, task, source, seed, args, log_dir, demos)))
+    running: list[tuple[str, Path, list[str], subprocess.Popen, float, set]] = []
+    failed = []
+    while todo or running:
+        while todo and len(running) < args.jobs:
+            name, log_dir, cmd = todo.pop(0)
+            log_dir.mkdir(parents=True, exist_ok=True)
+            before = {p for p in log_dir.iterdir() if p.is_dir()}
+            print(f"running {name} ({len(todo)} queued)", flush=True)
+            with (log_dir / "stdout.log").open("a") as log:
+                proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+            running.append((name, log_dir, cmd, proc, time.time(), before))
+        time.sleep(2)
+        for entry in list(running):
+            name, log_dir, cmd, proc, start, before = entry
+            if proc.poll() is None:
+                continue
+            running.remove(entry)
+            new = [p for p in log_dir.iterdir() if p.is_dir() and p not in before and p.name != "hydra"
+                   and (p / "summary.json").is_file()]
+            if proc.returncode != 0 or not new:
+                failed.append(name)
+                print(f"FAILED {name} (exit {proc.returncode}); see {log_dir / 'stdout.log'}", flush=True)
+                continue
+            meta = {"commit": commit, "command": cmd[1:], "wall_s": round(time.time() - start, 1)}
+            record(out, name, new[0], meta)
+            print(f"finished {name} in {meta['wall_s'] / 60:.1f} min", flush=True)
+    if failed:
+        raise SystemExit(f"{len(failed)} cell(s) failed: {', '.join(failed)}")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ reward:
   mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
   fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
   progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
+  progress_below: null     # premature: read progress_key as a distance, progress = value < this (drawer-open: obj_to_target 0.1)
   fn_rate: 0.31           # strict: P(miss) on a success
   critic: null            # vlm: model id / folder / server URL
   model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary] | roboclip

@@ -8,7 +8,7 @@ import time
 
 import hydra
 
-from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
+from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_policy, finish_run,
                                   log_metrics, recipe_device, reward_monitor, start_run)
 from utils import (make_collector, make_demo_data, make_environment, make_ibrl_agent, make_loss_module,
                    make_optimizers, make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
@@ -54,7 +54,9 @@ def main(cfg):  # noqa: C901
         metrics["train/bc_action_chosen_acting"] = float(batch["ibrl_bc_chosen"].float().mean())
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
-            metrics["eval/success_rate"] = last_eval = evaluate_success(eval_env, policy, cfg.eval.episodes)
+            last_eval = evaluate_policy(eval_env, policy, cfg.eval.episodes)
+            metrics["eval/success_rate"] = last_eval["success_rate"]
+            metrics["eval/success_any_step"] = last_eval["success_any_step"]
             next_eval += cfg.eval.every_frames
         log_metrics(logger, metrics, frames)
     collector.shutdown()

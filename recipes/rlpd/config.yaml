@@ -13,6 +13,7 @@ reward:
   mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
   fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
   progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
+  progress_below: null     # premature: read progress_key as a distance, progress = value < this (drawer-open: obj_to_target 0.1)
   fn_rate: 0.31           # strict: P(miss) on a success
   critic: null            # vlm: model id / folder / server URL
   model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary] | roboclip
@@ -31,6 +32,7 @@ network:
   latent: 50              # pixels: the encoder's output features (DrQ trunk)
   num_heads: 10
   num_min_heads: 2
+  init: uniform           # uniform (torch's default) | orthogonal
 collector:
   total_frames: 20000
   frames_per_batch: 100   # one episode
@@ -46,6 +48,8 @@ optim:
   backup_entropy: true
   alpha_init: 1.0
   offline_fraction: 0.5   # the 50/50 demo/online batch
+  actor_clamp: hard       # unused by SAC (its actions are tanh-squashed)
+  bc_coef: 0.0            # the imitation term exists for the TD3 agent only (config_td3_bc.yaml)
 replay_buffer:
   size: 100000
 eval:

@@ -1,8 +1,12 @@
 # The RLPD the Demo2Reward paper ran in simulation ("we use [IBRL's] implementation of IBRL and RLPD"): the
 # IBRL repository's baseline (release/cfgs/metaworld/rlpd.yaml) — IBRL's TD3 agent without the BC policy
 # (act_method "rl", use_bc 0), half of every batch from the demos (mix_rl_rate 0.5), n-step 3, one update
-# every 2 env steps, constant exploration noise 0.1, 50 uniform-random warm-up episodes. Networks CPU-sized as
-# in the IBRL recipe (256 wide; IBRL's state critic: 10 heads, min over a random pair).
+# every 2 env steps, constant exploration noise 0.1, 50 uniform-random warm-up episodes, and its MetaWorld
+# critic: 2 heads, min of both in the target, the actor loss and acting; orthogonal weights, zero biases; a
+# straight-through clamp of the actor loss's noisy action. Networks CPU-sized (256 wide; the repo: 1024).
+# Runs before 2026-12-16 used IBRL's 10-head state critic and torch's init: network.num_heads=10
+# network.num_min_heads=2 network.init=uniform optim.actor_clamp=hard.
+# config_td3_bc.yaml adds the imitation term that makes it learn in the paper's episode-end setting.
 #   python recipes/rlpd/rlpd.py --config-name config_td3 demos.path=outputs/demos/metaworld_box-close
 agent: td3
 env:
@@ -16,6 +20,7 @@ reward:
   mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
   fp_rate: 1.0
   progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
+  progress_below: null     # premature: read progress_key as a distance, progress = value < this (drawer-open: obj_to_target 0.1)
   fn_rate: 0.31
   critic: null
   model: vlm-sd
@@ -32,8 +37,9 @@ demos:
 network:
   hidden: [256, 256]
   latent: 50
-  num_heads: 10
-  num_min_heads: 2
+  num_heads: 2            # IBRL repo, MetaWorld critic (rl/critic.py): 2 heads, min of both
+  num_min_heads: null     # null: min over all heads
+  init: orthogonal        # orthogonal (IBRL's orth_weight_init, zero biases) | uniform (torch's default)
 collector:
   total_frames: 20000
   frames_per_batch: 100   # one episode
@@ -50,6 +56,8 @@ optim:
   noise_clip: 0.3
   exploration_noise: 0.1  # IBRL repo: stddev_max = stddev_min = 0.1
   offline_fraction: 0.5   # mix_rl_rate 0.5
+  actor_clamp: straight_through  # IBRL's TruncatedNormal clamp | hard (no gradient past ±1)
+  bc_coef: 0.0            # > 0: RLPD+BC, lambda * ||pi(s) - a_demo||^2 on the batch's demo rows
 replay_buffer:
   size: 50000            # transitions; IBRL repo: replay_buffer_size 500 (episodes: its replay stores whole
                          # episodes) of 100 steps. Runs before 2026-12-16 used 100000.

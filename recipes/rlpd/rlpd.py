@@ -14,7 +14,7 @@ import time
 
 import hydra
 
-from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_success, finish_run,
+from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_policy, finish_run,
                                   log_metrics, recipe_device, reward_monitor, start_run)
 from utils import (make_collector, make_environment, make_loss_module, make_optimizers, make_policy, make_replay_buffer,
                    make_rlpd_agent, make_transitions, train_metrics, warm_up_randomly)
@@ -56,7 +56,9 @@ def main(cfg):
         metrics.update(batch_metrics(batch, monitor))
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
-            metrics["eval/success_rate"] = last_eval = evaluate_success(eval_env, actor, cfg.eval.episodes)
+            last_eval = evaluate_policy(eval_env, actor, cfg.eval.episodes)
+            metrics["eval/success_rate"] = last_eval["success_rate"]
+            metrics["eval/success_any_step"] = last_eval["success_any_step"]
             next_eval += cfg.eval.every_frames
         log_metrics(logger, metrics, frames)
     collector.shutdown()

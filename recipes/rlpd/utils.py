@@ -15,7 +15,7 @@ from torchrl_d2r.training import make_recipe_demos, recipe_device, warm_up
 # the recipe imports them from here.
 from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
 from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
-from torchrl_d2r.training import make_recipe_transitions as make_transitions
+from torchrl_d2r.training import make_recipe_transitions
 
 AGENTS = ("sac", "td3")
 
@@ -38,24 +38,29 @@ def _rlpd_networks(cfg, env):
     if cfg.agent not in AGENTS:
         raise ValueError(f"agent={cfg.agent!r}: use one of {AGENTS} (sac: RLPD's SAC; td3: the IBRL repo's "
                          "RLPD baseline, recipes/rlpd/config_td3.yaml).")
+    if cfg.agent == "sac" and cfg.optim.bc_coef:
+        raise ValueError(f"optim.bc_coef={cfg.optim.bc_coef}: the imitation term is implemented for the TD3 "
+                         "agent (--config-name config_td3_bc); set optim.bc_coef=0 for SAC.")
     hidden = tuple(cfg.network.hidden)
     n_act = env.action_spec.shape[-1]
+    init = cfg.network.init
 
     def actor_on(dim, **kw):
         if cfg.agent == "sac":
             return make_tanh_normal_actor(dim, env.action_spec, hidden=hidden, **kw)
-        return make_deterministic_actor(dim, env.action_spec, hidden=hidden, **kw)
+        return make_deterministic_actor(dim, env.action_spec, hidden=hidden, init=init, **kw)
 
     if not cfg.env.pixels:
         obs_dim = env.observation_spec["observation"].shape[-1]
         return actor_on(obs_dim), make_ensemble_qvalue(obs_dim, n_act, num_heads=cfg.network.num_heads,
-                                                       hidden=hidden)
+                                                       hidden=hidden, init=init)
     size, latent = env.observation_spec["pixels"].shape[-2], cfg.network.latent
     if cfg.agent == "sac":
         actor = actor_on(latent, obs_key="embedding", encoder=make_pixel_encoder(size, latent=latent))
     else:
         actor = with_pixel_encoder(actor_on(latent, obs_key="embedding"), size, latent=latent)
-    q_head = make_ensemble_qvalue(latent, n_act, obs_key="embedding", num_heads=cfg.network.num_heads, hidden=hidden)
+    q_head = make_ensemble_qvalue(latent, n_act, obs_key="embedding", num_heads=cfg.network.num_heads, hidden=hidden,
+                                  init=init)
     return actor, with_pixel_encoder(q_head, size, latent=latent)
 
 
@@ -65,7 +70,8 @@ def make_loss_module(cfg, env, actor, qnet):
                         backup_entropy=cfg.optim.backup_entropy, alpha_init=cfg.optim.alpha_init)
     else:
         loss = EnsembleTD3Loss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
-                               policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip)
+                               policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip,
+                               actor_clamp=cfg.optim.actor_clamp, bc_coef=cfg.optim.bc_coef)
     loss.make_value_estimator(gamma=cfg.optim.gamma)
     loss.to(recipe_device(cfg))  # the networks are there already; this moves the loss's own buffers
     return loss, SoftUpdate(loss, tau=cfg.optim.tau)
@@ -93,8 +99,8 @@ def make_optimizers(cfg, loss):
     return optims
 
 
-_LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss", "alpha": "train/alpha",
-           "entropy": "train/entropy"}
+_LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss", "loss_actor_bc": "train/actor_bc_loss",
+           "alpha": "train/alpha", "entropy": "train/entropy"}
 
 
 def train_metrics(out) -> dict[str, float]:
@@ -106,8 +112,17 @@ def train_metrics(out) -> dict[str, float]:
 # Demos and the 50/50 replay buffer
 # --------------------------------------------------------------------
 
+def make_transitions(cfg, td, keys):
+    """Whole collected episodes -> online buffer transitions, flagged ``is_demo=False`` (the flag the RLPD+BC
+    actor term reads; the demos carry True)."""
+    data = make_recipe_transitions(cfg, td, keys)
+    data["is_demo"] = torch.zeros(*data.shape, 1, dtype=torch.bool)
+    return data
+
+
 def make_replay_buffer(cfg, env):
     keys, demos = make_recipe_demos(cfg, env)
+    demos["is_demo"] = torch.ones(*demos.shape, 1, dtype=torch.bool)
     offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
     offline.extend(demos)
     rb = OfflineToOnlineReplayBuffer(offline, online_capacity=cfg.replay_buffer.size,

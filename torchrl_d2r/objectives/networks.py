@@ -10,6 +10,7 @@ from torchrl.data import Bounded
 from torchrl.modules import Actor, ProbabilisticActor, TanhNormal
 
 __all__ = [
+    "INITS",
     "EnsembleLinear",
     "EnsembleQMLP",
     "make_ensemble_qvalue",
@@ -20,6 +21,36 @@ __all__ = [
     "make_pixel_encoder",
     "with_pixel_encoder",
 ]
+
+
+INITS = ("uniform", "orthogonal")
+"""Weight initialisations: ``uniform`` is torch's ``nn.Linear`` default (U(±1/√fan_in) on weights and
+biases); ``orthogonal`` is the IBRL repo's ``orth_weight_init`` (orthogonal weights, zero biases). What each
+does to the early Q targets under the pessimistic min is measured in docs/experiments/reward-hacking.md
+("Demo value propagation")."""
+
+
+def _check_init(init: str) -> None:
+    if init not in INITS:
+        raise ValueError(f"init={init!r}: use one of {INITS}.")
+
+
+def orthogonal_init_(module: nn.Module) -> nn.Module:
+    """In place: orthogonal weights and zero biases for every ``nn.Linear`` and :class:`EnsembleLinear` in
+    ``module`` (IBRL's ``orth_weight_init``). Returns ``module``."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.orthogonal_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+        elif isinstance(m, EnsembleLinear):
+            for h in range(m.weight.shape[0]):
+                # each head's [in, out] matrix is nn.Linear's [out, in] weight transposed
+                w = torch.empty(m.weight.shape[2], m.weight.shape[1])
+                nn.init.orthogonal_(w)
+                m.weight.data[h].copy_(w.T)
+            nn.init.zeros_(m.bias)
+    return module
 
 
 class EnsembleLinear(nn.Module):
@@ -51,16 +82,20 @@ class EnsembleQMLP(nn.Module):
         num_heads: ensemble size (RLPD 10; IBRL pixel critics 2).
         hidden: hidden layer sizes.
         layer_norm: LayerNorm in the hidden layers.
+        init: ``"uniform"`` (torch's default) or ``"orthogonal"`` (IBRL's; see :data:`INITS`).
     """
 
     def __init__(self, obs_dim: int, action_dim: int, *, num_heads: int = 10, hidden: tuple[int, ...] = (256, 256),
-                 layer_norm: bool = True) -> None:
+                 layer_norm: bool = True, init: str = "uniform") -> None:
+        _check_init(init)
         super().__init__()
         self.num_heads = num_heads
         sizes = [obs_dim + action_dim, *hidden]
         self.linears = nn.ModuleList(EnsembleLinear(num_heads, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.norms = nn.ModuleList(nn.LayerNorm(b) if layer_norm else nn.Identity() for b in sizes[1:])
         self.out = EnsembleLinear(num_heads, sizes[-1], 1)
+        if init == "orthogonal":
+            orthogonal_init_(self)
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([observation, action], -1)
@@ -73,10 +108,12 @@ class EnsembleQMLP(nn.Module):
 
 
 def make_ensemble_qvalue(obs_dim: int, action_dim: int, *, obs_key="observation", num_heads: int = 10,
-                         hidden: tuple[int, ...] = (256, 256), layer_norm: bool = True) -> TensorDictModule:
-    """The Q ensemble as a ``TensorDictModule`` writing ``state_action_value`` of shape ``[..., H]``."""
+                         hidden: tuple[int, ...] = (256, 256), layer_norm: bool = True,
+                         init: str = "uniform") -> TensorDictModule:
+    """The Q ensemble as a ``TensorDictModule`` writing ``state_action_value`` of shape ``[..., H]``
+    (``init``: see :data:`INITS`)."""
     return TensorDictModule(
-        EnsembleQMLP(obs_dim, action_dim, num_heads=num_heads, hidden=hidden, layer_norm=layer_norm),
+        EnsembleQMLP(obs_dim, action_dim, num_heads=num_heads, hidden=hidden, layer_norm=layer_norm, init=init),
         in_keys=[obs_key, "action"], out_keys=["state_action_value"],
     )
 
@@ -97,9 +134,13 @@ def _mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...], layer_norm: bool, d
 
 def make_deterministic_actor(obs_dim: int, action_spec: Bounded, *, obs_key="observation",
                              hidden: tuple[int, ...] = (256, 256), layer_norm: bool = True,
-                             dropout: float = 0.0) -> Actor:
-    """A tanh MLP actor (IBRL's RL actor and BC policy; IBRL uses 2x1024, dropout 0 for MetaWorld)."""
+                             dropout: float = 0.0, init: str = "uniform") -> Actor:
+    """A tanh MLP actor (IBRL's RL actor and BC policy; IBRL uses 2x1024, dropout 0 for MetaWorld;
+    ``init``: see :data:`INITS`)."""
+    _check_init(init)
     net = nn.Sequential(_mlp(obs_dim, action_spec.shape[-1], hidden, layer_norm, dropout), nn.Tanh())
+    if init == "orthogonal":
+        orthogonal_init_(net)
     return Actor(net, in_keys=[obs_key], spec=action_spec)
 
 

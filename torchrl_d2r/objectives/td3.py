@@ -1,16 +1,28 @@
 """TD3 with a Q ensemble: IBRL's actor-critic without the imitation policy."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import step_mdp
 from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, distance_loss
 
 from torchrl_d2r.objectives.common import EnsembleCriticLoss, action_bounds
 
-__all__ = ["EnsembleTD3Loss"]
+__all__ = ["EnsembleTD3Loss", "ACTOR_CLAMPS", "straight_through_clamp"]
+
+ACTOR_CLAMPS = ("straight_through", "hard")
+
+
+def straight_through_clamp(x: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """``clamp(x, low, high)`` in the forward pass, the identity in the backward pass (IBRL's
+    ``TruncatedNormal._clamp``): the gradient still reaches actions pushed past a bound, where a hard clamp
+    gives none — and scripted demos sit at ±1 in many action components."""
+    return x + (x.clamp(low, high) - x).detach()
 
 
 class EnsembleTD3Loss(EnsembleCriticLoss):
@@ -27,6 +39,13 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
     with the critic frozen. :class:`torchrl.objectives.TD3Loss` takes the min over all its critic copies; the
     random-subset min of IBRL's 10-head state critic is why this class exists.
 
+    With ``bc_coef`` λ > 0 the actor also imitates the demonstrations in the batch (the IBRL repo's
+    ``add_bc_loss``, its RFT regulariser, and TD3+BC's idea): ``loss_actor_bc = λ · mean over demo rows of
+    ‖π(s) − a_demo‖²``, the rows flagged by the ``is_demo`` key. This is **RLPD+BC**, a documented deviation
+    from the RLPD the paper ran: in the paper's setting (one reward at the fixed last step, no early
+    termination) the TD3 actor alone never follows the demos through the approach phase, so their value never
+    propagates back (docs/experiments/reward-hacking.md).
+
     The critic is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
     it writes ``state_action_value`` of shape ``[..., num_heads]``.
 
@@ -40,6 +59,9 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         policy_noise: target policy smoothing noise σ (IBRL: 0.1, ``stddev_max``).
         noise_clip: its clip (IBRL: 0.3, ``stddev_clip``).
         actor_noise: add clipped noise to the actor's action in the actor loss (IBRL: yes).
+        actor_clamp: how the noisy action is kept in bounds in the actor loss: ``"straight_through"`` (the
+            IBRL repo's) or ``"hard"`` (``torch.clamp``: no gradient past a bound; runs before 2026-12-16).
+        bc_coef: λ of the imitation term on demo rows (0: none, the paper's RLPD).
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
         delay_actor, delay_qvalue: keep target networks.
 
@@ -51,6 +73,21 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         ...                        action_spec=spec, num_min_qvalue_nets=2)
         >>> _ = loss.make_value_estimator(gamma=0.99)
     """
+
+    @dataclass
+    class _AcceptedKeys(EnsembleCriticLoss._AcceptedKeys):
+        """Tensordict keys, configurable with ``set_keys(name=key)``: those of
+        :class:`~torchrl_d2r.objectives.common.EnsembleCriticLoss` and
+
+        Attributes:
+            is_demo: boolean flag of demonstration rows (read only with ``bc_coef > 0``). Defaults to
+                ``"is_demo"``.
+        """
+
+        is_demo: NestedKey = "is_demo"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
 
     out_keys = ["loss_actor", "loss_qvalue", "pred_value", "state_action_value_actor", "next_state_value",
                 "target_value"]
@@ -73,6 +110,8 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         policy_noise: float = 0.1,
         noise_clip: float = 0.3,
         actor_noise: bool = True,
+        actor_clamp: str = "hard",
+        bc_coef: float = 0.0,
         loss_function: str = "l2",
         delay_actor: bool = True,
         delay_qvalue: bool = True,
@@ -92,6 +131,12 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         self.policy_noise = policy_noise
         self.noise_clip = noise_clip
         self.actor_noise = actor_noise
+        if actor_clamp not in ACTOR_CLAMPS:
+            raise ValueError(f"actor_clamp={actor_clamp!r}: use one of {ACTOR_CLAMPS}.")
+        if bc_coef < 0:
+            raise ValueError(f"bc_coef={bc_coef} must be >= 0 (0: no imitation term).")
+        self.actor_clamp = actor_clamp
+        self.bc_coef = float(bc_coef)
         self.loss_function = loss_function
         self.reduction = reduction
 
@@ -119,15 +164,45 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         a = self._act(next_td, target_actor)
         return (a + self._noise(a)).clamp(self.min_action, self.max_action)
 
+    @property
+    def in_keys(self):
+        keys = super().in_keys
+        return keys + [self.tensor_keys.is_demo] if self.bc_coef > 0 else keys
+
+    @in_keys.setter
+    def in_keys(self, values):
+        self._in_keys = values
+
     # ---- losses ---------------------------------------------------------------------------------
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """``-min_h Q_h(s, π(s) + clipped noise)`` with the critic's parameters detached."""
-        action = self._act(tensordict, self.actor_network_params)
+        """``-min_h Q_h(s, π(s) + clipped noise)`` with the critic's parameters detached; with ``bc_coef``
+        also the imitation term on demo rows (``loss_actor_bc`` in the extra outputs)."""
+        policy_action = self._act(tensordict, self.actor_network_params)
+        action = policy_action
         if self.actor_noise:
-            action = (action + self._noise(action)).clamp(self.min_action, self.max_action)
+            action = action + self._noise(action)
+            if self.actor_clamp == "straight_through":
+                action = straight_through_clamp(action, self.min_action, self.max_action)
+            else:
+                action = action.clamp(self.min_action, self.max_action)
         q = self._q(tensordict, action, self.qvalue_network_params.detach())
         loss = self._reduce_loss(-q.min(-1).values, tensordict)
-        return loss, {"state_action_value_actor": q.detach()}
+        extra = {"state_action_value_actor": q.detach()}
+        if self.bc_coef > 0:
+            extra["loss_actor_bc"] = self.bc_coef * self._bc_loss(tensordict, policy_action)
+        return loss, extra
+
+    def _bc_loss(self, tensordict: TensorDictBase, policy_action: torch.Tensor) -> torch.Tensor:
+        key = self.tensor_keys.is_demo
+        flag = tensordict.get(key, None)
+        if flag is None:
+            raise KeyError(f"{type(self).__name__}(bc_coef={self.bc_coef}) needs the demo flag {key!r} in the "
+                           "batch: store it with every transition (True for demos, False for online data), or "
+                           f"point set_keys(is_demo=...) at your flag, or use bc_coef=0.")
+        demo = flag.reshape(policy_action.shape[:-1]).bool()
+        sq = (policy_action - tensordict.get(self.tensor_keys.action)).pow(2).sum(-1)
+        # a batch with no demo row contributes 0 (and a gradient of 0), not NaN
+        return (sq * demo).sum() / demo.sum().clamp_min(1)
 
     @torch.no_grad()
     def next_state_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:

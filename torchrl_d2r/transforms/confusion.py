@@ -49,6 +49,9 @@ class ConfusionModelReward(Transform):
         mode: ``"episode_end"`` or ``"per_step"``.
         fp_rate: premature's probability of firing on a failed episode with progress.
         fn_rate: strict's probability of missing a success.
+        progress_below: read the progress key as a distance: progress is ``value < progress_below`` (e.g.
+            drawer-open's ``obj_to_target`` below 0.1 m: the drawer more than half open; success is below
+            0.03). None (default): the key is a flag, progress is ``value > 0.5``.
         done_key: what ends an episode.
         decision_key: where the decision is written.
         seed: seeds the error draws.
@@ -73,6 +76,7 @@ class ConfusionModelReward(Transform):
         mode: RewardTiming = "episode_end",
         fp_rate: float = 1.0,
         fn_rate: float = 0.31,
+        progress_below: float | None = None,
         done_key: NestedKey = "done",
         decision_key: NestedKey = "critic_success",
         seed: int = 0,
@@ -91,6 +95,7 @@ class ConfusionModelReward(Transform):
         self.mode = mode
         self.fp_rate = fp_rate
         self.fn_rate = fn_rate
+        self.progress_below = progress_below
         self.done_key = done_key
         self.decision_key = decision_key
         self._generator = torch.Generator().manual_seed(seed)
@@ -134,7 +139,8 @@ class ConfusionModelReward(Transform):
     def _progress_now(self, next_tensordict: TensorDictBase) -> torch.Tensor:
         if self.kind != "premature":
             return torch.zeros(0, dtype=torch.bool)  # strict never reads the progress flag
-        return self._flat(next_tensordict, self.in_keys[1]).cpu() > 0.5
+        value = self._flat(next_tensordict, self.in_keys[1]).cpu()
+        return value < self.progress_below if self.progress_below is not None else value > 0.5
 
     def _decide(self, success: torch.Tensor, progress: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         if self.kind == "premature":
@@ -151,7 +157,8 @@ class ConfusionModelReward(Transform):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(kind={self.kind!r}, mode={self.mode!r}, fp_rate={self.fp_rate}, "
-                f"fn_rate={self.fn_rate}, in_keys={self.in_keys}, out_keys={self.out_keys})")
+                f"fn_rate={self.fn_rate}, progress_below={self.progress_below}, in_keys={self.in_keys}, "
+                f"out_keys={self.out_keys})")
 
 
 class RewardHackingMonitor(Transform):
