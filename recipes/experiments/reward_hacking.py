@@ -45,7 +45,9 @@ SOURCES = {"gt": ["reward.source=gt"], "premature": ["reward.source=premature", 
 PER_STEP = ["reward.mode=per_step"]
 SOURCES.update({"gt-step": ["reward.source=gt", *PER_STEP],
                 "premature-step": ["reward.source=premature", "reward.fp_rate=1.0", *PER_STEP],
-                "strict-step": ["reward.source=strict", "reward.fn_rate=0.31", *PER_STEP]})
+                "strict-step": ["reward.source=strict", "reward.fn_rate=0.31", *PER_STEP],
+                "premature-half-step": [*SOURCES["premature-half"][:1], "reward.fp_rate=1.0",
+                                        *SOURCES["premature-half"][2:], *PER_STEP]})
 
 
 def git_commit() -> str:
