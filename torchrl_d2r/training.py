@@ -10,7 +10,8 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_d2r.envs import make_env
-from torchrl_d2r.transforms import REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, VLMRewardTransform
+from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, TimeFeature,
+                                    VLMRewardTransform)
 
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
@@ -192,13 +193,17 @@ def augment_pixels(batch: TensorDictBase, *, pad: int = 4) -> TensorDictBase:
 
 def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: int | None = None,
                      terminal_at_end: bool = True, n_steps: int = 1, gamma: float = 0.99,
-                     action_spec=None, reward_mode: str = "episode_end") -> TensorDictBase:
+                     action_spec=None, reward_mode: str = "episode_end",
+                     time_feature_steps: int | None = None) -> TensorDictBase:
     """Demo transitions from a LeRobot dataset (``d2r collect``), with their GT sparse rewards (n-step ones
     with ``n_steps > 1``, see :func:`to_training_data`); with ``reward_mode="per_step"`` the reward is the GT
     success flag at every step (``next.success``), matching a per-step reward source's timing.
 
     With ``action_spec`` (the env's), demo actions outside its bounds are refused: a learner that acts in
     the action space must not train its critic or BC policy on actions it can never take.
+
+    With ``time_feature_steps`` (the env's ``max_steps``) the observations get the
+    :class:`~torchrl_d2r.transforms.TimeFeature` the env appends (``env.time_feature`` in the recipes).
     """
     if reward_mode not in REWARD_TIMINGS:
         raise ValueError(f"demo_transitions: reward_mode must be one of {REWARD_TIMINGS}, got {reward_mode!r}.")
@@ -218,6 +223,8 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
     data = buffer[:]
     if action_spec is not None:
         check_demo_actions(data["action"], action_spec, path)
+    if time_feature_steps:
+        TimeFeature(time_feature_steps)(data)
     if reward_mode == "per_step":
         data["next", "reward"] = data["next", "success"].to(data["next", "reward"].dtype).reshape(
             data["next", "reward"].shape)
@@ -345,13 +352,17 @@ def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
 
 
 def make_recipe_env(cfg, *, train: bool = True):
-    """A recipe's training env (its configured reward source) or evaluation env (GT reward, other seeds)."""
+    """A recipe's training env (its configured reward source) or evaluation env (GT reward, other seeds), with
+    the :class:`~torchrl_d2r.transforms.TimeFeature` when ``cfg.env.time_feature`` is on."""
     from omegaconf import OmegaConf
 
     reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
     seed = cfg.env.seed + (0 if train else 10_000)
-    return make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
-                           shadows=cfg.env.shadows, demos=cfg.demos.path)
+    env = make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
+                          shadows=cfg.env.shadows, demos=cfg.demos.path)
+    if cfg.env.get("time_feature"):
+        env.append_transform(TimeFeature(cfg.env.max_steps))
+    return env
 
 
 def recipe_device(cfg) -> torch.device:
@@ -401,7 +412,8 @@ def make_recipe_demos(cfg, env) -> tuple[list, TensorDictBase]:
     return keys, demo_transitions(cfg.demos.path, keys, pixels=cfg.env.pixels, num_demos=cfg.demos.num_demos,
                                   terminal_at_end=cfg.demos.terminal_at_end, n_steps=cfg.optim.n_steps,
                                   gamma=cfg.optim.gamma, action_spec=env.action_spec,
-                                  reward_mode=reward_timing(cfg.reward))
+                                  reward_mode=reward_timing(cfg.reward),
+                                  time_feature_steps=cfg.env.max_steps if cfg.env.get("time_feature") else None)
 
 
 def make_recipe_transitions(cfg, td: TensorDictBase, keys: list) -> TensorDictBase:

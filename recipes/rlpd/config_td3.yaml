@@ -14,6 +14,7 @@ env:
   max_steps: 100          # policy steps (action repeat 2 inside the env)
   pixels: false
   shadows: true
+  time_feature: false     # append t / max_steps to the state (the value of an end-only reward depends on t)
   seed: 0
 reward:
   source: gt              # gt | vlm | premature | strict
