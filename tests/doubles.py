@@ -111,6 +111,41 @@ class KeywordThresholdCritic(VLMBackend):
         raise NotImplementedError
 
 
+class ProseAnswerCritic(KeywordThresholdCritic):
+    """The keyword-threshold critic, except that an instruction holding ``prose_word`` makes it answer in prose:
+    its greedy answer is "The" (the start of a sentence), with little probability on the digits and more on "0"
+    than on "1" — P("0") = 0.10, P("1") = 0.01 under the full distribution, so P("1") renormalized over the two
+    answers is 0.09. That is the measured case of issue 21: renormalized, such a critic never says 1 and has a
+    perfect TNR; under the official rule every answer is an error.
+
+    Args:
+        prose_word: the word (in the "Instruction:" line) that makes it answer in prose.
+        answer_text: ``False`` returns no answer text at all (a logit-only backend).
+    """
+
+    P0, P1 = 0.10, 0.01
+
+    def __init__(self, prose_word: str = "describe", *, answer_text: bool = True) -> None:
+        super().__init__()
+        self.prose_word = prose_word
+        self.answer_text = answer_text
+
+    @property
+    def name(self) -> str:
+        return "prose-answer keyword-threshold critic (test double)"
+
+    def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
+        out = super()._score(queries)
+        for i, q in enumerate(queries):
+            instruction = q.content[-1].split("Instruction: ", 1)[1].split("\n", 1)[0]
+            if self.prose_word in instruction.lower().split():
+                out[i] = ScoreResult(p1=self.P1 / (self.P0 + self.P1), p0_raw=self.P0, p1_raw=self.P1,
+                                     answer="The", answer_p_raw=0.8)
+            if not self.answer_text:
+                out[i].answer = None
+        return out
+
+
 class ListMetaCritic(VLMBackend):
     """A meta-critic that proposes instructions from a fixed list, in order (cycling), as well-formed replies.
 

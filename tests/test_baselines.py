@@ -227,8 +227,9 @@ def test_baselines_run_on_the_tiny_model(tiny_vlm_path):
         before = vlm.stats.generated
         got = model([clip])
         assert vlm.stats.generated == before + 1 and isinstance(got.results[0].answer, str)
-        # a random model's text is almost never well-formed: then it is unscored and counted, never a silent 0
-        assert bool(got.scored[0]) or (np.isnan(got.p_success[0].item()) and got.results[0].error)
+        # a random model's text is almost never well-formed: then it is malformed and counted, never a silent 0
+        assert bool(got.scored[0]) or (np.isnan(got.p_success[0].item()) and got.results[0].error
+                                       and bool(got.malformed[0]) and bool(got.answered[0]))
     assert vlm.stats.vision_images > 0
 
 
@@ -261,7 +262,9 @@ def _dsub_confusion(demo_dataset, tiny_vlm_path, instruction):
                               num_demos=1, num_test=0)
     clips = d_sub.split("optimize")[::25]
     out = critic([d_sub.frames(c) for c in clips], subsample=False)
-    return Confusion.from_decisions(out.decision.numpy(), [c.label for c in clips]).as_dict()
+    # the official rule (the default): a malformed answer is wrong for its class
+    return Confusion.from_decisions(out.decision.numpy(), [c.label for c in clips],
+                                    errors=out.malformed.numpy()).as_dict()
 
 
 def test_recipe_reward_env_builds_the_named_reward_model(demo_dataset, tiny_vlm_path):

@@ -33,9 +33,11 @@ def test_server_decisions_equal_in_process(served_tiny, tiny_vlm):
         assert x.decision() == y.decision() and x.answer == y.answer
     # through the critic too
     clips = [np.stack(q.images) for q in queries[:3]]
-    remote_critic = VLMSuccessDetector(remote, instruction="close the box")
-    local_critic = VLMSuccessDetector(tiny_vlm, instruction="close the box")
-    assert remote_critic(clips).decision.tolist() == local_critic(clips).decision.tolist()
+    for rule in ("official", "renormalize"):
+        remote_critic = VLMSuccessDetector(remote, instruction="close the box", answer_rule=rule)
+        local_critic = VLMSuccessDetector(tiny_vlm, instruction="close the box", answer_rule=rule)
+        r, loc = remote_critic(clips), local_critic(clips)
+        assert r.decision.tolist() == loc.decision.tolist() and r.malformed.tolist() == loc.malformed.tolist()
     assert remote.generate([queries[0]], SamplingParams(max_new_tokens=4, temperature=1.0, seed=0))[0]
     remote.close()
 
@@ -110,6 +112,10 @@ class FaultServer:
                         {"token": "Yes", "logprob": -0.01, "top_logprobs": [{"token": "Yes", "logprob": -0.01}]}]}}]})
                 elif kind == "answer2":  # a non-binary answer, but 0/1 present in the top logprobs
                     self._json(200, _good(0.3, answer="2"))
+                elif kind == "empty_length":  # no text (vLLM with max_tokens=1 says "length"), digits in the top
+                    choice = _good(0.7)["choices"][0]
+                    choice["message"]["content"], choice["finish_reason"] = "", "length"
+                    self._json(200, {"choices": [choice]})
                 elif kind == "empty":
                     self._json(200, {"choices": [{"message": {"content": ""}, "logprobs": {"content": []}}]})
                 elif kind == "drop":  # the connection closes without an answer
@@ -143,8 +149,9 @@ def faults():
         s.close()
 
 
+# "not01" (no digit among the top logprobs) was retried here before issue 21: it is an answer, not a fault
 @pytest.mark.parametrize("fault", ["http:500", "http:503", "http:429", "sleep", "truncated", "no_choices",
-                                   "no_logprobs", "not01", "empty", "drop"])
+                                   "no_logprobs", "empty", "drop"])
 def test_transient_faults_are_retried_then_succeed(faults, fault):
     srv, vlm = faults([fault, "ok:0.8"])
     r = vlm.score([_query()])[0]
@@ -152,8 +159,7 @@ def test_transient_faults_are_retried_then_succeed(faults, fault):
     assert vlm.stats.retries == 1 and len(srv.requests) == 2
 
 
-@pytest.mark.parametrize("fault", ["http:500", "sleep", "truncated", "no_choices", "no_logprobs", "not01", "empty",
-                                   "drop"])
+@pytest.mark.parametrize("fault", ["http:500", "sleep", "truncated", "no_choices", "no_logprobs", "empty", "drop"])
 def test_persistent_faults_give_an_explicit_unscored_marker(faults, fault):
     srv, vlm = faults([fault] * 3)
     r = vlm.score([_query()])[0]
@@ -168,6 +174,71 @@ def test_a_non_binary_answer_is_scored_from_logprobs_and_counted_malformed(fault
     r = vlm.score([_query()])[0]
     assert r.scored and r.p1 == pytest.approx(0.3) and r.answer == "2" and not r.well_formed
     assert vlm.stats.malformed == 1 and vlm.stats.retries == 0
+
+
+def test_an_answer_without_either_digit_is_one_malformed_answer_not_a_fault(faults):
+    srv, vlm = faults(["not01"])
+    r = vlm.score([_query()])[0]
+    assert r.answered and not r.scored and r.format_ok is False and r.answer == "Yes" and math.isnan(r.p1)
+    assert len(srv.requests) == 1 and vlm.stats.retries == 0  # the same greedy answer again: not retried
+    assert vlm.stats.malformed == 1 and vlm.stats.unscored == 0
+    # the critic: malformed under both rules; "no success" in RL; never an abort
+    for rule in ("official", "renormalize"):
+        srv.script = ["not01", "ok:0.9"]
+        out = VLMSuccessDetector(vlm, instruction="x", image_size=16, answer_rule=rule)(
+            [np.zeros((2, 16, 16, 3), np.uint8)] * 2)
+        assert out.malformed.tolist() == [True, False] and out.decision.tolist() == [False, True]
+        assert out.answered.all() and out.unanswered == []
+
+
+def test_top_logprobs_without_digits_in_an_evaluation_count_by_the_rule(faults):
+    from doubles import progress_demos
+
+    from torchrl_d2r.data import PrefixClipDataset
+    from torchrl_d2r.optim import evaluate_instruction
+
+    d_sub = PrefixClipDataset(progress_demos(1, T=10), camera="cam", num_demos=1)  # 10 clips, 3 positive
+    labels = [c.label for c in d_sub.split("optimize")]
+    got = {}
+    for rule in ("official", "renormalize"):
+        # every clip answers "Yes" with no digit in its top logprobs
+        srv, vlm = faults(["not01"] * 10)
+        got[rule] = evaluate_instruction(VLMSuccessDetector(vlm, image_size=8, answer_rule=rule), d_sub, "x")
+        assert got[rule].n_malformed == 10 and vlm.stats.retries == 0 and len(srv.requests) == 10
+    c, r = got["official"].confusion, got["renormalize"].confusion
+    assert (c.tp, c.fp, c.tn, c.fn) == (0, labels.count(False), 0, labels.count(True))  # all errors
+    assert (r.tp, r.fp, r.tn, r.fn) == (0, 0, labels.count(False), labels.count(True))  # the stoch fallback: 0
+    assert got["official"].shown_answer(0) == "Yes" and got["renormalize"].shown_answer(0) == "0"
+
+
+def test_an_empty_answer_is_malformed_whatever_finish_reason_says(faults):
+    srv, vlm = faults(["empty_length"])
+    r = vlm.score([_query()])[0]
+    assert r.scored and r.p1 == pytest.approx(0.7) and r.answer == "" and not r.well_formed
+    assert vlm.stats.malformed == 1 and vlm.stats.retries == 0
+    srv.script = ["empty_length", "ok:0.9"]
+    out = VLMSuccessDetector(vlm, instruction="x", image_size=16)([np.zeros((2, 16, 16, 3), np.uint8)] * 2)
+    assert out.malformed.tolist() == [True, False] and out.decision.tolist() == [False, True]
+
+
+def test_a_server_dying_mid_evaluation_keeps_what_was_scored_in_the_cache(faults, tmp_path):
+    from doubles import progress_demos
+
+    from torchrl_d2r.data import PrefixClipDataset
+    from torchrl_d2r.optim import evaluate_instruction
+    from torchrl_d2r.vlm import CachedVLM
+
+    # 10 distinct clips: the first 6 answered, then the server answers HTTP 500 to every try of the others
+    d_sub = PrefixClipDataset(progress_demos(1, T=10), camera="cam", num_demos=1)
+    srv, vlm = faults(["ok:0.9"] * 6 + ["http:500"] * 12)
+    cached = CachedVLM(vlm, tmp_path / "scores.sqlite")
+    critic = VLMSuccessDetector(cached, image_size=8)
+    with pytest.raises(VLMError, match=r"4 of 10 clips could not be scored .*#6: HTTP 500 .*after 3 tries"):
+        evaluate_instruction(critic, d_sub, "x")
+    assert len(cached) == 6 and vlm.stats.unscored == 4
+    asked = len(srv.requests)
+    ev = evaluate_instruction(critic, d_sub, "x")  # the server is back ("ok:0.9" once the script is spent)
+    assert len(srv.requests) - asked == 4 and cached.stats.cache_hits == 6 and len(ev.clips) == 10
 
 
 @pytest.mark.parametrize("code", [400, 401, 404])

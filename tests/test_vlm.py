@@ -137,3 +137,36 @@ def test_unknown_model_is_a_clear_error_at_construction(tmp_path):
 def test_bad_images_are_refused(tiny_vlm):
     with pytest.raises(ValueError, match=r"uint8 \[H, W, 3\]"):
         tiny_vlm.score([Query("s", (np.zeros((8, 8), np.uint8), "t"))])
+
+
+def test_a_non_digit_greedy_answer_on_the_tiny_model_counts_by_the_rule(tiny_vlm):
+    """The tiny model's greedy answer is a random token: a malformed answer. The per-clip record (answer, well
+    formed, mass from the full softmax) is checked against a direct forward; the rule then decides its fate."""
+    from doubles import progress_demos
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.data import PrefixClipDataset
+    from torchrl_d2r.optim import evaluate_instruction
+
+    instruction = "Describe the scene in one long sentence."
+    critic = VLMSuccessDetector(tiny_vlm, instruction=instruction, image_size=32)
+    d_sub = PrefixClipDataset(progress_demos(1, T=6, size=32, success_from=0.5), camera="cam", num_demos=1)
+    clip = d_sub.frames(d_sub.split("optimize")[0])
+    result = critic([clip], subsample=False).results[0]
+    q = critic.clip_query(clip, instruction, subsample=False)
+    with torch.no_grad():
+        probs = tiny_vlm.model(**tiny_vlm._inputs([q])).logits[0, -1].float().softmax(-1)
+    ids = [tiny_vlm.tokenizer.convert_tokens_to_ids(t) for t in "01"]
+    assert result.answer == tiny_vlm.tokenizer.decode([int(probs.argmax())])
+    assert result.mass == pytest.approx(float(probs[ids].sum()), rel=1e-4)
+    official = evaluate_instruction(critic, d_sub, instruction)
+    critic.answer_rule = type(critic.answer_rule)("renormalize")
+    renorm = evaluate_instruction(critic, d_sub, instruction)
+    bad = np.array([a.strip() not in ("0", "1") for a in official.answers])
+    assert bad.any(), "the tiny model answered a digit everywhere: pick another instruction for this test"
+    assert (official.malformed == bad).all() and not renorm.malformed.any()
+    labels = np.array([c.label for c in official.clips])
+    # official: a malformed clip is wrong for its class; renormalize: P("1") > 0.5 decides it
+    assert (official.counted_decisions()[bad] == ~labels[bad]).all() and not official.decisions[bad].any()
+    assert (renorm.counted_decisions() == (renorm.p_success > 0.5)).all()
+    assert official.confusion.fp + official.confusion.fn >= int(bad.sum())

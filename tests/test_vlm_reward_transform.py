@@ -281,3 +281,31 @@ def test_per_step_rewards_on_an_on_demand_env_are_an_error():
     with pytest.raises(ValueError, match="critic_frames='all'"):
         env.rollout(3)
     env.close()
+
+
+class _SureAnswerBackend(LastFrameBrightnessBackend):
+    """A test double answering "Sure" (not a digit) with P("1") = 0.95 renormalized over the two answers."""
+
+    def _score(self, queries):
+        from torchrl_d2r.vlm import ScoreResult
+
+        self.queries.extend(queries)
+        return [ScoreResult(p1=0.95, p0_raw=0.01, p1_raw=0.19, answer="Sure") for _ in queries]
+
+
+@pytest.mark.parametrize("rule, paid", [("official", 0.0), ("renormalize", 1.0)])
+def test_a_malformed_answer_is_no_success_under_official_and_the_monitor_counts_it(rule, paid):
+    from torchrl_d2r.transforms import RewardHackingMonitor
+
+    critic = VLMSuccessDetector(_SureAnswerBackend(), instruction="push the mug", image_size=32, answer_rule=rule)
+    env = TransformedEnv(make_pixel_env(T), Compose(VLMRewardTransform(critic), RewardHackingMonitor()))
+    check_env_specs(env)
+    td = env.rollout(T)
+    env.close()
+    assert td["next", "reward"][-1].item() == paid and td["next", "vlm_success"][-1].item() == bool(paid)
+    assert td["next", "vlm_scored"][-1].item()  # answered: a reward, not a nan
+    malformed = rule == "official"
+    assert td["next", "vlm_malformed"][-1].item() is malformed and not td["next", "vlm_malformed"][:-1].any()
+    transform, monitor = env.transform[0], env.transform[1]
+    assert transform.stats()["malformed"] == int(malformed) and transform.stats()["backend_malformed"] >= 1
+    assert monitor.rates()["malformed"] == int(malformed) and monitor.rates()["episodes"] == 1

@@ -108,9 +108,15 @@ def _load_d_sub(args: argparse.Namespace):
     num_test = args.num_test
     if num_test is None:
         num_test = get_task_info(side["task"]).num_test_demos if "task" in side else 0
-    wanted = list(range(args.num_demos + num_test))
+    first = args.first_demo
+    if first < 0:
+        raise ValueError(f"--first-demo must be >= 0, got {first}.")
     available = open_lerobot_dataset(args.demos).meta.total_episodes
-    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted[:available])
+    wanted = [i for i in range(first, first + args.num_demos + num_test) if i < available]
+    if len(wanted) < args.num_demos:
+        raise ValueError(f"{args.demos} has {available} demos: --first-demo {first} leaves {len(wanted)}, fewer than "
+                         f"--num-demos {args.num_demos}. Lower --first-demo or --num-demos.")
+    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted)
     d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,
                               success_once_is_enough=not args.raw_labels)
     task = side.get("instruction") or demos[0].task
@@ -129,7 +135,24 @@ def _critic(args: argparse.Namespace):
         kwargs = dict(shared_prefix=not args.no_shared_prefix, prefix_cache_size=args.prefix_cache,
                       vision_cache_size=args.vision_cache)
     backend = make_backend(args.critic, **kwargs)
-    return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold)
+    return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold,
+                              answer_rule=_answer_rule(args))
+
+
+def _answer_rule(args: argparse.Namespace):
+    from torchrl_d2r.vlm import AnswerRule
+
+    return AnswerRule(args.answer_rule, min_mass=args.min_answer_mass)
+
+
+def _print_backend(backend) -> dict:
+    """The critic backend's malformed-answer, retry and unscored counts (printed after every evaluate/optimize)."""
+    from torchrl_d2r.vlm.base import backend_counters
+
+    c = backend_counters(backend)
+    print(f"critic backend: {c['malformed']} malformed answers, {c['retries']} retries, {c['unscored']} unscored, "
+          f"{c['queries_scored']} scored, {c['cache_hits']} from the score cache")
+    return c
 
 
 def _random_weights_notice(*backends) -> None:
@@ -171,6 +194,15 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         _print_confusion("after  (held-out test)  ", result.test_confusion)
     if result.degenerate:
         print("WARNING: the best instruction never says 1 on the demos (TPR = 0): a degenerate always-0 prompt.")
+    if result.all_proposals_unparsed:
+        print("WARNING: not one meta-critic reply had a 'Final Instruction:' line (every proposal failed to parse; "
+              "each was read from its first line, as the official code does). Check --meta and --max-new-tokens.")
+    rule = result.answer_rule["mode"]
+    print(f"malformed critic answers ({rule} rule): best instruction {result.malformed.get('optimize', 0)} "
+          + (f"(+{result.malformed['test']} held-out) " if "test" in result.malformed else "")
+          + "; per run " + ", ".join(f"{r.run} {r.malformed_answers}" for r in result.runs)
+          + f"; empty proposals skipped {sum(r.empty_proposals for r in result.runs)}")
+    _print_backend(opt.critic.backend)  # the score cache's wrapper: its hits and the backend's own counts
     print(f"best instruction ({result.best_run}, objective {result.objective:.4f}):\n{result.instruction}")
     print(f"wrote {Path(args.out) / 'best.json'} and plots {', '.join(str(p) for p in plots)}")
     return 0
@@ -194,17 +226,27 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         instruction = generic_instruction(task, real_robot=args.real_robot)
     critic = _critic(args)
     _random_weights_notice(critic.backend)
-    report = {"instruction": instruction, "critic": critic.backend.name}
+    report = {"instruction": instruction, "critic": critic.backend.name,
+              "demo_episodes": [d.episode_index for d in d_sub.demos]}
     if args.run is not None and (Path(args.run) / "score_cache.sqlite").is_file():
         from torchrl_d2r.vlm import CachedVLM
 
         critic.backend = CachedVLM(critic.backend, Path(args.run) / "score_cache.sqlite")  # nothing scored twice
-    for split in ("optimize", "test"):
-        if d_sub.split(split):
-            ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True)
-            report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict()}
-            _print_confusion(f"{split:<8}", report[split]["confusion"])
+    report["answer_rule"] = critic.answer_rule.as_dict()
+    try:
+        for split in ("optimize", "test"):
+            if d_sub.split(split):
+                ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True)
+                report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict(),
+                                 **ev.answer_stats()}
+                _print_confusion(f"{split:<8}", report[split]["confusion"])
+                print(f"{'':<10}malformed answers ({ev.rule.mode} rule): {ev.n_malformed} of {len(ev.clips)}")
+    finally:  # also when a split could not be scored: what the backend saw is the first thing to look at
+        report["backend"] = _print_backend(critic.backend)
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
+    if args.run is not None:  # the run directory keeps a log of its evaluations
+        with (Path(args.run) / "evaluations.jsonl").open("a") as log:
+            log.write(json.dumps(report) + "\n")
     out = Path(args.json) if args.json else None
     if out is not None:
         out.write_text(json.dumps(report, indent=2))
@@ -241,18 +283,21 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
         text = instruction if name.startswith("vlm-sd") else task
         model = make_reward_model(name, critic.backend, instruction=text, demo=demo, real_robot=args.real_robot,
                                   seed=args.seed, s3d_files=s3d, calibration_demos=demos)
+        model.answer_rule = critic.answer_rule  # one rule for every model in the table
         for split in ("optimize", "test"):
             if d_sub.split(split):
                 rows.append(evaluate_reward_model(model, d_sub, split, lam=args.lam, stride=args.clip_stride,
                                                   progress=True))
     print(f"{'reward model':<44}{'split':<14}{'TP':>5}{'FP':>5}{'TN':>5}{'FN':>5}{'TPR':>7}{'TNR':>7}{'FPR':>7}"
-          f"{'AUC':>7}{'unscored':>9}")
+          f"{'AUC':>7}{'malformed':>10}")
     for r in rows:
         c = r.confusion
         print(f"{r.name[:43]:<44}{r.split:<14}{c.tp:>5}{c.fp:>5}{c.tn:>5}{c.fn:>5}{c.tpr:>7.3f}{c.tnr:>7.3f}"
-              f"{c.fpr:>7.3f}{r.auc:>7.3f}{r.unscored:>9}")
+              f"{c.fpr:>7.3f}{r.auc:>7.3f}{r.malformed:>10}")
+    print(f"malformed answers count by the {args.answer_rule} rule (--answer-rule)")
+    backend = _print_backend(critic.backend)
     if args.json:
-        Path(args.json).write_text(json.dumps({"instruction": instruction, "task": task,
+        Path(args.json).write_text(json.dumps({"instruction": instruction, "task": task, "backend": backend,
                                                "reports": [r.as_dict() for r in rows]}, indent=2))
         print(f"wrote {args.json}")
     return 0
@@ -264,6 +309,16 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", default=None, help="image feature the critic reads (default: from d2r.json)")
     p.add_argument("--num-demos", type=int, default=3, help="optimization demos (default 3)")
     p.add_argument("--num-test", type=int, default=None, help="held-out demos after them (default: the task's)")
+    p.add_argument("--first-demo", type=int, default=0,
+                   help="episode index of the first optimization demo (default 0; the official code starts its "
+                        "real-robot set at 3)")
+    p.add_argument("--answer-rule", choices=["official", "renormalize"], default="official",
+                   help="a critic answer that is not exactly 0/1: 'official' (default) counts it as an error (a "
+                        "false positive on a negative clip, a false negative on a positive one; no success in RL); "
+                        "'renormalize' decides from P(1) over the two answer tokens anyway")
+    p.add_argument("--min-answer-mass", type=float, default=0.0,
+                   help="also malformed when P(0) + P(1) is below this (e.g. 0.5; for logit-only backends; "
+                        "default 0 = off)")
     p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
     p.add_argument("--threshold", type=float, default=0.5, help="decision threshold on P(1)")
     p.add_argument("--lam", type=float, default=0.01, help="λ of TNR + λ·TPR")

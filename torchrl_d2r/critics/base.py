@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchrl_d2r.vlm.base import ScoreResult
+from torchrl_d2r.vlm.base import AnswerRule, ScoreResult
 
 __all__ = ["CriticOutput", "RewardModel"]
 
@@ -20,11 +20,18 @@ class CriticOutput:
     Args:
         p_success: ``float32 [B]``: P("1") for binary critics, the model's reward mapped to [0, 1] for continuous
             ones (the score thresholded for ``decision`` and ranked for ROC AUC); ``nan`` where unscored.
-        decision: ``bool [B]``, ``p_success > threshold`` (``False`` where unscored; see ``scored``).
+        decision: ``bool [B]``, ``p_success > threshold`` and well formed: "no success" where unscored or
+            malformed (see ``scored`` and ``malformed``).
         scored: ``bool [B]``, whether the model produced a score.
         results: the backend's raw results (answer text, raw probabilities, errors).
         reward: ``float32 [B]``, the reward an RL agent receives: ``decision`` for binary critics, the model's
             reward (e.g. RoboReward's raw 1–5) for continuous ones. Defaults to ``decision``.
+        answered: ``bool [B]``, whether the model answered at all; ``False`` only where the backend produced
+            nothing (a server failing after its retries): such a clip must be refused, never counted.
+            Defaults to ``scored``.
+        malformed: ``bool [B]``, an answer that is not in the asked format under the model's
+            :class:`~torchrl_d2r.vlm.base.AnswerRule` (``official``: any greedy answer but exactly "0"/"1").
+            Defaults to answered but unscored.
     """
 
     p_success: torch.Tensor
@@ -32,10 +39,21 @@ class CriticOutput:
     scored: torch.Tensor
     results: list[ScoreResult]
     reward: torch.Tensor | None = None
+    answered: torch.Tensor | None = None
+    malformed: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.reward is None:
             self.reward = self.decision.float()
+        if self.answered is None:
+            self.answered = self.scored.clone()
+        if self.malformed is None:
+            self.malformed = self.answered & ~self.scored
+
+    @property
+    def unanswered(self) -> list[int]:
+        """Indices of the clips the backend could not answer."""
+        return torch.nonzero(~self.answered).flatten().tolist()
 
     def __iter__(self):  # ``p, d = critic(clips, instruction)``
         return iter((self.p_success, self.decision))
@@ -55,7 +73,9 @@ class RewardModel(abc.ABC):
       then render the critic camera only at those frames;
     - ``backend``: the VLM backend (its counters are logged), or ``None``;
     - ``instruction``: the default instruction / task description;
-    - ``reward_range``: the bounds of ``CriticOutput.reward`` (the reward spec the transform writes).
+    - ``reward_range``: the bounds of ``CriticOutput.reward`` (the reward spec the transform writes);
+    - ``answer_rule``: what a malformed answer means (:class:`~torchrl_d2r.vlm.base.AnswerRule`; default
+      ``official``: an error for evaluation, "no success" in RL).
     """
 
     name: str = "reward model"
@@ -65,6 +85,7 @@ class RewardModel(abc.ABC):
     instruction: str | None = None
     threshold: float = 0.5
     reward_range: tuple[float, float] = (0.0, 1.0)
+    answer_rule: AnswerRule = AnswerRule()
 
     @abc.abstractmethod
     def __call__(self, clips: Sequence[np.ndarray], instruction: str | None = None, *,
@@ -78,7 +99,10 @@ class RewardModel(abc.ABC):
         return instruction
 
     def _output(self, results: list[ScoreResult], reward: torch.Tensor | None = None) -> CriticOutput:
+        rule = AnswerRule.of(self.answer_rule)
         p = torch.tensor([r.p1 for r in results], dtype=torch.float32)
         scored = torch.tensor([r.scored for r in results], dtype=torch.bool)
-        decision = (torch.nan_to_num(p, nan=0.0) > self.threshold) & scored
-        return CriticOutput(p, decision, scored, results, reward)
+        answered = torch.tensor([r.answered for r in results], dtype=torch.bool)
+        malformed = torch.tensor([rule.malformed(r) for r in results], dtype=torch.bool)
+        decision = (torch.nan_to_num(p, nan=0.0) > self.threshold) & scored & ~malformed  # malformed: no success
+        return CriticOutput(p, decision, scored, results, reward, answered=answered, malformed=malformed)

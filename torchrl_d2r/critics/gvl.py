@@ -142,10 +142,10 @@ class GVLRewardModel(RewardModel):
         for text, (final, n) in zip(texts, finals):
             parsed = parse_gvl_answer(text, n)
             if final in parsed:
-                results.append(ScoreResult(p1=parsed[final] / 100.0, answer=text))
+                results.append(ScoreResult(p1=parsed[final] / 100.0, answer=text, format_ok=True))
             else:
                 self.backend.stats.malformed += 1
-                results.append(ScoreResult(p1=float("nan"), answer=text,
+                results.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
                                            error=f"no completion percentage for frame {final} in the answer"))
         out = self._output(results)
         out.reward = torch.nan_to_num(out.p_success, nan=0.0) * out.scored

@@ -113,6 +113,7 @@ class RoboCLIPRewardModel(RewardModel):
             raise ValueError("RoboCLIPRewardModel: call calibrate(demos) first (the paper's per-task normalization).")
         raw = self.similarity(clips, subsample=subsample)
         reward = ((raw - self.low) / (self.high - self.low)).clamp(0.0, 1.0)
-        results = [ScoreResult(p1=float(r), answer=f"similarity {float(s):.6g}") for r, s in zip(reward, raw)]
+        results = [ScoreResult(p1=float(r), answer=f"similarity {float(s):.6g}", format_ok=True)
+                   for r, s in zip(reward, raw)]
         out = self._output(results, reward.float())
         return out

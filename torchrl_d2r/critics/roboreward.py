@@ -106,10 +106,11 @@ class RoboRewardModel(RewardModel):
             score = parse_roboreward_answer(text)
             if score is None:
                 self.backend.stats.malformed += 1
-                results.append(ScoreResult(p1=float("nan"), answer=text, error="no 'ANSWER: <1-5>' in the reply"))
+                results.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
+                                           error="no 'ANSWER: <1-5>' in the reply"))
                 scores.append(float("nan"))
             else:
-                results.append(ScoreResult(p1=(score - 1) / 4.0, answer=text))
+                results.append(ScoreResult(p1=(score - 1) / 4.0, answer=text, format_ok=True))
                 scores.append(float(score))
         out = self._output(results)
         s = torch.tensor(scores, dtype=torch.float32)

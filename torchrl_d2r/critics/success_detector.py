@@ -8,7 +8,7 @@ import numpy as np
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt, parse_final_binary
-from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, SamplingParams, ScoreResult, VLMBackend
+from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, AnswerRule, Query, SamplingParams, ScoreResult, VLMBackend
 
 __all__ = ["CriticOutput", "VLMSuccessDetector"]
 
@@ -18,7 +18,10 @@ class VLMSuccessDetector(RewardModel):
 
     Each clip is uniformly subsampled to ``num_frames`` frames (the last one always kept), resized to
     ``image_size``, and sent as the paper's VLM-SD prompt: the system prompt, then the frames, then
-    the episode text around the instruction. The decision is ``P("1") > threshold``.
+    the episode text around the instruction. The decision is ``P("1") > threshold``, and "no success" for a
+    malformed answer — one that is not exactly "0"/"1" under ``answer_rule="official"`` (the default and the
+    official Demo2Reward code's rule; evaluation then counts it as an error for both classes), or only one
+    without the two digits at all under ``"renormalize"`` (P("1") renormalized over the two answer tokens).
 
     The paper's ablations of VLM-SD (supplementary "Ablation of VLM-SD") are options: ``num_frames=None``
     (Full Video: every frame), ``num_frames=1`` (Final Frame), ``reasoning=True`` (Descr.: the critic describes
@@ -36,6 +39,8 @@ class VLMSuccessDetector(RewardModel):
         threshold: decision threshold on P("1"); 0.5 reproduces greedy decoding.
         reasoning: the Descr. ablation (free text, then the answer; greedy decoding).
         reasoning_tokens: the token budget of that answer.
+        answer_rule: what a malformed answer means: ``"official"``, ``"renormalize"`` or an
+            :class:`~torchrl_d2r.vlm.base.AnswerRule` (e.g. with a ``min_mass`` threshold on p("0") + p("1")).
 
     Examples:
         >>> critic = VLMSuccessDetector(backend, instruction="Evaluate ...")  # doctest: +SKIP
@@ -53,7 +58,9 @@ class VLMSuccessDetector(RewardModel):
         threshold: float = 0.5,
         reasoning: bool = False,
         reasoning_tokens: int = 256,
+        answer_rule: AnswerRule | str | None = None,
     ) -> None:
+        self.answer_rule = AnswerRule.of(answer_rule)
         self.backend = backend
         self.reasoning = reasoning
         self.reasoning_tokens = reasoning_tokens
@@ -89,16 +96,17 @@ class VLMSuccessDetector(RewardModel):
 
     def _reason(self, queries: list[Query]) -> list[ScoreResult]:
         """Descr.: greedy free text; the decision is its final "0"/"1" (P = 1 or 0). An answer without one is
-        unscored and counted in ``backend.stats.malformed``, never read as 0."""
+        malformed (no P("1"); ``format_ok=False``) and counted in ``backend.stats.malformed``."""
         texts = self.backend.generate(queries, SamplingParams(max_new_tokens=self.reasoning_tokens, temperature=0.0))
         out = []
         for text in texts:
             answer = parse_final_binary(text)
             if answer is None:
                 self.backend.stats.malformed += 1
-                out.append(ScoreResult(p1=float("nan"), answer=text, error="no final 0/1 answer in the reasoning"))
+                out.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
+                                       error="no final 0/1 answer in the reasoning"))
             else:
-                out.append(ScoreResult(p1=float(answer), answer=text))
+                out.append(ScoreResult(p1=float(answer), answer=text, format_ok=True))
         return out
 
     def score_instructions(

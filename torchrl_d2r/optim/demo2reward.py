@@ -16,7 +16,7 @@ from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset, sticky_labels
 from torchrl_d2r.optim.evaluate import Evaluation, RaceRejection, evaluate_instruction, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
-from torchrl_d2r.vlm.base import SamplingParams, VLMBackend
+from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
 
 __all__ = ["OptimizerSettings", "RunResult", "OptimizationResult", "Demo2RewardOptimizer"]
 
@@ -62,7 +62,26 @@ class OptimizerSettings:
 
 @dataclass
 class RunResult:
-    """One run (one meta-critic model, one restart)."""
+    """One run (one meta-critic model, one restart).
+
+    Args:
+        run: its name.
+        meta_model: the meta-critic's name.
+        restart: the restart index.
+        instruction: its best instruction.
+        objective: that instruction's objective on the optimization set.
+        confusion: its confusion matrix there.
+        test_objective: on the held-out split (``None`` without one).
+        test_confusion: its confusion matrix there.
+        accepted_steps: the steps whose candidate was accepted.
+        parse_failures: meta-critic replies without "Final Instruction:".
+        degenerate: the best instruction never says 1 (TPR = 0).
+        steps: the run's steps.
+        empty_proposals: replies that gave an empty instruction (skipped, not scored).
+        malformed: malformed critic answers of the best instruction on the optimization set.
+        malformed_answers: malformed critic answers over every candidate scored in the run (raced ones as far
+            as they were scored).
+    """
 
     run: str
     meta_model: str
@@ -75,11 +94,31 @@ class RunResult:
     accepted_steps: list[int]
     parse_failures: int
     degenerate: bool
+    steps: int = 0
+    empty_proposals: int = 0
+    malformed: int = 0
+    malformed_answers: int = 0
 
 
 @dataclass
 class OptimizationResult:
-    """The best instruction over all runs, and every run."""
+    """The best instruction over all runs, and every run.
+
+    Args:
+        instruction: the best instruction.
+        best_run: the run it came from.
+        objective: its objective on the optimization set.
+        confusion: its confusion matrix there.
+        test_objective: on the held-out split (``None`` without one).
+        test_confusion: its confusion matrix there.
+        initial: the initial instruction's numbers.
+        runs: every run.
+        degenerate: the best instruction never says 1 (TPR = 0).
+        answer_rule: the critic's answer rule (:class:`~torchrl_d2r.vlm.base.AnswerRule` as a dict).
+        malformed: malformed critic answers of the best instruction (``{"optimize": n, "test": n}``).
+        backend: the critic backend's counters over the whole optimization (malformed answers, retries,
+            unscored queries, cache hits; :func:`~torchrl_d2r.vlm.base.backend_counters`).
+    """
 
     instruction: str
     best_run: str
@@ -90,6 +129,16 @@ class OptimizationResult:
     initial: dict
     runs: list[RunResult]
     degenerate: bool
+    answer_rule: dict = field(default_factory=lambda: AnswerRule().as_dict())
+    malformed: dict = field(default_factory=dict)
+    backend: dict = field(default_factory=dict)
+
+    @property
+    def all_proposals_unparsed(self) -> bool:
+        """Every meta-critic reply of every run failed to parse (a meta-critic ignoring the format, or a token
+        budget too small for "Final Instruction:")."""
+        steps = sum(r.steps for r in self.runs)
+        return steps > 0 and sum(r.parse_failures for r in self.runs) == steps
 
 
 class Demo2RewardOptimizer:
@@ -97,7 +146,9 @@ class Demo2RewardOptimizer:
 
     Each step the meta-critic sees the current best instruction, a reference demonstration (frames with
     their labels), the confusion summary on the optimization set and up to 5 clips the critic got wrong,
-    and proposes a rewrite; it is kept only if it strictly improves TNR + λ·TPR. Runs are repeated with
+    and proposes a rewrite; it is kept only if it strictly improves TNR + λ·TPR. Malformed critic answers follow
+    the critic's ``answer_rule`` (``official``: an error for both classes, in the objective and in racing, and
+    shown raw in the failure cases). An empty proposal is skipped (not scored) and counted. Runs are repeated with
     several seeds and meta-critic models and the best instruction over all is the result. Every step is
     appended to ``run_dir/runs/<run>/steps.jsonl``; a killed run resumes from its directory to the same
     result (per-step random streams are derived from the seed, the run and the step).
@@ -155,6 +206,7 @@ class Demo2RewardOptimizer:
         self.has_test = bool(d_sub.split("test"))
         if self.settings.select_by == "test" and not self.has_test:
             raise ValueError("Demo2RewardOptimizer: select_by='test' needs a held-out test split (num_test > 0).")
+        self.answer_rule = AnswerRule.of(getattr(critic, "answer_rule", None))
         self._cache: dict[tuple[str, str], Evaluation] = {}
         self.clips_scored = 0  # clips sent to the critic (optimization and test splits), for cost accounting
         self._best_so_far = -np.inf
@@ -225,7 +277,8 @@ class Demo2RewardOptimizer:
 
     def _test_entry(self, instruction: str) -> dict:
         ev = self.evaluate(instruction, "test")
-        return {"test_objective": ev.objective(self.settings.lam), "test_confusion": ev.confusion.as_dict()}
+        return {"test_objective": ev.objective(self.settings.lam), "test_confusion": ev.confusion.as_dict(),
+                "test_malformed": ev.n_malformed}
 
     def run_one(self, m: int, r: int, bar=None) -> RunResult:
         """Runs (or resumes) restart ``r`` of meta-critic ``m``."""
@@ -236,17 +289,20 @@ class Demo2RewardOptimizer:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         done = self._load_log(log_path)
         best = self.evaluate(self.initial_instruction)
-        accepted, parse_failures, tested = [], 0, None
+        accepted, parse_failures, empty, malformed, tested = [], 0, 0, 0, None
         for entry in done:  # replay the log: the incumbent is the last accepted candidate
             if entry.get("accepted"):
                 best = self.evaluate(entry["candidate"])
                 accepted.append(entry["step"])
             parse_failures += int(not entry.get("parsed", True))
+            empty += int(bool(entry.get("empty_proposal")))
+            malformed += int(entry.get("malformed") or 0) if entry["step"] > 0 else 0
             tested = entry.get("tested_instruction", tested)
         with log_path.open("a") as log:
             if not done:
                 entry = {"step": 0, "candidate": best.instruction, "accepted": True, "parsed": True,
-                         "objective": best.objective(s.lam), "confusion": best.confusion.as_dict(), "seconds": 0.0}
+                         "objective": best.objective(s.lam), "confusion": best.confusion.as_dict(),
+                         "malformed": best.n_malformed, "seconds": 0.0}
                 if self.has_test:
                     entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
                     tested = best.instruction
@@ -267,15 +323,21 @@ class Demo2RewardOptimizer:
                 if answer.instruction:
                     cand = self.challenge(answer.instruction, best)
                     if isinstance(cand, RaceRejection):
-                        entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict())
+                        entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict(),
+                                     malformed=cand.malformed_so_far)
                     else:
                         entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
-                                     accepted=cand.objective(s.lam) > best.objective(s.lam))
+                                     accepted=cand.objective(s.lam) > best.objective(s.lam),
+                                     malformed=cand.n_malformed)
+                    malformed += entry["malformed"]
                     if entry["accepted"]:
                         best = cand
                         accepted.append(step)
                 else:
-                    entry.update(objective=None, confusion=None, accepted=False)
+                    # The official code would score "" as an instruction; an empty prompt tells the critic nothing
+                    # about the task, so it is skipped (and counted) rather than paid for.
+                    empty += 1
+                    entry.update(objective=None, confusion=None, accepted=False, empty_proposal=True)
                 entry["incumbent_objective"] = best.objective(s.lam)
                 if self.has_test and (step % s.test_every == 0 or step == s.steps) and tested != best.instruction:
                     entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
@@ -294,6 +356,7 @@ class Demo2RewardOptimizer:
             objective=best.objective(s.lam), confusion=best.confusion.as_dict(),
             test_objective=test.get("test_objective"), test_confusion=test.get("test_confusion"),
             accepted_steps=accepted, parse_failures=parse_failures, degenerate=best.confusion.tpr == 0.0,
+            steps=s.steps, empty_proposals=empty, malformed=best.n_malformed, malformed_answers=malformed,
         )
 
     def run(self) -> OptimizationResult:
@@ -303,7 +366,9 @@ class Demo2RewardOptimizer:
         settings_path = self.run_dir / "settings.json"
         meta_names = [m.name for m in self.meta_critics]
         config = {"settings": s.to_json(), "critic": self.critic.backend.name, "meta_critics": meta_names,
-                  "initial_instruction": self.initial_instruction, "d_sub": repr(self.d_sub)}
+                  "initial_instruction": self.initial_instruction, "d_sub": repr(self.d_sub),
+                  "demo_episodes": [d.episode_index for d in self.d_sub.demos],
+                  "answer_rule": self.answer_rule.as_dict()}
         if settings_path.is_file():
             old = json.loads(settings_path.read_text())
             if old != config:
@@ -317,13 +382,17 @@ class Demo2RewardOptimizer:
         best = max(runs, key=key)  # ties: the first run
         initial = self.evaluate(self.initial_instruction)
         init = {"instruction": initial.instruction, "objective": initial.objective(s.lam),
-                "confusion": initial.confusion.as_dict()}
+                "confusion": initial.confusion.as_dict(), "malformed": initial.n_malformed}
         if self.has_test:
             init.update(self._test_entry(initial.instruction))
+        malformed = {"optimize": best.malformed}
+        if self.has_test:
+            malformed["test"] = self.evaluate(best.instruction, "test").n_malformed
         result = OptimizationResult(
             instruction=best.instruction, best_run=best.run, objective=best.objective, confusion=best.confusion,
             test_objective=best.test_objective, test_confusion=best.test_confusion, initial=init, runs=runs,
-            degenerate=best.degenerate,
+            degenerate=best.degenerate, answer_rule=self.answer_rule.as_dict(), malformed=malformed,
+            backend=backend_counters(self.critic.backend),
         )
         (self.run_dir / "best.json").write_text(json.dumps({**asdict(result), **config}, indent=2))
         return result

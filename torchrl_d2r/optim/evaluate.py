@@ -1,7 +1,7 @@
 """Scoring an instruction on D_sub: decisions, confusion matrix, and the clips it got wrong."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Union
 
 import numpy as np
@@ -11,10 +11,13 @@ from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClip, PrefixClipDataset, Split
 from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import FailureCase
-from torchrl_d2r.vlm.base import VLMError
+from torchrl_d2r.vlm.base import AnswerRule, VLMError
 
 __all__ = ["Evaluation", "RaceRejection", "RewardModelReport", "evaluate_instruction", "evaluate_reward_model",
-           "race_instruction", "roc_auc"]
+           "race_instruction", "roc_auc", "refuse_unanswered"]
+
+#: Failures quoted in the error when clips could not be scored.
+_QUOTED = 3
 
 
 @dataclass
@@ -25,10 +28,13 @@ class Evaluation:
         instruction: the instruction.
         split: ``"optimize"`` or ``"test"``.
         clips: the clips, in D_sub order.
-        p_success: P("1") per clip.
-        decisions: the critic's decision per clip.
-        answers: the critic's raw answer per clip.
-        confusion: decisions against the clips' labels.
+        p_success: P("1") per clip (``nan`` where the answer held no P("1")).
+        decisions: the critic's decision per clip ("no success" where malformed: what an RL agent is paid).
+        answers: the critic's raw (greedy) answer per clip.
+        confusion: the clips' labels against the decisions, malformed answers counted by ``rule``.
+        malformed: ``bool`` per clip: the answer is malformed under ``rule``.
+        mass: p("0") + p("1") per clip under the full next-token distribution (``nan`` where unknown).
+        rule: the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule`.
     """
 
     instruction: str
@@ -38,31 +44,102 @@ class Evaluation:
     decisions: np.ndarray
     answers: list[str | None]
     confusion: Confusion
+    malformed: np.ndarray | None = None
+    mass: np.ndarray | None = None
+    rule: AnswerRule = field(default_factory=AnswerRule)
+
+    def __post_init__(self) -> None:
+        if self.malformed is None:
+            self.malformed = np.zeros(len(self.clips), bool)
+        if self.mass is None:
+            self.mass = np.full(len(self.clips), np.nan, np.float32)
 
     def objective(self, lam: float = 0.01) -> float:
         return objective(self.confusion, lam)
 
-    def failure_indices(self) -> list[int]:
-        """Clips the critic got wrong: false negatives first, then false positives (as the official code)."""
+    @property
+    def n_malformed(self) -> int:
+        """Malformed answers on this split."""
+        return int(np.asarray(self.malformed).sum())
+
+    @property
+    def well_formed(self) -> np.ndarray:
+        """``bool`` per clip: the answer is well formed under ``rule``."""
+        return ~np.asarray(self.malformed, bool)
+
+    def counted_decisions(self) -> np.ndarray:
+        """The decisions the confusion matrix counts: under ``official`` a malformed answer is wrong for both
+        classes (1 on a negative clip, 0 on a positive one); under ``renormalize`` the critic's decision."""
         labels = np.array([c.label for c in self.clips], bool)
-        fn = np.flatnonzero(labels & ~self.decisions)
-        fp = np.flatnonzero(~labels & self.decisions)
+        return _counted(self.decisions, self.malformed, labels, self.rule)
+
+    def failure_indices(self) -> list[int]:
+        """Clips the critic got wrong (malformed answers included under ``official``): false negatives first, then
+        false positives (as the official code)."""
+        labels = np.array([c.label for c in self.clips], bool)
+        d = self.counted_decisions()
+        fn = np.flatnonzero(labels & ~d)
+        fp = np.flatnonzero(~labels & d)
         return [*fn.tolist(), *fp.tolist()]
 
-    def failure_case(self, d_sub: PrefixClipDataset, i: int) -> FailureCase:
+    def shown_answer(self, i: int) -> str:
+        """What the meta-critic reads as the critic's output on clip ``i``: the raw answer (its first non-empty
+        line, stripped, as the official code prints it) when it is malformed under ``official``, else the digit."""
         answer = self.answers[i]
-        shown = answer.strip() if answer is not None and answer.strip() in ("0", "1") else str(int(self.decisions[i]))
-        return FailureCase(d_sub.frames(self.clips[i]), shown, self.clips[i].label)
+        if answer is not None and answer.strip() in ("0", "1"):
+            return answer.strip()
+        if self.rule.errors_count_against and bool(self.malformed[i]) and answer is not None:
+            return next((line.strip() for line in answer.strip().splitlines() if line.strip()), "")
+        return str(int(self.decisions[i]))
+
+    def failure_case(self, d_sub: PrefixClipDataset, i: int) -> FailureCase:
+        return FailureCase(d_sub.frames(self.clips[i]), self.shown_answer(i), self.clips[i].label)
+
+    def answer_stats(self) -> dict:
+        """Malformed answers and the answer-token mass, for logs and reports."""
+        mass = np.asarray(self.mass, float)
+        known = mass[~np.isnan(mass)]
+        return {"malformed": self.n_malformed, "clips": len(self.clips), "rule": self.rule.mode,
+                "mean_answer_mass": float(known.mean()) if len(known) else None}
+
+
+def _counted(decisions, malformed, labels, rule: AnswerRule) -> np.ndarray:
+    d = np.asarray(decisions, bool)
+    if rule.errors_count_against:
+        d = np.where(np.asarray(malformed, bool), ~np.asarray(labels, bool), d)
+    return d
+
+
+def refuse_unanswered(out, who: str, what: str = "clips") -> None:
+    """Raises :class:`VLMError` if the backend could not answer some of ``out``'s clips (a result computed from
+    clips that were not scored would be a lie): the count and the first few failures, and what to do.
+
+    Args:
+        out: a :class:`~torchrl_d2r.critics.base.CriticOutput`.
+        who: the caller, named in the error.
+        what: what was scored.
+    """
+    bad = out.unanswered
+    if bad:
+        first = "; ".join(f"#{i}: {out.results[i].error}" for i in bad[:_QUOTED])
+        raise VLMError(
+            f"{who}: {len(bad)} of {len(out.results)} {what} could not be scored by the backend, so no confusion "
+            f"matrix, objective or reward is computed from them (first failures: {first}). Check the server (its "
+            "log, `curl BASE_URL/models`) and rerun: with a score cache, the clips already scored are not paid again."
+        )
 
 
 def _score_cut_clips(critic: VLMSuccessDetector, d_sub: PrefixClipDataset, clips: list[PrefixClip],
                      instruction: str, who: str):
-    """The critic on D_sub clips as cut (not subsampled again); an unscored clip is a VLMError naming ``who``."""
+    """The critic on D_sub clips as cut (not subsampled again); clips the backend could not answer are a VLMError
+    naming ``who`` (malformed answers are answers: the critic's rule judges them)."""
     out = critic([d_sub.frames(c) for c in clips], instruction, subsample=False)
-    if not bool(out.scored.all()):
-        bad = next(r.error for r in out.results if not r.scored)
-        raise VLMError(f"{who}: a clip could not be scored: {bad}")
+    refuse_unanswered(out, who)
     return out
+
+
+def _rule(critic) -> AnswerRule:
+    return AnswerRule.of(getattr(critic, "answer_rule", None))
 
 
 def evaluate_instruction(
@@ -77,24 +154,44 @@ def evaluate_instruction(
     """Scores ``instruction`` on every clip of one split of D_sub.
 
     The clips are already cut (``clip_frame_indices``), so they are sent as they are, not subsampled again.
+    Malformed answers are judged by the critic's ``answer_rule`` (``official``: an error for both classes).
+
+    Args:
+        critic: the critic (its ``answer_rule`` and ``threshold`` apply).
+        d_sub: the prefix clips.
+        instruction: the instruction scored.
+        split: ``"optimize"`` or ``"test"``.
+
+    Keyword Args:
+        chunk: clips per backend call.
+        progress: a progress bar.
 
     Raises:
-        VLMError: a clip the backend could not score (its error named).
+        VLMError: clips the backend could not score (how many, and the first errors).
         ValueError: an empty split.
+
+    Examples:
+        >>> ev = evaluate_instruction(critic, d_sub, "Is the lid on the box?")  # doctest: +SKIP
+        >>> ev.confusion.tnr, ev.n_malformed  # doctest: +SKIP
     """
     clips = d_sub.split(split)
     if not clips:
         raise ValueError(f"evaluate_instruction: the {split!r} split of D_sub is empty.")
-    p, d, answers = [], [], []
+    rule = _rule(critic)
+    p, d, answers, bad, mass = [], [], [], [], []
     for start in tqdm(range(0, len(clips), chunk), desc=f"scoring {split} clips", disable=not progress, leave=False):
         out = _score_cut_clips(critic, d_sub, clips[start:start + chunk], instruction, "evaluate_instruction")
         p.append(out.p_success.numpy())
         d.append(out.decision.numpy())
+        bad.append(out.malformed.numpy())
         answers += [r.answer for r in out.results]
-    decisions = np.concatenate(d)
+        mass += [r.mass for r in out.results]
+    decisions, malformed = np.concatenate(d), np.concatenate(bad)
     labels = [c.label for c in clips]
     return Evaluation(instruction, split, clips, np.concatenate(p), decisions, answers,
-                      Confusion.from_decisions(decisions, labels))
+                      Confusion.from_decisions(decisions, labels, errors=malformed if rule.errors_count_against
+                                               else None),
+                      malformed=malformed, mass=np.asarray(mass, np.float32), rule=rule)
 
 
 @dataclass
@@ -103,11 +200,12 @@ class RaceRejection:
 
     Args:
         instruction: the candidate.
-        bound: the best objective it could still reach when stopped (every unscored clip right).
+        bound: the best objective it could still reach when stopped (every clip not yet scored right).
         incumbent_objective: the objective it had to beat strictly.
         clips_scored: clips scored before stopping.
         clips_total: clips in the split.
-        confusion_so_far: its decisions on the scored clips.
+        confusion_so_far: its decisions on the scored clips (malformed answers counted by the rule).
+        malformed_so_far: malformed answers among the scored clips.
     """
 
     instruction: str
@@ -116,11 +214,12 @@ class RaceRejection:
     clips_scored: int
     clips_total: int
     confusion_so_far: Confusion
+    malformed_so_far: int = 0
 
     def as_dict(self) -> dict:
         return {"bound": self.bound, "incumbent_objective": self.incumbent_objective,
                 "clips_scored": self.clips_scored, "clips_total": self.clips_total,
-                "confusion_so_far": self.confusion_so_far.as_dict()}
+                "confusion_so_far": self.confusion_so_far.as_dict(), "malformed_so_far": self.malformed_so_far}
 
 
 def _race_order(incumbent: Evaluation) -> list[int]:
@@ -145,22 +244,38 @@ def race_instruction(
     """Scores ``instruction`` only as far as needed to know whether it strictly beats ``incumbent``.
 
     Clips are scored in :func:`_race_order`, ``chunk`` at a time. After each chunk the best objective the
-    candidate can still reach is ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every unscored clip
-    decided right); once that is ≤ the incumbent's objective the candidate is rejected. A candidate that is
+    candidate can still reach is ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every clip not yet scored
+    decided right); once that is ≤ the incumbent's objective the candidate is rejected. FP and FN follow the
+    critic's answer rule, as in :func:`evaluate_instruction`: under ``official`` a malformed answer on a negative
+    clip is a false positive (it can end a race), on a positive one a false negative. A candidate that is
     never stopped is scored on every clip and returned as the same :class:`Evaluation` that
     :func:`evaluate_instruction` gives, so accepted prompts and the incumbent's statistics are those of the
     full evaluation.
 
     Args:
+        critic: the critic (its ``answer_rule`` and ``threshold`` apply).
+        d_sub: the prefix clips.
+        instruction: the candidate.
         incumbent: the incumbent's full evaluation on the same split (its clips set the order).
+
+    Keyword Args:
+        lam: λ of the objective.
+        chunk: clips scored between two bound checks.
+
+    Examples:
+        >>> out = race_instruction(critic, d_sub, "Is the lid on?", incumbent)  # doctest: +SKIP
+        >>> isinstance(out, RaceRejection) or out.confusion == evaluate_instruction(critic, d_sub, out.instruction).confusion  # doctest: +SKIP
     """
     clips = incumbent.clips
     labels = np.array([c.label for c in clips], bool)
     n_neg, n_pos = int((~labels).sum()), int(labels.sum())
     target = incumbent.objective(lam)
     order = _race_order(incumbent)
+    rule = _rule(critic)
     p = np.full(len(clips), np.nan)
+    mass = np.full(len(clips), np.nan)
     d = np.zeros(len(clips), bool)
+    bad = np.zeros(len(clips), bool)
     answers: list[str | None] = [None] * len(clips)
     fp = fn = done = 0
     for start in range(0, len(order), chunk):
@@ -168,32 +283,48 @@ def race_instruction(
         out = _score_cut_clips(critic, d_sub, [clips[i] for i in idx], instruction, "race_instruction")
         for j, i in enumerate(idx):
             p[i], d[i], answers[i] = float(out.p_success[j]), bool(out.decision[j]), out.results[j].answer
-            fp += int(d[i] and not labels[i])
-            fn += int(labels[i] and not d[i])
+            bad[i], mass[i] = bool(out.malformed[j]), out.results[j].mass
+            counted = bool(_counted(d[i:i + 1], bad[i:i + 1], labels[i:i + 1], rule)[0])
+            fp += int(counted and not labels[i])
+            fn += int(labels[i] and not counted)
         done += len(idx)
         bound = (1 - fp / n_neg if n_neg else 0.0) + lam * (1 - fn / n_pos if n_pos else 0.0)
         if bound <= target and done < len(order):
             seen = np.array(order[:done])
+            errors = bad[seen] if rule.errors_count_against else None
             return RaceRejection(instruction, bound, target, done, len(order),
-                                 Confusion.from_decisions(d[seen], labels[seen]))
+                                 Confusion.from_decisions(d[seen], labels[seen], errors=errors),
+                                 malformed_so_far=int(bad[seen].sum()))
     return Evaluation(instruction, incumbent.split, clips, p.astype(np.float32), d, answers,
-                      Confusion.from_decisions(d, labels))
+                      Confusion.from_decisions(d, labels, errors=bad if rule.errors_count_against else None),
+                      malformed=bad, mass=mass.astype(np.float32), rule=rule)
 
 
 @dataclass
 class RewardModelReport:
-    """A reward model's results on one split of D_sub: confusion at its threshold, and ROC AUC of its score."""
+    """A reward model's results on one split of D_sub: confusion at its threshold, and ROC AUC of its score.
+
+    Args:
+        name: the model.
+        split: the split (``"optimize[::K]"`` with a stride).
+        confusion: decisions against labels, malformed answers counted by the model's answer rule.
+        auc: ROC AUC of its score (clips without a score rank lowest).
+        malformed: clips whose answer was malformed under the model's rule.
+        objective: TNR + λ·TPR.
+        rule: the answer rule's name.
+    """
 
     name: str
     split: str
     confusion: Confusion
     auc: float
-    unscored: int
+    malformed: int
     objective: float
+    rule: str = "official"
 
     def as_dict(self) -> dict:
         return {"name": self.name, "split": self.split, "confusion": self.confusion.as_dict(), "auc": self.auc,
-                "unscored": self.unscored, "objective": self.objective}
+                "malformed": self.malformed, "answer_rule": self.rule, "objective": self.objective}
 
 
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -211,25 +342,42 @@ def evaluate_reward_model(model, d_sub: PrefixClipDataset, split: Split = "optim
                           chunk: int = 16, stride: int = 1, progress: bool = False) -> RewardModelReport:
     """Any reward model (:class:`~torchrl_d2r.critics.RewardModel`) on D_sub: each clip is sent as the demo's
     frames 0..t, which the model subsamples its own way (VLM-SD's 5 frames are exactly D_sub's clip), so
-    binary and continuous models, full-video and final-frame ones, are compared on the same clips. Unscored
-    clips (malformed answers) count as "no success" in the confusion matrix and are reported. ``stride`` > 1
-    evaluates every stride-th clip only (a quick look; the report says so in ``split``)."""
+    binary and continuous models, full-video and final-frame ones, are compared on the same clips. Malformed
+    answers follow the model's answer rule (``official``: an error for both classes; ``renormalize``: "no
+    success") and are reported; clips the backend could not answer at all are refused (:class:`VLMError`), never
+    counted. ``stride`` > 1 evaluates every stride-th clip only (a quick look; the report says so in ``split``).
+
+    Args:
+        model: the reward model.
+        d_sub: the prefix clips.
+        split: ``"optimize"`` or ``"test"``.
+
+    Keyword Args:
+        lam: λ of the objective.
+        chunk: clips per call.
+        stride: every ``stride``-th clip.
+        progress: a progress bar.
+
+    Examples:
+        >>> evaluate_reward_model(VLMSuccessDetector(vlm, instruction=prompt), d_sub).as_dict()  # doctest: +SKIP
+    """
     clips = d_sub.split(split)[::stride]
     if not clips:
         raise ValueError(f"evaluate_reward_model: the {split!r} split of D_sub is empty.")
-    p, d, scored = [], [], []
-    for start in tqdm(range(0, len(clips), chunk), desc=f"{getattr(model, 'name', 'model')} on {split}",
-                      disable=not progress, leave=False):
+    name = getattr(model, "name", type(model).__name__)
+    rule = _rule(model)
+    p, d, bad = [], [], []
+    for start in tqdm(range(0, len(clips), chunk), desc=f"{name} on {split}", disable=not progress, leave=False):
         batch = clips[start:start + chunk]
         prefixes = [d_sub.demos[c.demo].images[d_sub.camera][: c.t + 1] for c in batch]
         out = model(prefixes, subsample=True)
+        refuse_unanswered(out, f"evaluate_reward_model ({name})")
         p.append(out.p_success.numpy())
         d.append(out.decision.numpy())
-        scored.append(out.scored.numpy())
-    p, d, scored = np.concatenate(p), np.concatenate(d), np.concatenate(scored)
+        bad.append(out.malformed.numpy())
+    p, d, bad = np.concatenate(p), np.concatenate(d), np.concatenate(bad)
     labels = np.array([c.label for c in clips], bool)
-    confusion = Confusion.from_decisions(d, labels)
+    confusion = Confusion.from_decisions(d, labels, errors=bad if rule.errors_count_against else None)
     where = split if stride == 1 else f"{split}[::{stride}]"
-    return RewardModelReport(getattr(model, "name", type(model).__name__), where, confusion,
-                             roc_auc(np.nan_to_num(p, nan=-1.0), labels), int((~scored).sum()),
-                             objective(confusion, lam))
+    return RewardModelReport(name, where, confusion, roc_auc(np.nan_to_num(p, nan=-1.0), labels), int(bad.sum()),
+                             objective(confusion, lam), rule.mode)

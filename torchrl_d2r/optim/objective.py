@@ -23,10 +23,28 @@ class Confusion:
     fn: int
 
     @classmethod
-    def from_decisions(cls, decisions: Sequence[bool], labels: Sequence[bool]) -> Confusion:
+    def from_decisions(cls, decisions: Sequence[bool], labels: Sequence[bool], *,
+                       errors: Sequence[bool] | None = None) -> Confusion:
+        """Decisions against labels.
+
+        Args:
+            decisions: the critic's decisions.
+            labels: the ground truth.
+            errors: clips that count as wrong whatever their decision (malformed answers under the official
+                rule): a false positive on a negative clip, a false negative on a positive one.
+
+        Examples:
+            >>> Confusion.from_decisions([0, 0, 1], [0, 1, 1], errors=[True, False, False])
+            Confusion(tp=1, fp=1, tn=0, fn=1)
+        """
         d, y = np.asarray(decisions, bool), np.asarray(labels, bool)
         if d.shape != y.shape:
             raise ValueError(f"Confusion: {d.shape[0]} decisions for {y.shape[0]} labels.")
+        if errors is not None:
+            e = np.asarray(errors, bool)
+            if e.shape != y.shape:
+                raise ValueError(f"Confusion: {e.shape[0]} error flags for {y.shape[0]} labels.")
+            d = np.where(e, ~y, d)  # wrong for both classes
         return cls(int((d & y).sum()), int((d & ~y).sum()), int((~d & ~y).sum()), int((~d & y).sum()))
 
     @property

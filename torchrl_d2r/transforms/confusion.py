@@ -169,6 +169,10 @@ class RewardHackingMonitor(Transform):
     step's reward against that step's success (per-step rewards). ``rates()`` gives the running rates;
     ``log_stats`` writes them to a TorchRL logger. It changes nothing in the data.
 
+    Behind a :class:`~torchrl_d2r.transforms.VLMRewardTransform` it also counts the critic's malformed answers
+    at the counted steps (``malformed_key``; each was paid as "no success"): ``rates()["malformed"]`` and
+    ``rates()["malformed_rate"]``. Without that key (GT or confusion-model rewards) both stay 0.
+
     Args:
         in_keys: ``[reward_key, success_key]`` (default ``["reward", "success"]``).
 
@@ -176,15 +180,19 @@ class RewardHackingMonitor(Transform):
         done_key: what ends an episode.
         threshold: a reward above it counts as the source saying "success".
         every_step: count every step, not only episode ends.
+        malformed_key: the reward transform's malformed-answer flag.
     """
 
     def __init__(self, in_keys: Sequence[NestedKey] | None = None, *, done_key: NestedKey = "done",
-                 threshold: float = 0.5, every_step: bool = False) -> None:
+                 threshold: float = 0.5, every_step: bool = False,
+                 malformed_key: NestedKey = "vlm_malformed") -> None:
         super().__init__(in_keys=list(in_keys) if in_keys is not None else ["reward", "success"])
         self.done_key = done_key
         self.threshold = threshold
         self.every_step = every_step
+        self.malformed_key = malformed_key
         self.counts = {"tp": 0, "fp": 0, "tn": 0, "fn": 0}
+        self.malformed = 0  # the critic's malformed answers at counted steps (paid as "no success")
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         counted = next_tensordict.get(self.done_key).reshape(-1).bool()
@@ -197,6 +205,9 @@ class RewardHackingMonitor(Transform):
             self.counts["fp"] += int((fired & ~success).sum())
             self.counts["tn"] += int((~fired & ~success).sum())
             self.counts["fn"] += int((~fired & success).sum())
+            malformed = next_tensordict.get(self.malformed_key, None)
+            if malformed is not None:
+                self.malformed += int(malformed.reshape(-1).bool()[counted].sum())
         return next_tensordict
 
     def rates(self) -> dict[str, float]:
@@ -211,6 +222,8 @@ class RewardHackingMonitor(Transform):
             "fnr": c["fn"] / pos if pos else 0.0,
             "rewarded_rate": (c["tp"] + c["fp"]) / n if n else 0.0,
             "true_success_rate": pos / n if n else 0.0,
+            "malformed": self.malformed,
+            "malformed_rate": self.malformed / n if n else 0.0,
         }
 
     def log_stats(self, logger, step: int, prefix: str = "reward_monitor") -> None:

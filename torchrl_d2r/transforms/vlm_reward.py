@@ -34,9 +34,13 @@ class VLMRewardTransform(Transform):
     untouched so the two can be compared. On replay-buffer samples of whole episodes (``[..., T]``,
     time last, an episode ending at each ``("next", "done")``) it relabels ``("next", reward)``.
 
-    A clip the backend could not score (server errors after retries) raises :class:`VLMError` by
-    default; with ``on_unscored="mark"`` its reward and P("1") are ``nan`` and ``scored_key`` is
-    ``False`` instead — never a silent 0.
+    A malformed answer (under the critic's ``answer_rule``; ``official``, the default: any answer but exactly
+    "0"/"1", or free text without the expected answer) is "no success": the reward's lower bound (0 for a
+    binary critic), with ``malformed_key`` set and counted (``stats()["malformed"]``; a
+    :class:`~torchrl_d2r.transforms.RewardHackingMonitor` after it counts it too). A clip the backend could not
+    answer at all (server errors after retries) raises :class:`VLMError` by default; with
+    ``on_unscored="mark"`` its reward and P("1") are ``nan`` and ``scored_key`` is ``False`` instead —
+    never a silent 0.
 
     Args:
         critic: a reward model (:class:`~torchrl_d2r.critics.RewardModel`: VLM-SD, its ablations, a baseline);
@@ -49,6 +53,7 @@ class VLMRewardTransform(Transform):
         mode: ``"episode_end"`` or ``"per_step"``.
         done_key: what ends an episode.
         p_success_key, success_key, scored_key: the extra outputs.
+        malformed_key: where a malformed answer is flagged (``bool``).
         on_unscored: ``"raise"`` or ``"mark"``.
 
     Examples:
@@ -69,6 +74,7 @@ class VLMRewardTransform(Transform):
         p_success_key: NestedKey = "vlm_p_success",
         success_key: NestedKey = "vlm_success",
         scored_key: NestedKey = "vlm_scored",
+        malformed_key: NestedKey = "vlm_malformed",
         on_unscored: Literal["raise", "mark"] = "raise",
     ) -> None:
         in_keys = list(in_keys) if in_keys is not None else ["critic_pixels"]
@@ -89,9 +95,11 @@ class VLMRewardTransform(Transform):
         self.p_success_key = p_success_key
         self.success_key = success_key
         self.scored_key = scored_key
+        self.malformed_key = malformed_key
         self.on_unscored = on_unscored
         self._episode_frames: list[list[np.ndarray]] = []
-        self.counters = {"calls": 0, "clips_scored": 0, "episodes_scored": 0, "unscored": 0, "seconds": 0.0}
+        self.counters = {"calls": 0, "clips_scored": 0, "episodes_scored": 0, "unscored": 0, "malformed": 0,
+                         "seconds": 0.0}
 
     # ---- counters -------------------------------------------------------------------------------
     def stats(self) -> dict[str, float]:
@@ -118,34 +126,41 @@ class VLMRewardTransform(Transform):
                     "only at some steps (make_env(critic_frames='episode_end')), which suits episode-end rewards "
                     "over whole fixed-length episodes only. Use critic_frames='all' here.")
 
-    def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Reward, P(success), decision and scored flag per clip."""
+    def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, ...]:
+        """Reward, P(success), decision, scored flag and malformed flag per clip."""
         self._check_rendered(clips)
         start = time.perf_counter()
         out = self.critic(clips, self.instruction)
         self.counters["calls"] += 1
-        self.counters["clips_scored"] += int(out.scored.sum())
         self.counters["seconds"] += time.perf_counter() - start
-        if not bool(out.scored.all()):
-            bad = [r.error for r in out.results if not r.scored]
+        answered, malformed = out.answered, out.malformed & out.answered
+        self.counters["clips_scored"] += int(answered.sum())
+        self.counters["malformed"] += int(malformed.sum())
+        if not bool(answered.all()):
+            bad = [out.results[i].error for i in out.unanswered]
             self.counters["unscored"] += len(bad)
             if self.on_unscored == "raise":
                 raise VLMError(
-                    f"{type(self).__name__}: {len(bad)} of {len(clips)} clips could not be scored: {bad[0]}. "
-                    "Fix the backend, or pass on_unscored='mark' to write nan rewards flagged by "
-                    f"{self.scored_key!r} instead."
+                    f"{type(self).__name__}: {len(bad)} of {len(clips)} clips could not be scored: "
+                    f"{'; '.join(str(b) for b in bad[:3])}. Fix the backend, or pass on_unscored='mark' to write "
+                    f"nan rewards flagged by {self.scored_key!r} instead."
                 )
+        low = float(getattr(self.critic, "reward_range", (0.0, 1.0))[0])
         reward = out.reward.float().clone()  # the decision for binary critics, the value for continuous ones
-        reward[~out.scored] = float("nan")
-        return reward, out.p_success, out.decision & out.scored, out.scored
+        reward[malformed] = low  # a malformed answer is "no success" (the official rule; the decision is 0 too)
+        reward[~answered] = float("nan")
+        p = out.p_success.clone()
+        p[malformed & torch.isnan(p)] = 0.0  # no P("1") in the answer: no success
+        return reward, p, out.decision & out.scored & ~malformed, answered, malformed
 
-    def _write(self, td: TensorDictBase, reward, p, success, scored) -> TensorDictBase:
+    def _write(self, td: TensorDictBase, reward, p, success, scored, malformed) -> TensorDictBase:
         shape = (*td.batch_size, 1)
         if reward is not None:  # no reward at reset
             td.set(self.out_keys[0], reward.reshape(shape).to(td.device))
         td.set(self.p_success_key, p.reshape(shape).to(td.device))
         td.set(self.success_key, success.reshape(shape).to(td.device))
         td.set(self.scored_key, scored.reshape(shape).to(td.device))
+        td.set(self.malformed_key, malformed.reshape(shape).to(td.device))
         return td
 
     # ---- env path -------------------------------------------------------------------------------
@@ -157,7 +172,7 @@ class VLMRewardTransform(Transform):
         for i in torch.nonzero(reset_mask(tensordict, n)).flatten().tolist():
             self._episode_frames[i] = [frames[i].cpu().numpy()]
         zeros = torch.zeros(n)
-        return self._write(tensordict_reset, None, zeros, zeros.bool(), zeros.bool())
+        return self._write(tensordict_reset, None, zeros, zeros.bool(), zeros.bool(), zeros.bool())
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         frames = per_env(self, next_tensordict, self.in_keys[0])
@@ -170,12 +185,13 @@ class VLMRewardTransform(Transform):
         todo = torch.arange(n) if self.mode == "per_step" else torch.nonzero(done).flatten()
         reward, p = torch.zeros(n), torch.zeros(n)
         success, scored = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
+        malformed = torch.zeros(n, dtype=torch.bool)
         if len(todo):
             clips = [np.stack(self._episode_frames[i]) for i in todo.tolist()]
-            r, pp, dec, sc = self._score(clips)
-            reward[todo], p[todo], scored[todo], success[todo] = r, pp, sc, dec
+            r, pp, dec, sc, bad = self._score(clips)
+            reward[todo], p[todo], scored[todo], success[todo], malformed[todo] = r, pp, sc, dec, bad
             self.counters["episodes_scored"] += int(done[todo].sum())
-        return self._write(next_tensordict, reward, p, success, scored)
+        return self._write(next_tensordict, reward, p, success, scored, malformed)
 
     # ---- replay-buffer path: relabel whole episodes --------------------------------------------
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -189,6 +205,7 @@ class VLMRewardTransform(Transform):
         B, T = td.shape
         reward, p = torch.zeros(B, T), torch.zeros(B, T)
         success, scored = torch.zeros(B, T, dtype=torch.bool), torch.zeros(B, T, dtype=torch.bool)
+        malformed = torch.zeros(B, T, dtype=torch.bool)
         where, clips = [], []
         for b in range(B):
             start = 0
@@ -200,12 +217,12 @@ class VLMRewardTransform(Transform):
                 if done[b, t]:
                     start = t + 1
         if clips:
-            r, pp, dec, sc = self._score(clips)
+            r, pp, dec, sc, bad = self._score(clips)
             bs, ts = torch.tensor([w[0] for w in where]), torch.tensor([w[1] for w in where])
             reward[bs, ts], p[bs, ts], scored[bs, ts] = r, pp, sc
-            success[bs, ts] = dec
+            success[bs, ts], malformed[bs, ts] = dec, bad
             self.counters["episodes_scored"] += int(done[bs, ts].sum())
-        out = self._write(td.get("next"), reward, p, success, scored)
+        out = self._write(td.get("next"), reward, p, success, scored, malformed)
         td.set("next", out)
         result = td.reshape(tensordict.shape) if tensordict.ndim > 1 else td.squeeze(0)
         tensordict.update(result)
@@ -223,6 +240,7 @@ class VLMRewardTransform(Transform):
                                                        device=device)
         observation_spec[self.success_key] = Binary(n=1, shape=shape, dtype=torch.bool, device=device)
         observation_spec[self.scored_key] = Binary(n=1, shape=shape, dtype=torch.bool, device=device)
+        observation_spec[self.malformed_key] = Binary(n=1, shape=shape, dtype=torch.bool, device=device)
         return observation_spec
 
     def __repr__(self) -> str:

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 from torchrl_d2r.vlm.base import (
+    ANSWER_RULES,
     INSTRUCTION_SLOT,
+    AnswerRule,
     BackendStats,
     Query,
     SamplingParams,
@@ -15,7 +17,9 @@ from torchrl_d2r.vlm.score_cache import CachedVLM, score_key
 from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl, is_random_weight_model
 
 __all__ = [
+    "ANSWER_RULES",
     "INSTRUCTION_SLOT",
+    "AnswerRule",
     "BackendStats",
     "CachedVLM",
     "OpenAIVLM",

@@ -7,7 +7,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Union
+from typing import Literal, Union
 
 import numpy as np
 
@@ -21,6 +21,9 @@ __all__ = [
     "VLMBackend",
     "INSTRUCTION_SLOT",
     "VLMError",
+    "ANSWER_RULES",
+    "AnswerRule",
+    "backend_counters",
 ]
 
 @dataclass(frozen=True, eq=False)
@@ -91,12 +94,22 @@ class ScoreResult:
     """The critic's answer to one query, read from the answer position's distribution.
 
     Args:
-        p1: P("1") normalized over the two answers, ``p("1") / (p("0") + p("1"))``; ``nan`` if unscored.
+        p1: P("1") normalized over the two answers, ``p("1") / (p("0") + p("1"))``; ``nan`` if unscored or if
+            the answer could not be read.
         p0_raw: p("0") under the full next-token distribution (``nan`` where unknown).
         p1_raw: p("1") under the full next-token distribution (``nan`` where unknown).
         answer: the greedy answer text (the most likely token, or the server's generated text).
         answer_p_raw: the probability of ``answer`` under the full next-token distribution.
         error: why the query could not be scored (``None`` when it was).
+        format_ok: set by readers that judge the answer's format themselves (free text: the Descr. ablation, GVL,
+            RoboReward; a server answer whose top logprobs hold neither digit): ``True`` if the expected
+            answer was found, ``False`` if the model answered but not in the asked format. ``None`` (the
+            logits path): judged from ``answer`` being exactly "0" or "1".
+
+    Examples:
+        >>> r = ScoreResult(p1=0.2, p0_raw=0.1, p1_raw=0.025, answer="The")
+        >>> r.scored, r.well_formed, round(r.mass, 3)
+        (True, False, 0.125)
     """
 
     p1: float
@@ -105,21 +118,113 @@ class ScoreResult:
     answer: str | None = None
     answer_p_raw: float = math.nan
     error: str | None = None
+    format_ok: bool | None = None
 
     @property
     def scored(self) -> bool:
+        """A P("1") exists (the backend answered and the answer position held the two digits)."""
         return self.error is None and not math.isnan(self.p1)
+
+    @property
+    def answered(self) -> bool:
+        """The model gave an answer (scored, or answered in another format): ``False`` only where the backend
+        produced nothing (a server failing after its retries) — a clip that must never be counted."""
+        return self.scored or self.format_ok is False
 
     @property
     def well_formed(self) -> bool:
         """The greedy answer is exactly "0" or "1" (the official code counts anything else as wrong)."""
+        if self.format_ok is not None:
+            return self.format_ok and self.scored
         return self.answer is not None and self.answer.strip() in ("0", "1")
+
+    @property
+    def mass(self) -> float:
+        """p("0") + p("1") under the full next-token distribution: how much the model wants to answer a digit
+        at all (``nan`` where neither is known; a digit missing from a server's top logprobs counts 0)."""
+        known = [p for p in (self.p0_raw, self.p1_raw) if not math.isnan(p)]
+        return float(sum(known)) if known else math.nan
 
     def decision(self, threshold: float = 0.5) -> bool:
         """P("1") > threshold. 0.5 reproduces greedy decoding between the two answers."""
         if not self.scored:
             raise VLMError(f"cannot decide on an unscored query: {self.error}")
         return self.p1 > threshold
+
+
+#: The rules for a malformed answer (see :class:`AnswerRule`).
+ANSWER_RULES = ("official", "renormalize")
+
+
+@dataclass(frozen=True)
+class AnswerRule:
+    """What a malformed critic answer means. One setting for ``d2r evaluate``, ``d2r optimize``, the objective,
+    racing and the reward transform (it lives on the critic: ``VLMSuccessDetector(answer_rule=...)``).
+
+    - ``"official"`` (default, the official Demo2Reward code): the critic's greedy answer must be exactly
+      "0" or "1"; anything else is an **error** — a false positive on a negative clip, a false negative on a
+      positive one — and the failure case shown to the meta-critic carries the raw answer. In RL it is
+      "no success".
+    - ``"renormalize"``: the decision is P("1") renormalized over the two answer tokens whatever the greedy
+      answer was (this library's behaviour before the official rule was adopted), as an explicit opt-in.
+
+    Under both rules an answer that holds no P("1") at all (free text without the expected answer, a server
+    answer whose top logprobs hold neither digit) is malformed; under ``"renormalize"`` it is decided 0 (the
+    official ``stoch`` mode's fallback when the top token is neither digit), under ``"official"`` it is an error.
+
+    Args:
+        mode: ``"official"`` or ``"renormalize"``.
+        min_mass: also malformed (under both modes) when p("0") + p("1") < ``min_mass`` — for backends that
+            give logits but no trustworthy greedy answer text. 0 turns it off.
+
+    Examples:
+        >>> rule = AnswerRule("official")
+        >>> rule.malformed(ScoreResult(p1=0.1, p0_raw=0.2, p1_raw=0.02, answer="The"))
+        True
+        >>> AnswerRule("renormalize").malformed(ScoreResult(p1=0.1, p0_raw=0.2, p1_raw=0.02, answer="The"))
+        False
+        >>> AnswerRule("renormalize", min_mass=0.5).malformed(ScoreResult(p1=0.1, p0_raw=0.2, p1_raw=0.02))
+        True
+    """
+
+    mode: Literal["official", "renormalize"] = "official"
+    min_mass: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in ANSWER_RULES:
+            raise ValueError(f"AnswerRule: mode must be one of {ANSWER_RULES}, got {self.mode!r}.")
+        if not 0.0 <= self.min_mass <= 1.0:
+            raise ValueError(f"AnswerRule: min_mass is a probability in [0, 1], got {self.min_mass}.")
+
+    @classmethod
+    def of(cls, rule: AnswerRule | str | None) -> AnswerRule:
+        """A rule from a rule, a mode name, or ``None`` (the default, ``"official"``)."""
+        if rule is None:
+            return cls()
+        if isinstance(rule, AnswerRule):
+            return rule
+        return cls(rule)
+
+    @property
+    def errors_count_against(self) -> bool:
+        """Malformed answers are errors for both classes (``"official"``), not decisions."""
+        return self.mode == "official"
+
+    def malformed(self, result: ScoreResult) -> bool:
+        """Whether an answered result is malformed under this rule (an unanswered one is neither: it must be
+        refused, not judged)."""
+        if not result.answered:
+            return False
+        if not result.scored:  # answered, but no P("1") to read
+            return True
+        if self.min_mass > 0 and not math.isnan(result.mass) and result.mass < self.min_mass:
+            return True
+        if result.format_ok is not None:
+            return not result.format_ok
+        return self.mode == "official" and result.answer is not None and not result.well_formed
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "min_mass": self.min_mass}
 
 
 @dataclass(frozen=True)
@@ -148,8 +253,9 @@ class BackendStats:
     Args:
         calls: backend calls (score / score_instructions / generate).
         queries_scored: queries scored successfully.
-        unscored: queries that could not be scored.
-        malformed: answers that were not exactly "0"/"1".
+        unscored: queries the backend could not answer (after its retries).
+        malformed: answers that were not exactly "0"/"1" (including answers with neither digit among a server's
+            top logprobs), whatever the critic's :class:`AnswerRule` then makes of them.
         retries: retried requests (server backend).
         generated: free-text answers generated.
         tokens_generated: tokens in those answers (as the backend counts them).
@@ -213,6 +319,8 @@ class VLMBackend(abc.ABC):
                 self.stats.queries_scored += 1
                 if not r.well_formed:
                     self.stats.malformed += 1
+            elif r.answered:  # an answer without the two digits: malformed, not a backend failure
+                self.stats.malformed += 1
             else:
                 self.stats.unscored += 1
         return results
@@ -271,3 +379,25 @@ class VLMBackend(abc.ABC):
 
     def close(self) -> None:
         """Releases what the backend holds (connections, model)."""
+
+
+def backend_counters(backend: VLMBackend) -> dict[str, float]:
+    """What a run reports about its critic backend: malformed answers, retries, unscored queries, queries scored
+    and score-cache hits, summed through wrappers (a :class:`~torchrl_d2r.vlm.CachedVLM` counts hits itself and
+    its wrapped backend counts what it scored).
+
+    Args:
+        backend: the backend (or a wrapper holding it in ``.backend``).
+
+    Examples:
+        >>> backend_counters(vlm)  # doctest: +SKIP
+        {'malformed': 3, 'retries': 0, 'unscored': 0, 'queries_scored': 300, 'cache_hits': 0}
+    """
+    out = {"malformed": 0, "retries": 0, "unscored": 0, "queries_scored": 0, "cache_hits": 0}
+    seen = set()
+    while isinstance(backend, VLMBackend) and id(backend) not in seen:
+        seen.add(id(backend))
+        for k in out:
+            out[k] += getattr(backend.stats, k)
+        backend = getattr(backend, "backend", None)
+    return out

@@ -77,7 +77,9 @@ class OpenAIVLM(VLMBackend):
 
     Scoring asks for one token at temperature 0 with ``logprobs`` / ``top_logprobs`` and reads
     P("1") = e^lp("1") / (e^lp("0") + e^lp("1")) from the answer position — the same decision rule as the
-    in-process backend. Requests run ``concurrency`` at a time; timeouts, HTTP 429/5xx, connection errors and
+    in-process backend. The generated token is the greedy answer (``ScoreResult.answer``; an empty content is
+    malformed). An answer whose top logprobs hold neither digit is returned as one malformed answer
+    (``format_ok=False``, ``p1 = nan``), for the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` to judge. Requests run ``concurrency`` at a time; timeouts, HTTP 429/5xx, connection errors and
     broken or incomplete answers are retried ``retries`` times with exponential backoff, then the query is
     returned unscored (``ScoreResult.error`` set, ``p1 = nan``) — never as a silent 0. Errors that a retry
     cannot fix (HTTP 400/401/403/404) raise :class:`VLMError` at once.
@@ -217,7 +219,9 @@ class OpenAIVLM(VLMBackend):
     # ---- scoring --------------------------------------------------------------------------------
     @staticmethod
     def _parse_score(choice: dict) -> ScoreResult:
-        answer = (choice.get("message") or {}).get("content")
+        # An empty or missing content is an answer that is not "0"/"1" (malformed), whatever finish_reason says:
+        # a real vLLM reports "length" when one token is asked for, so finish_reason tells nothing here.
+        answer = (choice.get("message") or {}).get("content") or ""
         try:
             top = choice["logprobs"]["content"][0]["top_logprobs"]
         except (KeyError, IndexError, TypeError) as err:
@@ -229,7 +233,10 @@ class OpenAIVLM(VLMBackend):
             if token in ("0", "1") and token not in lp:
                 lp[token] = float(entry["logprob"])
         if not lp:
-            raise TransientError(f"neither '0' nor '1' is among the answer's top logprobs (answer {answer!r})")
+            # The model answered, just not with a digit anywhere near the top: one malformed answer (the answer
+            # rule decides what it counts as), not a server fault — retrying would get the same greedy answer.
+            return ScoreResult(p1=math.nan, answer=answer, format_ok=False,
+                               error=f"neither '0' nor '1' is among the answer's top logprobs (answer {answer!r})")
         p0 = math.exp(lp["0"]) if "0" in lp else 0.0
         p1 = math.exp(lp["1"]) if "1" in lp else 0.0
         return ScoreResult(p1=p1 / (p0 + p1), p0_raw=p0 if "0" in lp else math.nan,

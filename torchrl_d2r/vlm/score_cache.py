@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,11 +32,18 @@ def score_key(model: str, query: Query, instruction: str = "") -> str:
     return h.hexdigest()
 
 
+def _num(x) -> float:
+    return math.nan if x is None else float(x)
+
+
 class CachedVLM(VLMBackend):
     """Wraps a backend with an on-disk score cache (SQLite), so nothing is scored twice: a resumed
     optimization, a repeated candidate, or ``d2r evaluate`` on a finished run reads the stored P("1").
 
-    Only scored results are stored (an unscored marker is retried next time). Generation is passed through
+    Only scored results are stored, with the greedy answer and the raw p("0"), p("1"), so a cached score is
+    judged by the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` exactly as a fresh one. An unscored marker
+    (and an answer without the two digits) is asked again next time; what a call scored before a failure is
+    stored, so a rerun after a server died pays only for the rest. Generation is passed through
     uncached (the meta-critic samples). ``stats.cache_hits`` counts the answers read from the cache; the
     wrapped backend's own counters stay on ``backend.stats``.
 
@@ -70,8 +78,9 @@ class CachedVLM(VLMBackend):
         for start in range(0, len(unique), 500):
             part = unique[start:start + 500]
             rows = self._db.execute(f"SELECT * FROM scores WHERE key IN ({','.join('?' * len(part))})", part)
-            for key, p1, p0, p1r, answer, ap in rows:
-                found[key] = ScoreResult(p1=p1, p0_raw=p0, p1_raw=p1r, answer=answer, answer_p_raw=ap)
+            for key, p1, p0, p1r, answer, ap in rows:  # SQLite keeps nan as NULL
+                found[key] = ScoreResult(p1=_num(p1), p0_raw=_num(p0), p1_raw=_num(p1r), answer=answer,
+                                         answer_p_raw=_num(ap))
         return found
 
     def _store(self, items: Sequence[tuple[str, ScoreResult]]) -> None:
