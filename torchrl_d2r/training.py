@@ -39,7 +39,7 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
     from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.critics.registry import make_reward_model
     from torchrl_d2r.envs import get_task_info
-    from torchrl_d2r.vlm import make_backend
+    from torchrl_d2r.vlm import AnswerRule, make_backend
 
     name = cfg.get("model") or "vlm-sd"
     task_text = get_task_info(cfg["task"]).instruction
@@ -68,6 +68,8 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
     backend = None if name == "roboclip" else make_backend(cfg["critic"])
     model = make_reward_model(name, backend, instruction=instruction, demo=demo, threshold=cfg.get("threshold"),
                               s3d_files=s3d, calibration_demos=demos)
+    # how a malformed answer counts (torchrl_d2r.vlm.AnswerRule): "official" (default) pays no success
+    model.answer_rule = AnswerRule.of(cfg.get("answer_rule"))
     return VLMRewardTransform(model, mode=reward_timing(cfg))
 
 

@@ -23,6 +23,7 @@ reward:
   instruction: null       # vlm: the instruction (default: the paper's generic one)
   best_json: null         # vlm: an optimize run's best.json
   render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
+  answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
 demos:
   path: ???               # a LeRobot dataset from `d2r collect`
   num_demos: 3

@@ -31,6 +31,7 @@ reward:
   instruction: null
   best_json: null
   render_on_demand: true
+  answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
 demos:
   path: ???
   num_demos: 3
