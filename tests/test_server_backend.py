@@ -66,6 +66,7 @@ class FaultServer:
         self.script = list(script)
         self.requests: list[dict] = []
         self.auth: list[str | None] = []
+        self.released = threading.Event()  # ends the "hang" answers (at close)
         outer = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -95,6 +96,8 @@ class FaultServer:
                 elif kind == "sleep":
                     time.sleep(1.5)
                     self._json(200, _good(0.9))
+                elif kind == "hang":  # accepts the request and never answers (until the server closes)
+                    outer.released.wait(60)
                 elif kind == "truncated":  # the body is cut off mid-JSON
                     data = json.dumps(_good(0.9)).encode()[:25]
                     self.send_response(200)
@@ -124,6 +127,7 @@ class FaultServer:
         self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
 
     def close(self):
+        self.released.set()
         self.server.shutdown()
         self.server.server_close()
 
@@ -246,3 +250,65 @@ def test_api_key_is_never_in_the_environment_dump(monkeypatch):
     finally:
         srv.close()
     assert os.environ["OPENAI_API_KEY"] == "sk-xyz"
+
+
+# ---- time limits: a server that accepts connections and never answers ------------------------------------
+
+def test_a_server_that_never_answers_fails_after_one_round_of_timeouts(faults):
+    """Issue 16 §2: once ``stall_limit`` clips in a row time out on every try, the server is stuck: a clear error
+    after about ``timeout × tries``, and the queued clips are never sent (not 33 minutes of waiting)."""
+    srv, vlm = faults(["hang"] * 100, timeout=0.3, retries=1, concurrency=4)
+    assert vlm.stall_limit == 4
+    start = time.perf_counter()
+    with pytest.raises(VLMError, match=r"answered none of the last 4 clips within 0.3 s per try \(2 tries each\)"):
+        vlm.score([_query(i) for i in range(40)])
+    assert time.perf_counter() - start < 3.0  # 2 tries of 0.3 s, plus backoff; not 40 clips' worth
+    assert len(srv.requests) <= 4 * 2 + 4  # one round (and at most a few already in flight), not 40 clips
+    with pytest.raises(VLMError, match="--timeout"):
+        vlm.score([_query(i) for i in range(4)])
+
+
+def test_one_slow_clip_is_unscored_not_a_stuck_server(faults):
+    srv, vlm = faults(["hang", "hang", "ok:0.7", "ok:0.2"], timeout=0.3, retries=1, concurrency=1)
+    first, second, third = vlm.score([_query(i) for i in range(3)])
+    assert not first.scored and "no answer within 0.3 s" in first.error and "after 2 tries" in first.error
+    assert second.p1 == pytest.approx(0.7) and third.p1 == pytest.approx(0.2)
+
+
+def test_the_deadline_bounds_all_requests_together(faults):
+    srv, vlm = faults(["sleep"] * 20, timeout=5.0, retries=0, concurrency=2, deadline=2.0)
+    start = time.perf_counter()
+    with pytest.raises(VLMError, match=r"deadline of 2 s .*--deadline"):
+        vlm.score([_query(i) for i in range(20)])  # 10 rounds of 1.5 s would take 15 s
+    assert time.perf_counter() - start < 4.0
+    assert len(srv.requests) <= 6
+
+
+def test_client_settings_come_from_arguments_then_environment(monkeypatch):
+    from torchrl_d2r.vlm.openai_backend import client_setting
+
+    srv = FaultServer([])
+    try:
+        monkeypatch.setenv("D2R_TIMEOUT", "7.5")
+        monkeypatch.setenv("D2R_RETRIES", "0")
+        monkeypatch.setenv("D2R_CONCURRENCY", "3")
+        monkeypatch.setenv("D2R_DEADLINE", "90")
+        vlm = OpenAIVLM(srv.url)
+        assert (vlm.timeout, vlm.retries, vlm.concurrency, vlm.deadline) == (7.5, 0, 3, 90.0)
+        vlm = OpenAIVLM(srv.url, timeout=2, retries=1, concurrency=5, deadline=0)
+        assert (vlm.timeout, vlm.retries, vlm.concurrency, vlm.deadline) == (2.0, 1, 5, None)
+        for var in ("D2R_TIMEOUT", "D2R_RETRIES", "D2R_CONCURRENCY", "D2R_DEADLINE"):
+            monkeypatch.delenv(var)
+        vlm = OpenAIVLM(srv.url)
+        assert (vlm.timeout, vlm.retries, vlm.concurrency, vlm.deadline) == (20.0, 2, 8, None)
+        assert vlm.timeout * (vlm.retries + 1) <= 60  # a clip that takes more than a minute is an error
+    finally:
+        srv.close()
+    monkeypatch.setenv("D2R_RETRIES", "three")
+    with pytest.raises(ValueError, match=r"\$D2R_RETRIES must be an integer, got 'three'"):
+        client_setting("retries")
+    monkeypatch.setenv("D2R_TIMEOUT", "0")
+    with pytest.raises(ValueError, match=r"\$D2R_TIMEOUT must be > 0"):
+        client_setting("timeout")
+    with pytest.raises(ValueError, match="concurrency= must be >= 1, got 0"):
+        client_setting("concurrency", 0)

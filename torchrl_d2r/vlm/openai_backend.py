@@ -13,11 +13,59 @@ import numpy as np
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend, VLMError
 
-__all__ = ["OpenAIVLM", "encode_image", "query_payload_messages", "TransientError"]
+__all__ = ["OpenAIVLM", "encode_image", "query_payload_messages", "TransientError", "ENV_DEFAULTS",
+           "client_setting"]
 
 
 class TransientError(Exception):
     """A failure worth retrying (timeouts, 429/5xx, broken or incomplete answers)."""
+
+
+class _TimedOut(TransientError):
+    """A request that got no answer within its time (the server may be stuck, not just failing)."""
+
+
+#: The client settings a user can set without code: keyword -> (environment variable, default, type, lowest value).
+#: An explicit argument wins over the variable, the variable over the default. ``deadline`` 0 means none.
+ENV_DEFAULTS: dict[str, tuple[str, float | int, type, float]] = {
+    "timeout": ("D2R_TIMEOUT", 20.0, float, 0.0),
+    "retries": ("D2R_RETRIES", 2, int, 0),
+    "concurrency": ("D2R_CONCURRENCY", 8, int, 1),
+    "deadline": ("D2R_DEADLINE", 0.0, float, 0.0),
+}
+
+
+def client_setting(name: str, value: float | int | None = None) -> float | int:
+    """One server-client setting: ``value`` if given, else its environment variable, else the default.
+
+    Args:
+        name: ``"timeout"``, ``"retries"``, ``"concurrency"`` or ``"deadline"`` (see :data:`ENV_DEFAULTS`).
+        value: the explicit value (a keyword argument or a CLI flag), or ``None``.
+
+    Raises:
+        ValueError: a value (or environment variable) that is not a number, or is out of range; the
+            message names the variable.
+
+    Examples:
+        >>> client_setting("retries", 0)
+        0
+    """
+    var, default, kind, low = ENV_DEFAULTS[name]
+    source = f"{name}="
+    if value is None:
+        raw = os.environ.get(var, "").strip()
+        if not raw:
+            return default
+        source = f"${var}"
+        try:
+            value = kind(raw)
+        except ValueError:
+            raise ValueError(f"{source} must be {'an integer' if kind is int else 'a number'}, got {raw!r}.") from None
+    value = kind(value)
+    # timeout must be > 0 (0 would never wait); the others >= their lowest value
+    if (name == "timeout" and not value > 0) or not value >= low or math.isnan(value):
+        raise ValueError(f"{source} must be {'> 0' if name == 'timeout' else f'>= {low}'}, got {value}.")
+    return value
 
 
 def encode_image(img: np.ndarray) -> str:
@@ -82,22 +130,37 @@ class OpenAIVLM(VLMBackend):
     returned unscored (``ScoreResult.error`` set, ``p1 = nan``) — never as a silent 0. Errors that a retry
     cannot fix (HTTP 400/401/403/404) raise :class:`VLMError` at once.
 
+    Time is bounded three ways, so a server that accepts connections and never answers fails in about a minute,
+    not after every clip has waited: each try waits at most ``timeout`` seconds (with the defaults a clip gets
+    3 tries of 20 s: more than a minute is an error); once ``stall_limit`` clips in a row have timed out on every
+    try, the server is taken as stuck and :class:`VLMError` is raised (queued clips are not sent); and all
+    requests together stop at ``deadline`` seconds after the first one (:class:`VLMError`).
+
+    ``timeout``, ``retries``, ``concurrency`` and ``deadline`` left at ``None`` come from the environment
+    variables ``D2R_TIMEOUT``, ``D2R_RETRIES``, ``D2R_CONCURRENCY`` and ``D2R_DEADLINE`` (the ``d2r`` flags
+    ``--timeout`` ... set them explicitly), else 20 s, 2, 8 and no deadline.
+
     Args:
         base_url: the server's API root, e.g. ``"http://localhost:8000/v1"``.
         model: the served model name (default: the only/first one the server lists).
 
     Keyword Args:
         api_key_env: environment variable holding the API key (sent as a bearer token, never logged).
-        concurrency: requests in flight at once.
-        timeout: seconds per request.
-        retries: retries per request after the first try.
+        concurrency: requests in flight at once (default 8; ``$D2R_CONCURRENCY``).
+        timeout: seconds one try of a request may take (default 20; ``$D2R_TIMEOUT``).
+        retries: retries per request after the first try (default 2; ``$D2R_RETRIES``).
+        deadline: seconds all requests together may take, from the first one; ``0`` is none (default none;
+            ``$D2R_DEADLINE``).
+        stall_limit: clips in a row that time out on every try before the server is taken as stuck (default
+            ``max(concurrency, 3)``: one round of requests in flight).
         backoff: first retry delay in seconds; doubles each retry.
         top_logprobs: how many alternatives to ask for at the answer position.
         image_uuids: send a content hash as each image's ``uuid`` (vLLM's multimodal cache identity; servers
             that do not know the field ignore it). See ``docs/performance.md`` for checking prefix-cache hits.
 
     Raises:
-        ValueError: the server cannot be reached, or does not serve ``model`` — at construction.
+        ValueError: the server cannot be reached, or does not serve ``model`` — at construction; a setting
+            (or its environment variable) out of range.
     """
 
     def __init__(
@@ -106,9 +169,11 @@ class OpenAIVLM(VLMBackend):
         model: str | None = None,
         *,
         api_key_env: str = "OPENAI_API_KEY",
-        concurrency: int = 8,
-        timeout: float = 60.0,
-        retries: int = 3,
+        concurrency: int | None = None,
+        timeout: float | None = None,
+        retries: int | None = None,
+        deadline: float | None = None,
+        stall_limit: int | None = None,
         backoff: float = 0.5,
         top_logprobs: int = 20,
         image_uuids: bool = False,
@@ -118,9 +183,16 @@ class OpenAIVLM(VLMBackend):
 
         self.base_url = base_url.rstrip("/")
         self.api_key_env = api_key_env
-        self.concurrency = int(concurrency)
-        self.timeout = float(timeout)
-        self.retries = int(retries)
+        self.concurrency = int(client_setting("concurrency", concurrency))
+        self.timeout = float(client_setting("timeout", timeout))
+        self.retries = int(client_setting("retries", retries))
+        self.deadline = float(client_setting("deadline", deadline)) or None
+        self.stall_limit = int(stall_limit) if stall_limit is not None else max(self.concurrency, 3)
+        if self.stall_limit < 1:
+            raise ValueError(f"OpenAIVLM: stall_limit must be >= 1, got {stall_limit}.")
+        self._started: float | None = None  # monotonic time of the first request (the deadline counts from it)
+        self._stalled_clips = 0  # clips in a row that timed out on every try
+        self._abort: str | None = None  # why queued requests must not be sent any more
         self.backoff = float(backoff)
         self.top_logprobs = int(top_logprobs)
         self.image_uuids = bool(image_uuids)
@@ -157,8 +229,15 @@ class OpenAIVLM(VLMBackend):
     def _served_models(self) -> list[str]:
         import httpx
 
+        wait = min(self.timeout, 10.0)
         try:
-            resp = self._client.get(f"{self.base_url}/models", timeout=min(self.timeout, 10.0))
+            resp = self._client.get(f"{self.base_url}/models", timeout=wait)
+        except httpx.TimeoutException as err:
+            raise ValueError(
+                f"OpenAIVLM: the server at {self.base_url} accepted the connection but did not answer GET /models "
+                f"within {wait:g} s. It may be stuck or still loading the model; check its log, or raise the "
+                "timeout (--timeout / $D2R_TIMEOUT)."
+            ) from err
         except httpx.HTTPError as err:
             raise ValueError(
                 f"OpenAIVLM: cannot reach an OpenAI-compatible server at {self.base_url} ({type(err).__name__}). "
@@ -175,12 +254,16 @@ class OpenAIVLM(VLMBackend):
         except (ValueError, KeyError, TypeError) as err:
             raise ValueError(f"OpenAIVLM: {self.base_url}/models did not answer an OpenAI model list.") from err
 
-    def _post_once(self, payload: dict) -> dict:
+    def _post_once(self, payload: dict, timeout: float | None = None) -> dict:
         import httpx
 
         try:
-            resp = self._client.post(f"{self.base_url}/chat/completions", json=payload)
-        except (httpx.TimeoutException, httpx.TransportError) as err:
+            resp = self._client.post(f"{self.base_url}/chat/completions", json=payload,
+                                     timeout=self.timeout if timeout is None else timeout)
+        except httpx.TimeoutException as err:
+            raise _TimedOut(f"no answer within {self.timeout if timeout is None else timeout:g} s from "
+                            f"{self.base_url} ({type(err).__name__})") from err
+        except httpx.TransportError as err:
             raise TransientError(f"{type(err).__name__} talking to {self.base_url}") from err
         if resp.status_code == 429 or resp.status_code >= 500:
             raise TransientError(f"HTTP {resp.status_code} from {self.base_url}")
@@ -199,20 +282,62 @@ class OpenAIVLM(VLMBackend):
             self.stats.tokens_generated += int(usage.get("completion_tokens") or 0)
         return choice
 
+    # ---- time limits ----------------------------------------------------------------------------
+    def _time_left(self) -> float | None:
+        """Seconds until the deadline (``None``: no deadline); raises :class:`VLMError` once it, or a stuck
+        server, means no more requests may be sent."""
+        if self._abort is not None:
+            raise VLMError(self._abort)
+        if self.deadline is None:
+            return None
+        with self._lock:
+            if self._started is None:
+                self._started = time.monotonic()
+        left = self.deadline - (time.monotonic() - self._started)
+        if left <= 0:
+            with self._lock:
+                self._abort = self._abort or (
+                    f"OpenAIVLM: the deadline of {self.deadline:g} s for all requests to {self.base_url} passed. "
+                    "Raise it (--deadline / $D2R_DEADLINE, 0 = none) or check why the server is slow.")
+            raise VLMError(self._abort)
+        return left
+
+    def _clip_done(self, stalled: bool) -> None:
+        """Counts clips that timed out on every try; ``stall_limit`` in a row means the server is stuck."""
+        with self._lock:
+            self._stalled_clips = self._stalled_clips + 1 if stalled else 0
+            if stalled and self._stalled_clips >= self.stall_limit and self._abort is None:
+                self._abort = (
+                    f"OpenAIVLM: the server at {self.base_url} answered none of the last {self._stalled_clips} "
+                    f"clips within {self.timeout:g} s per try ({self.retries + 1} tries each): it accepts "
+                    "connections but does not answer (stuck, overloaded, or still loading the model?). Check the "
+                    "server's log; if a clip really takes longer, raise the timeout (--timeout / $D2R_TIMEOUT).")
+        if self._abort is not None:
+            raise VLMError(self._abort)
+
     def _post(self, payload: dict, parse):
-        """POST with retries; ``parse(choice)`` may raise :class:`TransientError` to retry too."""
-        delay, last = self.backoff, None
+        """POST with retries; ``parse(choice)`` may raise :class:`TransientError` to retry too.
+
+        Raises:
+            TransientError: every try failed (``_TimedOut`` if every try timed out).
+            VLMError: the deadline passed, or the server was found stuck, before an answer came.
+        """
+        delay, last, timeouts = self.backoff, None, 0
         for attempt in range(self.retries + 1):
+            left = self._time_left()
             if attempt:
                 with self._lock:
                     self.stats.retries += 1
-                time.sleep(delay)
+                time.sleep(delay if left is None else min(delay, left))
                 delay *= 2
+                left = self._time_left()
             try:
-                return parse(self._post_once(payload))
+                return parse(self._post_once(payload, self.timeout if left is None else min(self.timeout, left)))
             except TransientError as err:
                 last = err
-        raise TransientError(f"{last} (after {self.retries + 1} tries)")
+                timeouts += isinstance(err, _TimedOut)
+        kind = _TimedOut if timeouts == self.retries + 1 else TransientError
+        raise kind(f"{last} (after {self.retries + 1} tries)")
 
     # ---- scoring --------------------------------------------------------------------------------
     @staticmethod
@@ -245,15 +370,25 @@ class OpenAIVLM(VLMBackend):
             "top_logprobs": self.top_logprobs,
         }
         try:
-            return self._post(payload, self._parse_score)
+            result = self._post(payload, self._parse_score)
         except TransientError as err:
+            self._clip_done(stalled=isinstance(err, _TimedOut))
             return ScoreResult(p1=math.nan, error=str(err))
+        self._clip_done(stalled=False)
+        return result
 
     def _map(self, fn, items):
+        self._abort, self._stalled_clips = None, 0  # a new call gives a recovered server a new chance
         if len(items) == 1 or self.concurrency == 1:
             return [fn(x) for x in items]
         with ThreadPoolExecutor(max_workers=min(self.concurrency, len(items))) as pool:
-            return list(pool.map(fn, items))
+            futures = [pool.submit(fn, x) for x in items]
+            try:
+                return [f.result() for f in futures]
+            except BaseException:
+                for f in futures:  # a stuck server or a passed deadline: send nothing more
+                    f.cancel()
+                raise
 
     def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
         return self._map(self._score_one, list(queries))
