@@ -179,6 +179,12 @@ def test_resume_reaches_the_same_result(tmp_path):
     meta2.count = 7
     got = resumed.run()
     assert got.instruction == want.instruction and got.objective == want.objective
+    # issue 16: a resumed run's accepted steps are those of the uninterrupted run (step 0, the initial
+    # instruction, is not an accepted proposal in either)
+    assert [r.accepted_steps for r in got.runs] == [r.accepted_steps for r in want.runs]
+    assert all(0 not in r.accepted_steps for r in got.runs)
+    best = lambda o: json.loads((o.run_dir / "best.json").read_text())["runs"]  # noqa: E731
+    assert [r["accepted_steps"] for r in best(resumed)] == [r["accepted_steps"] for r in best(full)]
     for run in ("meta0_restart0", "meta0_restart1"):
         # time and clips scored are cost, not results: the resumed process scores from the disk cache
         a = [{k: v for k, v in s.items() if k not in ("seconds", "clips_scored")} for s in _steps(full, run)]
@@ -273,3 +279,11 @@ def test_the_score_cache_answers_a_resumed_run_and_repeated_candidates(tmp_path)
 
 def _distinct_clips(opt):
     return len({b"".join(f.tobytes() for f in opt.d_sub.frames(c)) for c in opt.d_sub.split("optimize")})
+
+
+@pytest.mark.parametrize("field,value", [("steps", -1), ("steps", 0), ("restarts", 0), ("lam", -0.5), ("seed", -1),
+                                         ("test_every", 0), ("reference", "last")])
+def test_settings_out_of_range_are_refused(field, value):
+    """Issue 16 §4: ``steps=-1`` used to 'succeed' with no steps, ``restarts=0`` died in max() of no runs."""
+    with pytest.raises(ValueError, match=f"OptimizerSettings: {field} must be"):
+        OptimizerSettings(**{field: value})

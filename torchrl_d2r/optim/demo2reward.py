@@ -56,6 +56,20 @@ class OptimizerSettings:
     seed: int = 0
     real_robot: bool = False
 
+    def __post_init__(self) -> None:
+        # a bad value must fail here, not as an empty loop that "succeeds" or a max() of no runs
+        for name, low in (("steps", 1), ("restarts", 1), ("num_failures", 0), ("nth_frame", 1), ("test_every", 1),
+                          ("seed", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"OptimizerSettings: {name} must be an integer >= {low}, got {value!r}.")
+        if not self.lam >= 0:
+            raise ValueError(f"OptimizerSettings: lam must be >= 0, got {self.lam!r}.")
+        if self.reference not in ("first", "random"):
+            raise ValueError(f"OptimizerSettings: reference must be 'first' or 'random', got {self.reference!r}.")
+        if self.select_by not in ("optimize", "test"):
+            raise ValueError(f"OptimizerSettings: select_by must be 'optimize' or 'test', got {self.select_by!r}.")
+
     def to_json(self) -> dict:
         return asdict(self)
 
@@ -240,7 +254,8 @@ class Demo2RewardOptimizer:
         for entry in done:  # replay the log: the incumbent is the last accepted candidate
             if entry.get("accepted"):
                 best = self.evaluate(entry["candidate"])
-                accepted.append(entry["step"])
+                if entry["step"] > 0:  # step 0 is the initial instruction, not an accepted proposal
+                    accepted.append(entry["step"])
             parse_failures += int(not entry.get("parsed", True))
             tested = entry.get("tested_instruction", tested)
         with log_path.open("a") as log:
