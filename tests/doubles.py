@@ -185,3 +185,43 @@ class ScriptedTextBackend(VLMBackend):
             out.append(self.texts[self._i % len(self.texts)])
             self._i += 1
         return out
+
+
+class NeverAnsweringServer:
+    """An OpenAI-compatible server that lists a model and then never answers a chat completion: it accepts
+    the request and holds it until :meth:`close` (like a stuck inference engine behind a live HTTP front end)."""
+
+    def __init__(self) -> None:
+        import json
+        import threading
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        self.released = threading.Event()
+        self.posts = 0
+        outer = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def do_GET(self):  # noqa: N802
+                data = json.dumps({"data": [{"id": "stuck-vlm"}]}).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def do_POST(self):  # noqa: N802
+                outer.posts += 1
+                outer.released.wait(120)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+
+    def close(self) -> None:
+        self.released.set()
+        self.server.shutdown()
+        self.server.server_close()

@@ -12,11 +12,61 @@ from torchrl_d2r import __version__
 __all__ = ["main", "build_parser"]
 
 
+# ---- numeric flags: checked when parsed, so a bad value stops before any work (argparse names the flag) ----
+def _int_at_least(low: int):
+    """An argparse ``type``: an integer ``>= low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"  # what argparse shows for a value it cannot convert
+    return parse
+
+
+def _number(low: float, high: float | None = None, *, low_open: bool = False):
+    """An argparse ``type``: a float in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        too_low = value <= low if low_open else value < low
+        if too_low or (high is not None and value > high) or value != value:
+            bounds = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
+            raise argparse.ArgumentTypeError(f"must be {bounds}, got {text}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+_POSITIVE = _int_at_least(1)
+_NON_NEGATIVE = _int_at_least(0)
+
+
+def _port(text: str) -> int:
+    value = _NON_NEGATIVE(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"must be a TCP port, 0 to 65535, got {value}")
+    return value
+
+
 def _prepare_out(out: str, overwrite: bool) -> None:
-    """Removes an existing LeRobot dataset at ``out`` if asked; never anything else."""
+    """Checks ``--out`` before any work starts; removes an existing LeRobot dataset there if asked, never
+    anything else. An empty folder counts as free."""
     path = Path(out)
-    if not path.exists() or not overwrite:
+    if path.is_dir() and not any(path.iterdir()):
+        path.rmdir()
+    if not path.exists():
         return
+    if not overwrite:
+        raise FileExistsError(f"--out {path} already exists. Pass --overwrite to replace the dataset there, or "
+                              "choose another --out.")
     if not (path / "meta" / "info.json").is_file():
         raise FileExistsError(f"{path} exists and is not a LeRobot dataset; --overwrite only replaces datasets.")
     shutil.rmtree(path)
@@ -117,19 +167,36 @@ def _load_d_sub(args: argparse.Namespace):
     return d_sub, task
 
 
+def _is_url(spec: str) -> bool:
+    return spec.startswith(("http://", "https://"))
+
+
+def _backend(args: argparse.Namespace, spec: str, **in_process):
+    """A backend for ``--critic`` / ``--meta``: server flags for URLs, ``in_process`` settings otherwise."""
+    from torchrl_d2r.vlm import make_backend
+
+    if _is_url(spec):
+        return make_backend(spec, timeout=args.timeout, retries=args.retries, concurrency=args.concurrency,
+                            deadline=args.deadline)
+    return make_backend(spec, **in_process)
+
+
 def _critic(args: argparse.Namespace):
     import torch
 
     from torchrl_d2r.critics import VLMSuccessDetector
-    from torchrl_d2r.vlm import make_backend
 
     torch.set_num_threads(args.threads)
-    kwargs = {}
-    if not args.critic.startswith(("http://", "https://")):
-        kwargs = dict(shared_prefix=not args.no_shared_prefix, prefix_cache_size=args.prefix_cache,
-                      vision_cache_size=args.vision_cache)
-    backend = make_backend(args.critic, **kwargs)
+    backend = _backend(args, args.critic, shared_prefix=not args.no_shared_prefix,
+                       prefix_cache_size=args.prefix_cache, vision_cache_size=args.vision_cache)
     return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold)
+
+
+def _clip_chunk(backend) -> int:
+    """Clips per scoring call for ``d2r evaluate``: small, so progress moves per clip, but at least one round of
+    a server client's concurrent requests."""
+    inner = getattr(backend, "backend", backend)  # a CachedVLM wraps the backend it caches
+    return max(8, int(getattr(inner, "concurrency", 8)))
 
 
 def _random_weights_notice(*backends) -> None:
@@ -147,11 +214,11 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
-    from torchrl_d2r.vlm import SamplingParams, make_backend
+    from torchrl_d2r.vlm import SamplingParams
 
     d_sub, task = _load_d_sub(args)
     critic = _critic(args)
-    metas = [critic.backend if m == args.critic else make_backend(m) for m in args.meta]
+    metas = [critic.backend if m == args.critic else _backend(args, m) for m in args.meta]
     _random_weights_notice(critic.backend, *metas)
     print(d_sub)
     settings = OptimizerSettings(
@@ -201,7 +268,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         critic.backend = CachedVLM(critic.backend, Path(args.run) / "score_cache.sqlite")  # nothing scored twice
     for split in ("optimize", "test"):
         if d_sub.split(split):
-            ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True)
+            ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True,
+                                      chunk=_clip_chunk(critic.backend))
             report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict()}
             _print_confusion(f"{split:<8}", report[split]["confusion"])
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
@@ -262,20 +330,30 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demos", required=True, help="LeRobot demo dataset (folder or hub repo id)")
     p.add_argument("--critic", required=True, help="critic model (hub id or folder) or server URL (http://.../v1)")
     p.add_argument("--camera", default=None, help="image feature the critic reads (default: from d2r.json)")
-    p.add_argument("--num-demos", type=int, default=3, help="optimization demos (default 3)")
-    p.add_argument("--num-test", type=int, default=None, help="held-out demos after them (default: the task's)")
+    p.add_argument("--num-demos", type=_POSITIVE, default=3, help="optimization demos (default 3)")
+    p.add_argument("--num-test", type=_NON_NEGATIVE, default=None, help="held-out demos after them (default: the task's)")
     p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
-    p.add_argument("--threshold", type=float, default=0.5, help="decision threshold on P(1)")
-    p.add_argument("--lam", type=float, default=0.01, help="λ of TNR + λ·TPR")
+    p.add_argument("--threshold", type=_number(0.0, 1.0), default=0.5, help="decision threshold on P(1)")
+    p.add_argument("--lam", type=_number(0.0), default=0.01, help="λ of TNR + λ·TPR")
     p.add_argument("--real-robot", action="store_true", help="drop 'simulated' from the prompts")
-    p.add_argument("--threads", type=int, default=1, help="torch threads for in-process models")
+    p.add_argument("--threads", type=_POSITIVE, default=1, help="torch threads for in-process models")
     p.add_argument("--no-shared-prefix", action="store_true",
                    help="score every prompt in full (in-process critic; default: shared image prefix)")
-    p.add_argument("--prefix-cache", type=int, default=256,
+    p.add_argument("--prefix-cache", type=_NON_NEGATIVE, default=256,
                    help="clip prefixes (KV caches) the in-process critic keeps across instructions (default 256; "
                         "~56 MB each for an 8B model in bf16)")
-    p.add_argument("--vision-cache", type=int, default=4096,
+    p.add_argument("--vision-cache", type=_NON_NEGATIVE, default=4096,
                    help="frames whose vision-encoder outputs the in-process critic keeps (default 4096)")
+    g = p.add_argument_group("server backends (--critic/--meta given as http(s)://.../v1 URLs)")
+    g.add_argument("--timeout", type=_number(0.0, low_open=True), default=None, metavar="SECONDS",
+                   help="seconds one try of a request may wait for the server (default 20, or $D2R_TIMEOUT); "
+                        "with the retries a clip gets about a minute")
+    g.add_argument("--retries", type=_NON_NEGATIVE, default=None,
+                   help="retries of a failed or timed-out request (default 2, or $D2R_RETRIES)")
+    g.add_argument("--concurrency", type=_POSITIVE, default=None,
+                   help="requests in flight at once (default 8, or $D2R_CONCURRENCY)")
+    g.add_argument("--deadline", type=_number(0.0), default=None, metavar="SECONDS",
+                   help="seconds all requests together may take; 0 = none (default none, or $D2R_DEADLINE)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -289,16 +367,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("collect", help="record scripted MetaWorld demos as a LeRobot v3 dataset")
     p.add_argument("--task", required=True, help="e.g. metaworld/box-close")
-    p.add_argument("--episodes", type=int, default=3, help="demos to record (default 3)")
+    p.add_argument("--episodes", type=_POSITIVE, default=3, help="demos to record (default 3)")
     p.add_argument("--out", required=True, help="new dataset folder")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-steps", type=int, default=None, help="episode length (default: the task's)")
+    p.add_argument("--seed", type=_NON_NEGATIVE, default=0)
+    p.add_argument("--max-steps", type=_POSITIVE, default=None, help="episode length (default: the task's)")
     p.add_argument("--policy-pixels", action="store_true", help="also record the policy view")
-    p.add_argument("--policy-size", type=int, default=84)
-    p.add_argument("--critic-size", type=int, default=224)
+    p.add_argument("--policy-size", type=_int_at_least(8), default=84)
+    p.add_argument("--critic-size", type=_int_at_least(8), default=224)
     p.add_argument("--keep-failures", action="store_true", help="write episodes that do not end in success too")
-    p.add_argument("--max-attempts", type=int, default=None, help="give up after this many episodes")
+    p.add_argument("--max-attempts", type=_POSITIVE, default=None, help="give up after this many episodes")
     p.add_argument("--no-shadows", action="store_true", help="render without shadows (faster, looks different)")
     p.set_defaults(func=_cmd_collect)
 
@@ -307,23 +385,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="new dataset folder")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
     p.add_argument("--critic-camera", default="agentview")
-    p.add_argument("--critic-size", type=int, default=224)
+    p.add_argument("--critic-size", type=_int_at_least(8), default=224)
     p.add_argument("--policy-camera", default=None, help="also record this camera as the policy view")
-    p.add_argument("--policy-size", type=int, default=84)
-    p.add_argument("--max-demos", type=int, default=None)
+    p.add_argument("--policy-size", type=_int_at_least(8), default=84)
+    p.add_argument("--max-demos", type=_POSITIVE, default=None)
     p.add_argument("--no-shadows", action="store_true")
     p.set_defaults(func=_cmd_convert_robomimic)
 
     p = sub.add_parser("optimize", help="optimize the critic's instruction on demos (Demo2Reward)")
     _add_dsub_args(p)
     p.add_argument("--meta", action="append", required=True, help="meta-critic model or URL (repeatable)")
-    p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--restarts", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=_POSITIVE, default=100,
+                   help="refinement steps per run (default 100)")
+    p.add_argument("--restarts", type=_POSITIVE, default=5,
+                   help="runs per meta-critic, each its own seed (default 5)")
+    p.add_argument("--seed", type=_NON_NEGATIVE, default=0)
     p.add_argument("--select-by", choices=["optimize", "test"], default="optimize")
     p.add_argument("--reference", choices=["first", "random"], default="first",
                    help="reference demo shown to the meta-critic (official code: the first)")
-    p.add_argument("--max-new-tokens", type=int, default=1000, help="meta-critic token budget")
+    p.add_argument("--max-new-tokens", type=_POSITIVE, default=1000, help="meta-critic token budget")
     p.add_argument("--initial-instruction", default=None, help="default: the paper's generic instruction")
     p.add_argument("--out", required=True, help="run directory (an existing one is resumed)")
     p.add_argument("--no-racing", action="store_true",
@@ -340,24 +420,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the report here")
     p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
                    help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
-    p.add_argument("--seed", type=int, default=0, help="which demo is in context (icl, gvl) and GVL's shuffles")
-    p.add_argument("--clip-stride", type=int, default=1, help="reward models: every K-th clip only (quick look)")
+    p.add_argument("--seed", type=_NON_NEGATIVE, default=0, help="which demo is in context (icl, gvl) and GVL's shuffles")
+    p.add_argument("--clip-stride", type=_POSITIVE, default=1, help="reward models: every K-th clip only (quick look)")
     p.add_argument("--s3d-weights", default=None, help="roboclip: s3d_howto100m.pth (local path)")
     p.add_argument("--s3d-dict", default=None, help="roboclip: s3d_dict.npy (local path)")
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")
     p.add_argument("--out", required=True, help="model folder")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_NON_NEGATIVE, default=0)
     p.set_defaults(func=_cmd_tiny_vlm)
 
     p = sub.add_parser("serve", help="serve a transformers VLM over an OpenAI-compatible API (tests, smoke runs)")
     p.add_argument("--model", required=True, help="hub id or folder")
     p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000, help="0 picks a free port (printed)")
+    p.add_argument("--port", type=_port, default=8000, help="0 picks a free port (printed)")
     p.add_argument("--device", default="auto")
     p.add_argument("--served-model-name", default=None)
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--threads", type=_POSITIVE, default=1, help="torch threads")
     p.set_defaults(func=_cmd_serve)
     return parser
 

@@ -78,6 +78,10 @@ def evaluate_instruction(
 
     The clips are already cut (``clip_frame_indices``), so they are sent as they are, not subsampled again.
 
+    Keyword Args:
+        chunk: clips per critic call (the progress bar moves once per call).
+        progress: show a progress bar counting clips.
+
     Raises:
         VLMError: a clip the backend could not score (its error named).
         ValueError: an empty split.
@@ -86,11 +90,15 @@ def evaluate_instruction(
     if not clips:
         raise ValueError(f"evaluate_instruction: the {split!r} split of D_sub is empty.")
     p, d, answers = [], [], []
-    for start in tqdm(range(0, len(clips), chunk), desc=f"scoring {split} clips", disable=not progress, leave=False):
-        out = _score_cut_clips(critic, d_sub, clips[start:start + chunk], instruction, "evaluate_instruction")
-        p.append(out.p_success.numpy())
-        d.append(out.decision.numpy())
-        answers += [r.answer for r in out.results]
+    # the bar counts clips, not chunks, so it moves as soon as the first clips are scored
+    with tqdm(total=len(clips), desc=f"scoring {split} clips", unit="clip", disable=not progress,
+              leave=False) as bar:
+        for start in range(0, len(clips), chunk):
+            out = _score_cut_clips(critic, d_sub, clips[start:start + chunk], instruction, "evaluate_instruction")
+            p.append(out.p_success.numpy())
+            d.append(out.decision.numpy())
+            answers += [r.answer for r in out.results]
+            bar.update(len(out.results))
     decisions = np.concatenate(d)
     labels = [c.label for c in clips]
     return Evaluation(instruction, split, clips, np.concatenate(p), decisions, answers,
@@ -218,14 +226,16 @@ def evaluate_reward_model(model, d_sub: PrefixClipDataset, split: Split = "optim
     if not clips:
         raise ValueError(f"evaluate_reward_model: the {split!r} split of D_sub is empty.")
     p, d, scored = [], [], []
-    for start in tqdm(range(0, len(clips), chunk), desc=f"{getattr(model, 'name', 'model')} on {split}",
-                      disable=not progress, leave=False):
-        batch = clips[start:start + chunk]
-        prefixes = [d_sub.demos[c.demo].images[d_sub.camera][: c.t + 1] for c in batch]
-        out = model(prefixes, subsample=True)
-        p.append(out.p_success.numpy())
-        d.append(out.decision.numpy())
-        scored.append(out.scored.numpy())
+    with tqdm(total=len(clips), desc=f"{getattr(model, 'name', 'model')} on {split}", unit="clip",
+              disable=not progress, leave=False) as bar:
+        for start in range(0, len(clips), chunk):
+            batch = clips[start:start + chunk]
+            prefixes = [d_sub.demos[c.demo].images[d_sub.camera][: c.t + 1] for c in batch]
+            out = model(prefixes, subsample=True)
+            p.append(out.p_success.numpy())
+            d.append(out.decision.numpy())
+            scored.append(out.scored.numpy())
+            bar.update(len(batch))
     p, d, scored = np.concatenate(p), np.concatenate(d), np.concatenate(scored)
     labels = np.array([c.label for c in clips], bool)
     confusion = Confusion.from_decisions(d, labels)
