@@ -173,7 +173,10 @@ def test_empty_dataset_is_a_clear_error(tmp_path):
 
 
 def test_not_a_dataset_folder_is_a_clear_error(tmp_path):
-    with pytest.raises(FileNotFoundError, match="meta/info.json is missing"):
+    with pytest.raises(FileNotFoundError, match="is empty"):
+        read_demo_episodes(tmp_path, progress=False)
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(FileNotFoundError, match=r"holds no LeRobot dataset \(no meta/info.json\)"):
         read_demo_episodes(tmp_path, progress=False)
 
 

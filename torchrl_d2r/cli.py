@@ -148,9 +148,13 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 def _load_d_sub(args: argparse.Namespace):
     """D_sub and the task instruction from a demo dataset (its d2r.json sidecar gives the defaults)."""
     from torchrl_d2r.data import PrefixClipDataset, open_lerobot_dataset, read_demo_episodes
-    from torchrl_d2r.data.lerobot_io import read_sidecar
+    from torchrl_d2r.data.lerobot_io import check_demos_source, read_sidecar
     from torchrl_d2r.envs.tasks import get_task_info
 
+    try:  # a missing, empty or damaged folder is named before anything else
+        check_demos_source(args.demos)
+    except (FileNotFoundError, ValueError) as err:
+        raise type(err)(f"--demos {err}") from None
     side = read_sidecar(args.demos) if Path(args.demos).exists() else {}
     camera = args.camera or side.get("critic_camera")
     if camera is None:

@@ -116,6 +116,9 @@ def collect_scripted_demos(
         )
     if num_episodes < 1:
         raise ValueError(f"collect_scripted_demos: num_episodes must be >= 1, got {num_episodes}.")
+    if Path(out).exists():  # before building the env and rolling anything out
+        raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "
+                              "another folder, or remove it (`d2r collect`: pass --overwrite).")
     env = make_env(task, critic_pixels=True, critic_size=critic_size, pixels=policy_pixels,
                    policy_size=policy_size, reward_mode="gt_sparse", seed=seed, shadows=shadows,
                    max_steps=max_steps)

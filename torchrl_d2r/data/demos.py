@@ -125,7 +125,17 @@ def read_demo_episodes(
         images: dict[str, list[np.ndarray]] = {c: [] for c in cams}
         task = instruction or ""
         for i in rows if cams else ():
-            item = ds[int(i)]
+            try:
+                item = ds[int(i)]
+            except Exception as err:  # torchcodec/PyAV raise their own types for a damaged video
+                videos = sorted({str(Path(ds.root) / ds.meta.get_video_file_path(int(e), IMAGE_PREFIX + c))
+                                 for c in cams if feats[IMAGE_PREFIX + c]["dtype"] == "video"})
+                where = ", ".join(videos) if videos else f"{source} (frame {int(i)})"
+                raise ValueError(
+                    f"{where}: could not decode frame {int(np.asarray(hf['frame_index'])[i])} of episode {e} "
+                    f"({type(err).__name__}: {str(err)[:200]}). The video file is damaged or truncated; re-record "
+                    "the dataset (`d2r collect`) or copy it again."
+                ) from err
             task = task or item["task"]
             for c in cams:
                 images[c].append(item[IMAGE_PREFIX + c].permute(1, 2, 0).numpy())  # CHW -> HWC

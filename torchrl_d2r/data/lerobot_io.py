@@ -33,6 +33,8 @@ __all__ = [
     "demo_features",
     "write_lerobot_dataset",
     "open_lerobot_dataset",
+    "check_lerobot_files",
+    "check_demos_source",
     "read_sidecar",
     "write_sidecar",
 ]
@@ -104,7 +106,8 @@ def write_lerobot_dataset(
 
     out = Path(out)
     if out.exists():
-        raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Remove it first.")
+        raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose another "
+                              "folder, or remove it (`d2r collect` / `d2r convert-robomimic`: pass --overwrite).")
     ds = LeRobotDataset.create(
         repo_id or f"local/{out.name}",
         fps=fps,
@@ -137,6 +140,103 @@ def write_sidecar(root: str | Path, provenance: Mapping[str, Any]) -> None:
     (Path(root) / SIDECAR).write_text(json.dumps(dict(provenance), indent=2))
 
 
+_FIX_CORRUPT = "Re-record the dataset (`d2r collect`, `d2r convert-robomimic`) or copy/download it again."
+
+
+def _is_hub_id(source: str | Path) -> bool:
+    text = str(source)
+    return text.count("/") == 1 and not text.startswith((".", "/", "~")) and not Path(text).exists()
+
+
+def _check_parquet(path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    try:
+        pq.ParquetFile(path)  # reads the footer: a truncated or foreign file fails here, not deep in `datasets`
+    except Exception as err:  # pyarrow raises ArrowInvalid / OSError subclasses for every kind of damage
+        raise ValueError(f"{path}: not a readable parquet file ({err}). It is probably truncated (an interrupted "
+                         f"write or copy). {_FIX_CORRUPT}") from None
+
+
+def check_lerobot_files(root: str | Path) -> dict:
+    """Checks that a local folder holds a LeRobot v3 dataset whose metadata and tables can be read, naming the
+    first file that is missing or damaged (instead of a traceback from deep inside ``datasets`` or lerobot).
+
+    Checks ``meta/info.json`` (JSON with ``features`` and ``total_episodes``), every parquet file under
+    ``meta/`` and ``data/`` (their footers: truncated files fail), and that every feature stored as video has
+    its files. Video contents are checked when frames are decoded (:func:`~torchrl_d2r.data.read_demo_episodes`
+    names the file then).
+
+    Args:
+        root: the dataset folder (the one holding ``meta/``, ``data/`` and ``videos/``).
+
+    Returns:
+        the parsed ``meta/info.json``.
+
+    Raises:
+        FileNotFoundError: the folder does not exist, or holds no LeRobot dataset.
+        ValueError: a damaged file (named), or a dataset with no episodes.
+
+    Examples:
+        >>> check_lerobot_files("outputs/demos")  # doctest: +SKIP
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: the folder does not exist (or is not a folder). Pass the folder of a "
+                                "LeRobot dataset, e.g. one written by `d2r collect --out`.")
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        what = "is empty" if not any(root.iterdir()) else "holds no LeRobot dataset (no meta/info.json)"
+        raise FileNotFoundError(f"{root} {what}. Pass the dataset's root folder (the one holding meta/, data/ and "
+                                "videos/), e.g. one written by `d2r collect --out`.")
+    try:
+        info = json.loads(info_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{info_path}: not valid JSON ({err}); the dataset's metadata is damaged. "
+                         f"{_FIX_CORRUPT}") from None
+    missing = [k for k in ("features", "total_episodes") if not isinstance(info, dict) or k not in info]
+    if missing:
+        raise ValueError(f"{info_path}: not LeRobot metadata (no {', '.join(map(repr, missing))}). {_FIX_CORRUPT}")
+    # lerobot falls back to the hub when a local dataset has no data files: catch the empty case first
+    if not info["total_episodes"]:
+        raise ValueError(f"{root}: the dataset is empty (0 episodes). Record demos first, e.g. `d2r collect`.")
+    for sub in ("meta/episodes", "data"):
+        files = sorted((root / sub).rglob("*.parquet")) if (root / sub).is_dir() else []
+        if not files:
+            raise ValueError(f"{root}: {sub}/ holds no parquet files, but meta/info.json lists "
+                             f"{info['total_episodes']} episodes. {_FIX_CORRUPT}")
+        for f in files:
+            _check_parquet(f)
+    if (root / "meta" / "tasks.parquet").is_file():
+        _check_parquet(root / "meta" / "tasks.parquet")
+    for key, feat in info["features"].items():
+        if isinstance(feat, dict) and feat.get("dtype") == "video":
+            folder = root / "videos" / key
+            if not folder.is_dir() or not any(folder.rglob("*.mp4")):
+                raise ValueError(f"{root}: the video feature {key!r} has no files under {folder}. {_FIX_CORRUPT}")
+    return info
+
+
+def check_demos_source(source: str | Path) -> None:
+    """Checks a ``--demos`` value before anything reads it: a local folder with :func:`check_lerobot_files`; a
+    hub id only for whether the hub can be reached at all (offline: a clear error, not a traceback).
+
+    Args:
+        source: a dataset folder or a hub repo id ``"<user>/<name>"``.
+
+    Raises:
+        FileNotFoundError: a missing or empty folder, one with no dataset, or a hub id while offline.
+        ValueError: a damaged file (named).
+    """
+    if not _is_hub_id(source):
+        check_lerobot_files(source)
+        return
+    from huggingface_hub import constants
+
+    if constants.HF_HUB_OFFLINE:
+        _open_hub_dataset(str(source))  # raises the offline error
+
+
 def open_lerobot_dataset(source: str | Path):
     """Opens a LeRobot dataset with lerobot's reader: a local folder, or a hub repo id.
 
@@ -145,28 +245,53 @@ def open_lerobot_dataset(source: str | Path):
             lerobot's official API, which downloads into its cache).
 
     Raises:
-        FileNotFoundError: a path that exists but is not a LeRobot dataset.
-        ValueError: a dataset with no episodes.
+        FileNotFoundError: a folder that does not exist or is not a LeRobot dataset; a hub id that cannot be
+            read (offline, or no such dataset).
+        ValueError: a damaged file (named, see :func:`check_lerobot_files`), or a dataset with no episodes.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     path = Path(source)
-    if path.exists():
-        if not (path / "meta" / "info.json").is_file():
-            raise FileNotFoundError(
-                f"{path} is not a LeRobot dataset: meta/info.json is missing. Pass the dataset's root folder "
-                "(the one holding meta/, data/ and videos/)."
-            )
-        # lerobot falls back to the hub when a local dataset has no data files: catch the empty case first
-        if json.loads((path / "meta" / "info.json").read_text()).get("total_episodes", 0) == 0:
-            raise ValueError(f"{path}: the dataset is empty (0 episodes). Record demos first, e.g. `d2r collect`.")
-        return LeRobotDataset(f"local/{path.name}", root=path, return_uint8=True)
-    if str(source).count("/") != 1 or str(source).startswith((".", "/")):
-        raise FileNotFoundError(f"{source} is neither an existing folder nor a hub repo id '<user>/<name>'.")
-    return LeRobotDataset(str(source), return_uint8=True)
+    if not _is_hub_id(source):
+        check_lerobot_files(path)
+        try:
+            return LeRobotDataset(f"local/{path.name}", root=path, return_uint8=True)
+        except (OSError, ValueError) as err:  # damage the checks above do not see (pyarrow, datasets errors)
+            if isinstance(err, FileNotFoundError):
+                raise
+            raise ValueError(f"{path}: lerobot could not read the dataset ({type(err).__name__}: "
+                             f"{str(err)[:300]}). {_FIX_CORRUPT}") from err
+    return _open_hub_dataset(str(source))
+
+
+def _open_hub_dataset(repo_id: str):
+    from huggingface_hub import constants
+    from huggingface_hub.errors import HfHubHTTPError, OfflineModeIsEnabled, RepositoryNotFoundError
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    local = "If it is a local folder, check the path (it does not exist here)."
+    if constants.HF_HUB_OFFLINE:
+        raise FileNotFoundError(
+            f"{repo_id}: not a local folder, so it was taken as a Hugging Face hub dataset id, but the hub is "
+            "offline here (HF_HUB_OFFLINE is set). Download it where there is network (`hf download "
+            f"{repo_id} --repo-type dataset --local-dir DIR`) and pass DIR. {local}")
+    try:
+        return LeRobotDataset(repo_id, return_uint8=True)
+    except RepositoryNotFoundError:
+        raise FileNotFoundError(f"{repo_id}: no such dataset on the Hugging Face hub (or it is private). "
+                                f"{local}") from None
+    except (OfflineModeIsEnabled, HfHubHTTPError, OSError) as err:
+        raise FileNotFoundError(f"{repo_id}: not a local folder, and reading it from the Hugging Face hub failed "
+                                f"({type(err).__name__}: {str(err)[:200]}). {local}") from None
 
 
 def read_sidecar(root: str | Path) -> dict[str, Any]:
     """The provenance written by this project (``{}`` for datasets made elsewhere)."""
     path = Path(root) / SIDECAR
-    return json.loads(path.read_text()) if path.is_file() else {}
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not valid JSON ({err}). It only records how the dataset was made: fix it, or "
+                         "delete it and pass --camera (and the task's settings) yourself.") from None

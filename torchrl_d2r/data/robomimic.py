@@ -35,11 +35,26 @@ def _demo_keys(data) -> list[str]:
     return sorted(keys, key=lambda k: int(k.split("_")[1]))  # demo_2 before demo_10
 
 
-def read_robomimic_env_name(hdf5: str | Path) -> str:
-    """The robosuite environment a RoboMimic file was recorded in (``data.attrs["env_args"]``)."""
+def _open_hdf5(hdf5: str | Path):
+    """``h5py.File(hdf5, "r")``, with errors that name the file and what is wrong with it."""
     import h5py
 
-    with h5py.File(hdf5, "r") as f:
+    path = Path(hdf5)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file. Pass a RoboMimic HDF5 file, e.g. can/ph/low_dim_v15.hdf5.")
+    if not h5py.is_hdf5(path):
+        raise ValueError(f"{path}: not an HDF5 file (no HDF5 signature; a truncated download, or another format). "
+                         "convert-robomimic reads RoboMimic's HDF5 demo files, e.g. can/ph/low_dim_v15.hdf5.")
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise ValueError(f"{path}: an HDF5 file h5py cannot open ({err}); it may be truncated or damaged. "
+                         "Download it again.") from None
+
+
+def read_robomimic_env_name(hdf5: str | Path) -> str:
+    """The robosuite environment a RoboMimic file was recorded in (``data.attrs["env_args"]``)."""
+    with _open_hdf5(hdf5) as f:
         if "data" not in f or "env_args" not in f["data"].attrs:
             raise ValueError(
                 f"{hdf5} is not a RoboMimic dataset: it needs a 'data' group with an 'env_args' attribute "
@@ -84,12 +99,13 @@ def convert_robomimic(
         ValueError: not a RoboMimic file, an environment other than PickPlaceCan/NutAssemblySquare,
             or a demo without ``states``/``actions``.
     """
-    import h5py
-
     from torchrl_d2r.envs import CameraConfig
     from torchrl_d2r.envs.robosuite import RobosuiteEnv, fresh_observations
     from torchrl_d2r.envs.tasks import ROBOSUITE_TASKS, get_task_info
 
+    if Path(out).exists():  # before building the simulator and replaying anything
+        raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "
+                              "another folder, or remove it (`d2r convert-robomimic`: pass --overwrite).")
     env_name = read_robomimic_env_name(hdf5)
     by_scene = {scene: name for name, scene in ROBOSUITE_TASKS.items()}
     if env_name not in by_scene:
@@ -147,7 +163,7 @@ def convert_robomimic(
             }
 
     try:
-        with h5py.File(hdf5, "r") as f:
+        with _open_hdf5(hdf5) as f:
             n = len(_demo_keys(f["data"])[:max_demos])
             path = write_lerobot_dataset(
                 out,
