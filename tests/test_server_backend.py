@@ -312,3 +312,15 @@ def test_client_settings_come_from_arguments_then_environment(monkeypatch):
         client_setting("timeout")
     with pytest.raises(ValueError, match="concurrency= must be >= 1, got 0"):
         client_setting("concurrency", 0)
+
+
+def test_generation_has_its_own_longer_timeout(faults):
+    """A meta-critic reply of up to 1000 tokens takes far longer than a one-token score: its tries wait
+    ``generate_timeout``, not the clip timeout."""
+    srv, vlm = faults(["sleep"], timeout=0.5, generate_timeout=5.0, retries=0)
+    assert vlm.generate([_query()], SamplingParams(max_new_tokens=8))[0] == "1"  # 1.5 s > timeout: still answered
+    srv, vlm = faults(["hang"], timeout=5.0, generate_timeout=0.3, retries=0)
+    start = time.perf_counter()
+    with pytest.raises(VLMError, match=r"generation failed: no answer within 0.3 s"):
+        vlm.generate([_query()], SamplingParams(max_new_tokens=8))
+    assert time.perf_counter() - start < 2.0

@@ -180,8 +180,8 @@ def _backend(args: argparse.Namespace, spec: str, **in_process):
     from torchrl_d2r.vlm import make_backend
 
     if _is_url(spec):
-        return make_backend(spec, timeout=args.timeout, retries=args.retries, concurrency=args.concurrency,
-                            deadline=args.deadline)
+        return make_backend(spec, timeout=args.timeout, generate_timeout=args.generate_timeout,
+                            retries=args.retries, concurrency=args.concurrency, deadline=args.deadline)
     return make_backend(spec, **in_process)
 
 
@@ -352,6 +352,8 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--timeout", type=_number(0.0, low_open=True), default=None, metavar="SECONDS",
                    help="seconds one try of a request may wait for the server (default 20, or $D2R_TIMEOUT); "
                         "with the retries a clip gets about a minute")
+    g.add_argument("--generate-timeout", type=_number(0.0, low_open=True), default=None, metavar="SECONDS",
+                   help="seconds one try of a meta-critic reply may take (default 300, or $D2R_GENERATE_TIMEOUT)")
     g.add_argument("--retries", type=_NON_NEGATIVE, default=None,
                    help="retries of a failed or timed-out request (default 2, or $D2R_RETRIES)")
     g.add_argument("--concurrency", type=_POSITIVE, default=None,

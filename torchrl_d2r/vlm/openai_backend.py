@@ -29,6 +29,7 @@ class _TimedOut(TransientError):
 #: An explicit argument wins over the variable, the variable over the default. ``deadline`` 0 means none.
 ENV_DEFAULTS: dict[str, tuple[str, float | int, type, float]] = {
     "timeout": ("D2R_TIMEOUT", 20.0, float, 0.0),
+    "generate_timeout": ("D2R_GENERATE_TIMEOUT", 300.0, float, 0.0),
     "retries": ("D2R_RETRIES", 2, int, 0),
     "concurrency": ("D2R_CONCURRENCY", 8, int, 1),
     "deadline": ("D2R_DEADLINE", 0.0, float, 0.0),
@@ -39,7 +40,8 @@ def client_setting(name: str, value: float | int | None = None) -> float | int:
     """One server-client setting: ``value`` if given, else its environment variable, else the default.
 
     Args:
-        name: ``"timeout"``, ``"retries"``, ``"concurrency"`` or ``"deadline"`` (see :data:`ENV_DEFAULTS`).
+        name: ``"timeout"``, ``"generate_timeout"``, ``"retries"``, ``"concurrency"`` or ``"deadline"`` (see
+            :data:`ENV_DEFAULTS`).
         value: the explicit value (a keyword argument or a CLI flag), or ``None``.
 
     Raises:
@@ -62,9 +64,10 @@ def client_setting(name: str, value: float | int | None = None) -> float | int:
         except ValueError:
             raise ValueError(f"{source} must be {'an integer' if kind is int else 'a number'}, got {raw!r}.") from None
     value = kind(value)
-    # timeout must be > 0 (0 would never wait); the others >= their lowest value
-    if (name == "timeout" and not value > 0) or not value >= low or math.isnan(value):
-        raise ValueError(f"{source} must be {'> 0' if name == 'timeout' else f'>= {low}'}, got {value}.")
+    # timeouts must be > 0 (0 would never wait); the others >= their lowest value
+    positive = name.endswith("timeout")
+    if (positive and not value > 0) or not value >= low:
+        raise ValueError(f"{source} must be {'> 0' if positive else f'>= {low}'}, got {value}.")
     return value
 
 
@@ -134,11 +137,13 @@ class OpenAIVLM(VLMBackend):
     not after every clip has waited: each try waits at most ``timeout`` seconds (with the defaults a clip gets
     3 tries of 20 s: more than a minute is an error); once ``stall_limit`` clips in a row have timed out on every
     try, the server is taken as stuck and :class:`VLMError` is raised (queued clips are not sent); and all
-    requests together stop at ``deadline`` seconds after the first one (:class:`VLMError`).
+    requests together stop at ``deadline`` seconds after the first one (:class:`VLMError`). Generation (the
+    meta-critic's replies of up to 1000 tokens) waits ``generate_timeout`` per try instead (default 300 s).
 
-    ``timeout``, ``retries``, ``concurrency`` and ``deadline`` left at ``None`` come from the environment
-    variables ``D2R_TIMEOUT``, ``D2R_RETRIES``, ``D2R_CONCURRENCY`` and ``D2R_DEADLINE`` (the ``d2r`` flags
-    ``--timeout`` ... set them explicitly), else 20 s, 2, 8 and no deadline.
+    ``timeout``, ``generate_timeout``, ``retries``, ``concurrency`` and ``deadline`` left at ``None`` come from
+    the environment variables ``D2R_TIMEOUT``, ``D2R_GENERATE_TIMEOUT``, ``D2R_RETRIES``, ``D2R_CONCURRENCY`` and
+    ``D2R_DEADLINE`` (the ``d2r`` flags ``--timeout`` ... set them explicitly), else 20 s, 300 s, 2, 8 and no
+    deadline.
 
     Args:
         base_url: the server's API root, e.g. ``"http://localhost:8000/v1"``.
@@ -147,7 +152,9 @@ class OpenAIVLM(VLMBackend):
     Keyword Args:
         api_key_env: environment variable holding the API key (sent as a bearer token, never logged).
         concurrency: requests in flight at once (default 8; ``$D2R_CONCURRENCY``).
-        timeout: seconds one try of a request may take (default 20; ``$D2R_TIMEOUT``).
+        timeout: seconds one try of a scoring request may take (default 20; ``$D2R_TIMEOUT``).
+        generate_timeout: seconds one try of a generation request may take (default 300;
+            ``$D2R_GENERATE_TIMEOUT``).
         retries: retries per request after the first try (default 2; ``$D2R_RETRIES``).
         deadline: seconds all requests together may take, from the first one; ``0`` is none (default none;
             ``$D2R_DEADLINE``).
@@ -171,6 +178,7 @@ class OpenAIVLM(VLMBackend):
         api_key_env: str = "OPENAI_API_KEY",
         concurrency: int | None = None,
         timeout: float | None = None,
+        generate_timeout: float | None = None,
         retries: int | None = None,
         deadline: float | None = None,
         stall_limit: int | None = None,
@@ -185,6 +193,7 @@ class OpenAIVLM(VLMBackend):
         self.api_key_env = api_key_env
         self.concurrency = int(client_setting("concurrency", concurrency))
         self.timeout = float(client_setting("timeout", timeout))
+        self.generate_timeout = float(client_setting("generate_timeout", generate_timeout))
         self.retries = int(client_setting("retries", retries))
         self.deadline = float(client_setting("deadline", deadline)) or None
         self.stall_limit = int(stall_limit) if stall_limit is not None else max(self.concurrency, 3)
@@ -315,14 +324,16 @@ class OpenAIVLM(VLMBackend):
         if self._abort is not None:
             raise VLMError(self._abort)
 
-    def _post(self, payload: dict, parse):
-        """POST with retries; ``parse(choice)`` may raise :class:`TransientError` to retry too.
+    def _post(self, payload: dict, parse, timeout: float | None = None):
+        """POST with retries (each try waits ``timeout``, default ``self.timeout``); ``parse(choice)`` may raise
+        :class:`TransientError` to retry too.
 
         Raises:
             TransientError: every try failed (``_TimedOut`` if every try timed out).
             VLMError: the deadline passed, or the server was found stuck, before an answer came.
         """
         delay, last, timeouts = self.backoff, None, 0
+        timeout = self.timeout if timeout is None else timeout
         for attempt in range(self.retries + 1):
             left = self._time_left()
             if attempt:
@@ -332,7 +343,7 @@ class OpenAIVLM(VLMBackend):
                 delay *= 2
                 left = self._time_left()
             try:
-                return parse(self._post_once(payload, self.timeout if left is None else min(self.timeout, left)))
+                return parse(self._post_once(payload, timeout if left is None else min(timeout, left)))
             except TransientError as err:
                 last = err
                 timeouts += isinstance(err, _TimedOut)
@@ -411,7 +422,7 @@ class OpenAIVLM(VLMBackend):
                 return text
 
             try:
-                return self._post(payload, parse)
+                return self._post(payload, parse, timeout=self.generate_timeout)
             except TransientError as err:
                 raise VLMError(f"{type(self).__name__}: generation failed: {err}") from err
 
