@@ -15,7 +15,7 @@ In the critic's prompt the frames come before the instruction, so everything up 
 - scores suffixes in batches on copies of the cached prefixes, positions starting at the prefix's largest
   position + 1 (P + rope delta), reading the "0"/"1" logits at each row's last real token.
 
-The measured recipe and its pitfalls are in ``shared/notes/prefix-scoring.md``.
+The measured pitfalls (each one a wrong P("1") if missed) are listed in ``docs/performance.md``.
 """
 from __future__ import annotations
 
