@@ -58,10 +58,18 @@ if ! is_py312 .venv/bin/python; then
   rm -rf .venv
   "$PY" -m venv .venv
 fi
+# pip in quiet mode, with one kind of line hidden: a machine-wide pip.conf that names a local package index
+# which lacks a package makes pip print "WARNING: Location '…' is ignored" once per package (hundreds for the
+# lock file). Every other line — real warnings and errors — still reaches stderr, and pip's exit status is kept.
+pip_q() {
+  { .venv/bin/python -m pip "$@" -q 2>&1 1>&3 3>&- \
+      | { grep -v -E "^WARNING: Location '[^']*' is ignored" || true; } >&2; } 3>&1
+}
 log "installing the pinned stack (requirements/lock.txt); the first time takes a few minutes"
-.venv/bin/python -m pip install -q --upgrade "pip>=24"
-.venv/bin/python -m pip install -q -r requirements/lock.txt
-.venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
-.venv/bin/python -m pip check
+pip_q install --upgrade "pip>=24"
+pip_q install -r requirements/lock.txt
+log "installing torchrl_d2r itself (editable)"
+pip_q install --no-deps --no-build-isolation -e .
+pip_q check >/dev/null || { log "ERROR: pip check found broken requirements:"; .venv/bin/python -m pip check; exit 1; }
 echo "$WANT" > "$STAMP"
 log "done: $(.venv/bin/d2r --version)"
