@@ -179,7 +179,9 @@ class Demo2RewardOptimizer:
         key = (instruction, split)
         if key not in self._cache:
             self.clips_scored += len(self.d_sub.split(split))  # type: ignore[arg-type]
-            self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split)  # type: ignore[arg-type]
+            # a full evaluation is hundreds of clips: its own bar (counting clips) shows that scoring moves
+            self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split,  # type: ignore[arg-type]
+                                                    progress=self.progress)
         return self._cache[key]
 
     def challenge(self, instruction: str, incumbent: Evaluation) -> Evaluation | RaceRejection:
