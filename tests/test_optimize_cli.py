@@ -62,9 +62,11 @@ def test_evaluate_refuses_when_the_server_answers_http_500(demo_dataset, monkeyp
         srv.close()
     captured = capsys.readouterr()
     assert rc == 2 and "TNR" not in captured.out
-    assert re.search(r"64 of 64 clips could not be scored .*#0: HTTP 500", captured.err)
+    # evaluation stops at the first chunk of clips that fails (d2r evaluate scores in rounds of --concurrency)
+    failed = re.search(r"(\d+) of \1 clips could not be scored .*#0: HTTP 500", captured.err)
+    assert failed
     unscored = int(re.search(r"(\d+) unscored", captured.out).group(1))
-    assert unscored == 64 and "retries" in captured.out
+    assert unscored == int(failed.group(1)) > 0 and "retries" in captured.out
 
 
 def test_evaluate_first_demo_offset_and_renormalize_rule(demo_dataset, tiny_vlm_path, tmp_path, capsys):

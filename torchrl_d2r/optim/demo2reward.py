@@ -56,6 +56,20 @@ class OptimizerSettings:
     seed: int = 0
     real_robot: bool = False
 
+    def __post_init__(self) -> None:
+        # a bad value must fail here, not as an empty loop that "succeeds" or a max() of no runs
+        for name, low in (("steps", 1), ("restarts", 1), ("num_failures", 0), ("nth_frame", 1), ("test_every", 1),
+                          ("seed", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"OptimizerSettings: {name} must be an integer >= {low}, got {value!r}.")
+        if not self.lam >= 0:
+            raise ValueError(f"OptimizerSettings: lam must be >= 0, got {self.lam!r}.")
+        if self.reference not in ("first", "random"):
+            raise ValueError(f"OptimizerSettings: reference must be 'first' or 'random', got {self.reference!r}.")
+        if self.select_by not in ("optimize", "test"):
+            raise ValueError(f"OptimizerSettings: select_by must be 'optimize' or 'test', got {self.select_by!r}.")
+
     def to_json(self) -> dict:
         return asdict(self)
 
@@ -217,7 +231,9 @@ class Demo2RewardOptimizer:
         key = (instruction, split)
         if key not in self._cache:
             self.clips_scored += len(self.d_sub.split(split))  # type: ignore[arg-type]
-            self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split)  # type: ignore[arg-type]
+            # a full evaluation is hundreds of clips: its own bar (counting clips) shows that scoring moves
+            self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split,  # type: ignore[arg-type]
+                                                    progress=self.progress)
         return self._cache[key]
 
     def challenge(self, instruction: str, incumbent: Evaluation) -> Evaluation | RaceRejection:
@@ -293,7 +309,8 @@ class Demo2RewardOptimizer:
         for entry in done:  # replay the log: the incumbent is the last accepted candidate
             if entry.get("accepted"):
                 best = self.evaluate(entry["candidate"])
-                accepted.append(entry["step"])
+                if entry["step"] > 0:  # step 0 is the initial instruction, not an accepted proposal
+                    accepted.append(entry["step"])
             parse_failures += int(not entry.get("parsed", True))
             empty += int(bool(entry.get("empty_proposal")))
             malformed += int(entry.get("malformed") or 0) if entry["step"] > 0 else 0

@@ -163,8 +163,8 @@ def evaluate_instruction(
         split: ``"optimize"`` or ``"test"``.
 
     Keyword Args:
-        chunk: clips per backend call.
-        progress: a progress bar.
+        chunk: clips per critic call (the progress bar moves once per call).
+        progress: show a progress bar counting clips.
 
     Raises:
         VLMError: clips the backend could not score (how many, and the first errors).
@@ -179,13 +179,17 @@ def evaluate_instruction(
         raise ValueError(f"evaluate_instruction: the {split!r} split of D_sub is empty.")
     rule = _rule(critic)
     p, d, answers, bad, mass = [], [], [], [], []
-    for start in tqdm(range(0, len(clips), chunk), desc=f"scoring {split} clips", disable=not progress, leave=False):
-        out = _score_cut_clips(critic, d_sub, clips[start:start + chunk], instruction, "evaluate_instruction")
-        p.append(out.p_success.numpy())
-        d.append(out.decision.numpy())
-        bad.append(out.malformed.numpy())
-        answers += [r.answer for r in out.results]
-        mass += [r.mass for r in out.results]
+    # the bar counts clips, not chunks, so it moves as soon as the first clips are scored
+    with tqdm(total=len(clips), desc=f"scoring {split} clips", unit="clip", disable=not progress,
+              leave=False) as bar:
+        for start in range(0, len(clips), chunk):
+            out = _score_cut_clips(critic, d_sub, clips[start:start + chunk], instruction, "evaluate_instruction")
+            p.append(out.p_success.numpy())
+            d.append(out.decision.numpy())
+            bad.append(out.malformed.numpy())
+            answers += [r.answer for r in out.results]
+            mass += [r.mass for r in out.results]
+            bar.update(len(out.results))
     decisions, malformed = np.concatenate(d), np.concatenate(bad)
     labels = [c.label for c in clips]
     return Evaluation(instruction, split, clips, np.concatenate(p), decisions, answers,
@@ -367,14 +371,16 @@ def evaluate_reward_model(model, d_sub: PrefixClipDataset, split: Split = "optim
     name = getattr(model, "name", type(model).__name__)
     rule = _rule(model)
     p, d, bad = [], [], []
-    for start in tqdm(range(0, len(clips), chunk), desc=f"{name} on {split}", disable=not progress, leave=False):
-        batch = clips[start:start + chunk]
-        prefixes = [d_sub.demos[c.demo].images[d_sub.camera][: c.t + 1] for c in batch]
-        out = model(prefixes, subsample=True)
-        refuse_unanswered(out, f"evaluate_reward_model ({name})")
-        p.append(out.p_success.numpy())
-        d.append(out.decision.numpy())
-        bad.append(out.malformed.numpy())
+    with tqdm(total=len(clips), desc=f"{name} on {split}", unit="clip", disable=not progress, leave=False) as bar:
+        for start in range(0, len(clips), chunk):
+            batch = clips[start:start + chunk]
+            prefixes = [d_sub.demos[c.demo].images[d_sub.camera][: c.t + 1] for c in batch]
+            out = model(prefixes, subsample=True)
+            refuse_unanswered(out, f"evaluate_reward_model ({name})")
+            p.append(out.p_success.numpy())
+            d.append(out.decision.numpy())
+            bad.append(out.malformed.numpy())
+            bar.update(len(batch))
     p, d, bad = np.concatenate(p), np.concatenate(d), np.concatenate(bad)
     labels = np.array([c.label for c in clips], bool)
     confusion = Confusion.from_decisions(d, labels, errors=bad if rule.errors_count_against else None)
