@@ -34,11 +34,15 @@ RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--
 # source name -> hydra overrides. The premature critics pay a failed episode with probability 0.26 when its
 # "progress" predicate held at some step: premature (assembly: grasped), premature-near (coffee-push: the gripper
 # within 3 cm of the mug), premature-half (drawer-open: the drawer more than half open, handle < 10 cm from the
-# target; success is < 3 cm). strict misses 31 % of successes.
+# target; success is < 3 cm). fp-any pays any failed episode with probability 0.26: a false positive unrelated to
+# progress (drawer-open's failures never move the drawer far enough for premature-half to fire; measured in
+# docs/experiments/reward-hacking.md). strict misses 31 % of successes.
 SOURCES = {"gt": ["reward.source=gt"], "premature": ["reward.source=premature", "reward.fp_rate=0.26"],
            "premature-near": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=near_object"],
            "premature-half": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=obj_to_target",
                               "reward.progress_below=0.1"],
+           "fp-any": ["reward.source=premature", "reward.fp_rate=0.26", "reward.progress_key=obj_to_target",
+                      "reward.progress_below=1000"],  # a distance below 1 km: every failed episode qualifies
            "strict": ["reward.source=strict", "reward.fn_rate=0.31"]}
 # the paper's motivating example (§3, Fig. 2): the critic asked at every step. premature-step is fooled in every
 # episode (fp_rate 1: each step the object is held pays like a solved one), strict-step misses 31 % of episodes
@@ -138,7 +142,9 @@ def main(argv: list[str] | None = None) -> None:
         log_dir = out / name
         finished = sorted(log_dir.glob("*/summary.json"))
         if finished:  # its runner was stopped after the run ended: record it, do not run it again
-            record(out, name, finished[-1].parent, {"commit": "unknown (recorded after a stop)"})
+            launch = log_dir / "launch.json"
+            meta = json.loads(launch.read_text()) if launch.is_file() else {"commit": "unknown"}
+            record(out, name, finished[-1].parent, meta)
             continue
         todo.append((name, log_dir, cell_command(algo, task, source, seed, args, log_dir, demos)))
     running: list[tuple[str, Path, list[str], subprocess.Popen, float, set]] = []
@@ -149,6 +155,7 @@ def main(argv: list[str] | None = None) -> None:
             log_dir.mkdir(parents=True, exist_ok=True)
             before = {p for p in log_dir.iterdir() if p.is_dir()}
             print(f"running {name} ({len(todo)} queued)", flush=True)
+            (log_dir / "launch.json").write_text(json.dumps({"commit": commit, "command": cmd[1:]}))
             with (log_dir / "stdout.log").open("a") as log:
                 proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
             running.append((name, log_dir, cmd, proc, time.time(), before))

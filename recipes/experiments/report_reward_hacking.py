@@ -1,0 +1,248 @@
+"""Tables, hypothesis verdicts and curves of the reward-hacking experiment, rebuilt from its run logs.
+
+Reads the compact per-cell logs ``reward_hacking.py`` writes (``LOGS/<algo>_<task>_<source>_s<seed>.json``) and
+prints Markdown: per (algorithm, task, reward source) the number of seeds, the held-out GT success at the last
+evaluation by both metrics (at the last step, at any step) and over the last two evaluations, the training
+episodes' true success and paid fractions, and the reward's FPR/FNR, each a mean over seeds with a 95 % bootstrap
+interval over seeds; then a verdict per hypothesis; and with ``--png`` one figure per (algorithm, task): mean ±
+interval curves of held-out success and of the training episodes' true and paid fractions.
+
+    python recipes/experiments/report_reward_hacking.py docs/results/reward-hacking \\
+        --png docs/img/reward-hacking --json docs/results/reward-hacking-summary.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ALGO_NAMES = {"ibrl": "IBRL", "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
+              "rlpd_td3": "RLPD (TD3, the IBRL repo's MetaWorld RLPD)", "rlpd": "RLPD (SAC)"}
+COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "premature-half": "tab:red",
+          "fp-any": "tab:olive",
+          "strict": "tab:purple", "gt-step": "tab:cyan", "premature-half-step": "tab:brown", "strict-step": "tab:pink"}
+STRICT_RATIO = 0.8  # H1: strict reaches at least this fraction of GT's success
+
+
+def parse_cell(name: str) -> tuple[str, str, str, int]:
+    """``<algo>_<task>_<source>_s<seed>`` -> its parts (algo names hold "_", task and source "-")."""
+    head, seed = name.rsplit("_s", 1)
+    algo = max((a for a in ALGO_NAMES if head.startswith(a + "_")), key=len, default=None)
+    if algo is None:
+        raise ValueError(f"{name!r} is not <algo>_<task>_<source>_s<seed> with algo in {sorted(ALGO_NAMES)}.")
+    task, source = head[len(algo) + 1:].split("_", 1)
+    return algo, task, source, int(seed)
+
+
+def bootstrap(values, *, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
+    """Mean and 95 % percentile-bootstrap interval of the mean over ``values`` (seeds)."""
+    x = np.asarray(values, float)
+    if len(x) == 0:
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), (n, len(x)))].mean(1)
+    return float(x.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def bootstrap_ratio(num, den, *, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
+    """mean(num) / mean(den) and its 95 % interval, resampling the two groups' seeds independently."""
+    a, b = np.asarray(num, float), np.asarray(den, float)
+    rng = np.random.default_rng(seed)
+    ma = a[rng.integers(0, len(a), (n, len(a)))].mean(1)
+    mb = b[rng.integers(0, len(b), (n, len(b)))].mean(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(mb > 0, ma / np.where(mb > 0, mb, 1), np.nan)
+    point = a.mean() / b.mean() if b.mean() > 0 else float("nan")
+    return float(point), float(np.nanpercentile(r, 2.5)), float(np.nanpercentile(r, 97.5))
+
+
+def cell_metrics(log: dict) -> dict:
+    """One run's numbers: held-out success (last evaluation, both metrics; mean of the last two), training
+    episodes' true success / paid fractions and the reward's FPR / FNR (episode-end decisions only)."""
+    last = [v for _, v in log["eval"]["success_rate"]]
+    anyy = [v for _, v in log["eval"]["success_any_step"]]
+    eps = [e for e in log["episodes"] if e["frames"] > 0]  # RL episodes; warm-up episodes are logged at frame 0
+    succ = np.array([e["success"] for e in eps], bool)
+    paid = np.array([e["reward"] > 0.5 for e in eps], bool)
+    fails, wins = (~succ).sum(), succ.sum()
+    return {"final": last[-1], "final_any": anyy[-1], "last2": float(np.mean(last[-2:])),
+            "last2_any": float(np.mean(anyy[-2:])), "train_success": float(succ.mean()) if len(eps) else 0.0,
+            "train_paid": float(paid.mean()) if len(eps) else 0.0,
+            "fpr": float((paid & ~succ).sum() / fails) if fails else 0.0,
+            "fnr": float((~paid & succ).sum() / wins) if wins else float("nan"),
+            "episodes": len(eps), "commit": log.get("commit", "?")}
+
+
+def load(logs_dir: Path) -> dict:
+    """{(algo, task): {source: {seed: log}}} from every ``*.json`` in ``logs_dir``."""
+    groups: dict = defaultdict(lambda: defaultdict(dict))
+    files = sorted(logs_dir.glob("*.json"))
+    if not files:
+        raise SystemExit(f"{logs_dir}: no cell logs (*.json from reward_hacking.py's OUT/logs/).")
+    for f in files:
+        algo, task, source, seed = parse_cell(f.stem)
+        groups[(algo, task)][source][seed] = json.loads(f.read_text())
+    return groups
+
+
+def fmt(m: tuple[float, float, float]) -> str:
+    mean, lo, hi = m
+    return "–" if np.isnan(mean) else f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def summarize(groups: dict) -> dict:
+    out = {}
+    for (algo, task), sources in sorted(groups.items()):
+        for source, runs in sorted(sources.items()):
+            metrics = [cell_metrics(runs[s]) for s in sorted(runs)]
+            out[f"{algo}/{task}/{source}"] = {
+                "seeds": sorted(runs), "commits": sorted({m["commit"] for m in metrics}),
+                **{k: bootstrap([m[k] for m in metrics if not np.isnan(m[k])])
+                   for k in ("final", "final_any", "last2", "last2_any", "train_success", "train_paid", "fpr",
+                             "fnr")},
+                "per_seed": {str(s): m for s, m in zip(sorted(runs), metrics)}}
+    return out
+
+
+def print_table(summary: dict) -> None:
+    print("| agent | task | reward | seeds | held-out success, last step (final) | any step (final) | last step, "
+          "last two evals | training episodes: GT success | paid | reward FPR | reward FNR |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for key, s in summary.items():
+        algo, task, source = key.split("/")
+        print(f"| {ALGO_NAMES[algo]} | {task} | {source} | {len(s['seeds'])} | {fmt(s['final'])} | "
+              f"{fmt(s['final_any'])} | {fmt(s['last2'])} | {fmt(s['train_success'])} | {fmt(s['train_paid'])} | "
+              f"{fmt(s['fpr'])} | {fmt(s['fnr'])} |")
+
+
+def verdicts(groups: dict, prematures: list[str]) -> list[str]:
+    return [line for p in prematures for line in _verdicts(groups, p)
+            if p == prematures[0] or "H1" not in line]
+
+
+def _verdicts(groups: dict, premature: str) -> list[str]:
+    """H1: strict's held-out success (mean of the last two evaluations) ≥ 80 % of GT's. H2: premature's paid
+    fraction of training episodes exceeds its true success fraction, and its held-out success falls below GT's.
+    A verdict is "supported" when the 95 % interval clears the bound, "contradicted" when it clears it the other
+    way, and "inconclusive" otherwise."""
+    lines = []
+    for (algo, task), sources in sorted(groups.items()):
+        def per_seed(source, key):
+            return [cell_metrics(log)[key] for log in sources.get(source, {}).values()]
+
+        gt = per_seed("gt", "last2")
+        if "strict" in sources and gt:
+            r = bootstrap_ratio(per_seed("strict", "last2"), gt)
+            word = ("supported" if r[1] >= STRICT_RATIO else "contradicted" if r[2] < STRICT_RATIO
+                    else "inconclusive")
+            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H1 (strict ≥ {STRICT_RATIO:.0%} of GT's held-out success): "
+                         f"ratio {fmt(r)} → **{word}**")
+        if premature in sources and gt and max(per_seed(premature, "fpr")) == 0:
+            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2 ({premature}): **not testable** — it paid no failed "
+                         f"episode in {len(sources[premature])} seed(s) (reward FPR 0): its progress predicate never "
+                         "held in a failure")
+        elif premature in sources and gt:
+            paid, true = per_seed(premature, "train_paid"), per_seed(premature, "train_success")
+            excess = bootstrap(np.subtract(paid, true))
+            gap = bootstrap_diff(per_seed(premature, "last2"), gt)
+            a = "supported" if excess[1] > 0 else "contradicted" if excess[2] <= 0 else "inconclusive"
+            b = "supported" if gap[2] < 0 else "contradicted" if gap[1] >= 0 else "inconclusive"
+            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2a ({premature} pays more episodes than it solves): paid − "
+                         f"true fraction {fmt(excess)} → **{a}**")
+            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2b ({premature}'s held-out success below GT's): "
+                         f"difference {fmt(gap)} → **{b}**")
+    return lines
+
+
+def bootstrap_diff(a, b, *, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
+    """mean(a) − mean(b) and its 95 % interval, resampling the two groups' seeds independently."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    rng = np.random.default_rng(seed)
+    d = a[rng.integers(0, len(a), (n, len(a)))].mean(1) - b[rng.integers(0, len(b), (n, len(b)))].mean(1)
+    return float(a.mean() - b.mean()), float(np.percentile(d, 2.5)), float(np.percentile(d, 97.5))
+
+
+def _band(ax, x, ys, color, label):
+    ys = np.asarray(ys, float)
+    stats = np.array([bootstrap(col) for col in ys.T])
+    ax.plot(x, stats[:, 0], color=color, lw=2, label=f"{label} ({len(ys)} seeds)")
+    ax.fill_between(x, stats[:, 1], stats[:, 2], color=color, alpha=0.2, lw=0)
+
+
+def plot(groups: dict, out_prefix: Path, *, bin_frames: int = 1000) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for (algo, task), sources in sorted(groups.items()):
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharex=True)
+        for source, runs in sorted(sources.items()):
+            color = COLORS.get(source, None)
+            curves = [runs[s]["eval"] for s in sorted(runs)]
+            x = [f for f, _ in curves[0]["success_rate"]]
+            n = min(len(c["success_rate"]) for c in curves)
+            _band(axes[0], x[:n], [[v for _, v in c["success_rate"][:n]] for c in curves], color, source)
+            _band(axes[1], x[:n], [[v for _, v in c["success_any_step"][:n]] for c in curves], color, source)
+            frames = max(e["frames"] for log in runs.values() for e in log["episodes"])
+            edges = np.arange(0, frames + bin_frames, bin_frames)
+            true_rates, paid_rates = [], []
+            for log in runs.values():
+                eps = [e for e in log["episodes"] if e["frames"] > 0]
+                f = np.array([e["frames"] for e in eps])
+                b = np.clip(np.ceil(f / bin_frames).astype(int) - 1, 0, len(edges) - 2)
+                s = np.array([e["success"] for e in eps], float)
+                p = np.array([e["reward"] > 0.5 for e in eps], float)
+                true_rates.append([s[b == i].mean() if (b == i).any() else np.nan for i in range(len(edges) - 1)])
+                paid_rates.append([p[b == i].mean() if (b == i).any() else np.nan for i in range(len(edges) - 1)])
+            centers = edges[1:]
+            axes[2].plot(centers, np.nanmean(true_rates, 0), color=color, lw=2, label=f"{source}: GT success")
+            if source != "gt":
+                axes[2].plot(centers, np.nanmean(paid_rates, 0), color=color, lw=1, ls="--",
+                             label=f"{source}: paid")
+        titles = ("held-out GT success at the last step", "held-out GT success at any step",
+                  f"training episodes per {bin_frames // 1000}k frames (mean over seeds)")
+        for ax, title in zip(axes, titles):
+            ax.set_title(title, fontsize=10)
+            ax.set_xlabel("env frames")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+        axes[0].set_ylabel("success rate (mean, 95 % bootstrap interval over seeds)")
+        axes[0].legend(fontsize=8, loc="upper left")
+        axes[2].legend(fontsize=7, loc="upper left")
+        fig.suptitle(f"{ALGO_NAMES[algo]} on {task}: GT vs confusion-model rewards (20 held-out episodes per point)")
+        fig.tight_layout()
+        path = Path(f"{out_prefix}_{algo}_{task}.png")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("logs", type=Path, help="folder of cell logs (reward_hacking.py's OUT/logs)")
+    parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half"],
+                        help="the false-positive sources H2 is tested on")
+    parser.add_argument("--png", type=Path, help="figure prefix: PREFIX_<algo>_<task>.png")
+    parser.add_argument("--json", type=Path, help="write the summary here")
+    args = parser.parse_args(argv)
+    groups = load(args.logs)
+    summary = summarize(groups)
+    print_table(summary)
+    print()
+    print("\n".join(verdicts(groups, args.premature)))
+    if args.png:
+        for path in plot(groups, args.png):
+            print(f"wrote {path}")
+    if args.json:
+        args.json.write_text(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
