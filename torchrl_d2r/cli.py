@@ -114,7 +114,42 @@ def _load_d_sub(args: argparse.Namespace):
     d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,
                               success_once_is_enough=not args.raw_labels)
     task = side.get("instruction") or demos[0].task
+    args._demo_task = side.get("task")
     return d_sub, task
+
+
+def _instruction(text: str | None, task: str, args: argparse.Namespace) -> str | None:
+    """An instruction argument: ``generic`` (the paper's initial one), ``preset:NAME`` or the text itself."""
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.critics.presets import PRESET_PREFIX, get_preset
+
+    if text == "generic":
+        return generic_instruction(task, real_robot=args.real_robot)
+    if text is not None and text.startswith(PRESET_PREFIX):
+        p = get_preset(text)
+        side_task = getattr(args, "_demo_task", None)
+        if side_task and side_task != p.task:
+            print(f"NOTE: preset {p.name!r} was discovered for {p.task}, but these demos are {side_task}.")
+        return p.text
+    return text
+
+
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from torchrl_d2r.critics.presets import get_preset, list_presets
+
+    if args.name:
+        p = get_preset(args.name)
+        print(f"{p.name}  ({p.paper_task}, {p.which}; the paper's supplementary \"Discovered Instructions\")")
+        print(p.text)
+        return 0
+    rows = [(p.name, p.which, p.first_words) for p in list_presets()]
+    width = max(len(r[0]) for r in rows) + 2
+    print(f"{'preset':<{width}}{'which':<32}first words")
+    for name, which, words in rows:
+        print(f"{name:<{width}}{which:<32}{words}")
+    print("use as --instruction preset:NAME (evaluate), --initial-instruction preset:NAME (optimize), "
+          "reward.instruction=preset:NAME (recipes); `d2r presets NAME` prints the full text")
+    return 0
 
 
 def _critic(args: argparse.Namespace):
@@ -144,7 +179,6 @@ def _print_confusion(title: str, c: dict) -> None:
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
-    from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams, make_backend
@@ -159,7 +193,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         reference=args.reference, real_robot=args.real_robot,
         sampling=SamplingParams(max_new_tokens=args.max_new_tokens, temperature=1.3, top_p=0.97, top_k=50),
     )
-    initial = args.initial_instruction or generic_instruction(task, real_robot=args.real_robot)
+    initial = _instruction(args.initial_instruction or "generic", task, args)
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache)
     result = opt.run()
@@ -179,7 +213,6 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.optim import evaluate_instruction
 
     if args.reward_model:
@@ -190,8 +223,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     instruction = args.instruction
     if args.run is not None:
         instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
-    if instruction == "generic":
-        instruction = generic_instruction(task, real_robot=args.real_robot)
+    instruction = _instruction(instruction, task, args)
     critic = _critic(args)
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name}
@@ -218,7 +250,6 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.critics.registry import make_reward_model
     from torchrl_d2r.optim.evaluate import evaluate_reward_model
 
@@ -226,8 +257,7 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     instruction = args.instruction
     if args.run is not None:
         instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
-    if instruction in (None, "generic"):
-        instruction = generic_instruction(task, real_robot=args.real_robot)
+    instruction = _instruction(instruction or "generic", task, args)
     critic = _critic(args)  # the backend (and its thread/prefix settings)
     _random_weights_notice(critic.backend)
     rng = np.random.default_rng(args.seed)
@@ -324,7 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", choices=["first", "random"], default="first",
                    help="reference demo shown to the meta-critic (official code: the first)")
     p.add_argument("--max-new-tokens", type=int, default=1000, help="meta-critic token budget")
-    p.add_argument("--initial-instruction", default=None, help="default: the paper's generic instruction")
+    p.add_argument("--initial-instruction", default=None,
+                   help="default: the paper's generic instruction; preset:NAME starts from a paper's result "
+                        "(`d2r presets`)")
     p.add_argument("--out", required=True, help="run directory (an existing one is resumed)")
     p.add_argument("--no-racing", action="store_true",
                    help="score every candidate on every clip (default: stop once it cannot beat the incumbent)")
@@ -335,7 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="confusion matrix of an instruction (or of reward models) on D_sub")
     _add_dsub_args(p)
-    p.add_argument("--instruction", default=None, help="instruction text ('generic' = the paper's initial one)")
+    p.add_argument("--instruction", default=None,
+                   help="instruction text, 'generic' (the paper's initial one) or preset:NAME (`d2r presets`)")
     p.add_argument("--run", default=None, help="an optimize run directory (uses its best.json)")
     p.add_argument("--json", default=None, help="write the report here")
     p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
@@ -345,6 +378,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--s3d-weights", default=None, help="roboclip: s3d_howto100m.pth (local path)")
     p.add_argument("--s3d-dict", default=None, help="roboclip: s3d_dict.npy (local path)")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("presets", help="the paper's instructions (generic and discovered), usable as preset:NAME")
+    p.add_argument("name", nargs="?", default=None, help="print this preset's full text")
+    p.set_defaults(func=_cmd_presets)
 
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")
     p.add_argument("--out", required=True, help="model folder")

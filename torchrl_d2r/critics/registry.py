@@ -34,7 +34,8 @@ def make_reward_model(name: str, backend: VLMBackend | None, *, instruction: str
         backend: the VLM (for ``roboreward*``: ``teetone/RoboReward-8B`` in process).
 
     Keyword Args:
-        instruction: the instruction / task description.
+        instruction: the instruction / task description (``"preset:NAME"``: one of the paper's,
+            :func:`~torchrl_d2r.critics.presets.resolve_instruction`).
         demo: the in-context demonstration's frames (``icl``, ``gvl``; RoboCLIP's target video).
         real_robot: the VLM-SD prompts' robot wording.
         threshold: the decision threshold (default: the model's own).
@@ -44,12 +45,14 @@ def make_reward_model(name: str, backend: VLMBackend | None, *, instruction: str
     """
     from torchrl_d2r.critics.gvl import GVLRewardModel
     from torchrl_d2r.critics.icl import ICLSuccessDetector
+    from torchrl_d2r.critics.presets import resolve_instruction
     from torchrl_d2r.critics.roboreward import RoboRewardModel
     from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 
     if name not in REWARD_MODELS:
         raise ValueError(f"unknown reward model {name!r}; use one of {sorted(REWARD_MODELS)}.")
     kw = {} if threshold is None else {"threshold": threshold}
+    instruction = resolve_instruction(instruction)
     if name.startswith("vlm-sd"):
         frames = {"vlm-sd": 5, "vlm-sd-full-video": None, "vlm-sd-final-frame": 1, "vlm-sd-descr": 5}[name]
         return VLMSuccessDetector(backend, instruction=instruction, real_robot=real_robot, num_frames=frames,

@@ -7,6 +7,7 @@ import numpy as np
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
+from torchrl_d2r.critics.presets import resolve_instruction
 from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt, parse_final_binary
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, SamplingParams, ScoreResult, VLMBackend
 
@@ -29,7 +30,8 @@ class VLMSuccessDetector(RewardModel):
         backend: a :class:`~torchrl_d2r.vlm.base.VLMBackend`.
 
     Keyword Args:
-        instruction: the default instruction (e.g. an optimized prompt); can be overridden per call.
+        instruction: the default instruction (e.g. an optimized prompt, or ``"preset:NAME"`` for one of the
+            paper's); can be overridden per call.
         real_robot: drop "simulated" from the system prompt.
         num_frames: frames per clip (5 in the paper); ``None`` sends every frame.
         image_size: frames are resized to this square size (224 in the paper).
@@ -60,7 +62,7 @@ class VLMSuccessDetector(RewardModel):
         self.binary = True
         self.name = f"VLM-SD ({backend.name}" + (", Descr." if reasoning else "") + (
             ", full video" if num_frames is None else f", {num_frames} frames") + ")"
-        self.instruction = instruction
+        self.instruction = resolve_instruction(instruction)
         self.real_robot = real_robot
         self.num_frames = num_frames
         self.image_size = image_size

@@ -14,6 +14,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_d2r.critics.frames import subsample_indices
 from torchrl_d2r.critics.base import RewardModel
+from torchrl_d2r.critics.presets import resolve_instruction
 from torchrl_d2r.transforms._episode import REWARD_TIMINGS, RewardTiming, per_env, reset_mask, unit_reward_spec
 from torchrl_d2r.vlm.base import VLMError
 
@@ -45,7 +46,8 @@ class VLMRewardTransform(Transform):
         out_keys: the reward written (default ``["reward"]``).
 
     Keyword Args:
-        instruction: the instruction (default: the critic's own).
+        instruction: the instruction (default: the critic's own); ``"preset:NAME"`` or
+            ``preset(NAME)`` gives one of the paper's (:mod:`torchrl_d2r.critics.presets`).
         mode: ``"episode_end"`` or ``"per_step"``.
         done_key: what ends an episode.
         p_success_key, success_key, scored_key: the extra outputs.
@@ -54,7 +56,7 @@ class VLMRewardTransform(Transform):
     Examples:
         >>> from torchrl.envs import TransformedEnv
         >>> env = TransformedEnv(make_env("metaworld/box-close", critic_pixels=True),  # doctest: +SKIP
-        ...                      VLMRewardTransform(critic, instruction=prompt))
+        ...                      VLMRewardTransform(critic, instruction=preset("metaworld/box-close")))
     """
 
     def __init__(
@@ -81,7 +83,7 @@ class VLMRewardTransform(Transform):
             raise ValueError(f"{type(self).__name__}: on_unscored must be 'raise' or 'mark', got {on_unscored!r}.")
         super().__init__(in_keys=in_keys, out_keys=out_keys)
         self.critic = critic
-        self.instruction = instruction if instruction is not None else critic.instruction
+        self.instruction = resolve_instruction(instruction) if instruction is not None else critic.instruction
         if not self.instruction:
             raise ValueError(f"{type(self).__name__}: no instruction; pass instruction= or set it on the critic.")
         self.mode = mode
