@@ -137,3 +137,16 @@ def test_evaluate_and_optimize_take_presets(demo_dataset, tiny_vlm_path, tmp_pat
     assert best["initial"]["instruction"] == preset("metaworld/coffee-push#3")
     assert main(["evaluate", *base, "--instruction", "preset:metaworld/unknown"]) == 2
     assert "unknown instruction preset" in capsys.readouterr().err
+
+
+def test_recipe_reward_config_takes_a_preset(tiny_vlm_path):
+    """``reward.instruction=preset:NAME`` in a recipe: its reward factory hands the string to make_reward_model."""
+    import warnings
+
+    from torchrl_d2r.training import _vlm_transform
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the tiny model's random-weights warning
+        t = _vlm_transform({"task": "metaworld/coffee-push", "critic": str(tiny_vlm_path),
+                            "instruction": "preset:metaworld/coffee-push#2"})
+    assert t.instruction == preset("metaworld/coffee-push#2")
