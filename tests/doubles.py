@@ -156,7 +156,10 @@ def progress_demos(n: int = 3, T: int = 20, success_from: float = 0.7, size: int
     for e in range(n):
         progress = np.arange(T) / (T - 1)
         frames = np.stack([np.full((size, size, 3), int(round(255 * x)), np.uint8) for x in progress])
-        demos.append(DemoEpisode(e, progress >= success_from, {"cam": frames}))
+        # DemoEpisode.success is LeRobot's next.success: row t is the state after frame t's action, which frame
+        # t + 1 shows; D_sub's (frame-aligned) label of frame t is then exactly progress[t] >= success_from
+        next_success = np.append(progress[1:], progress[-1]) >= success_from
+        demos.append(DemoEpisode(e, next_success, {"cam": frames}))
     return demos
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from torchrl_d2r.data import DemoEpisode, PrefixClipDataset, clip_frame_indices, sticky_labels
+from torchrl_d2r.data import DemoEpisode, PrefixClipDataset, clip_frame_indices, frame_labels, sticky_labels
 
 T = 100
 
@@ -44,7 +44,8 @@ def test_d_sub_from_real_demos(demo_episodes):
     for clip in d_sub:
         demo = demo_episodes[clip.demo]
         assert clip.frame_indices == clip_frame_indices(clip.t)
-        assert clip.label == bool(sticky_labels(demo.success)[clip.t])
+        # frame t shows s_t, whose success is row t - 1's next.success
+        assert clip.label == bool(sticky_labels(demo.success)[clip.t - 1] if clip.t else False)
         assert clip.episode_index == demo.episode_index
     clip = opt[150]
     assert (clip.demo, clip.t) == (1, 50)
@@ -59,8 +60,25 @@ def test_success_once_is_enough_can_be_turned_off():
     demo = DemoEpisode(0, success, {"cam": np.zeros((7, 4, 4, 3), np.uint8)})
     sticky = PrefixClipDataset([demo], camera="cam", num_demos=1)
     raw = PrefixClipDataset([demo], camera="cam", num_demos=1, success_once_is_enough=False)
-    assert sticky.labels().tolist() == [0, 0, 1, 1, 1, 1, 1]
-    assert raw.labels().tolist() == success.tolist()
+    assert sticky.labels().tolist() == [0, 0, 0, 1, 1, 1, 1]
+    assert raw.labels().tolist() == [0, *success[:-1].tolist()]
+    official = PrefixClipDataset([demo], camera="cam", num_demos=1, success_once_is_enough=False, alignment="official")
+    assert official.labels().tolist() == success.tolist()
+    assert sticky.frame_labels(0).tolist() == sticky.labels().tolist()
+
+
+def test_label_alignment():
+    """next.success row t is the success after frame t's action: the frame showing it is frame t + 1."""
+    success = np.array([0, 0, 1, 1], bool)
+    assert frame_labels(success).tolist() == [0, 0, 0, 1]
+    assert frame_labels(success, "official").tolist() == [0, 0, 1, 1]
+    assert frame_labels(np.zeros(0, bool)).tolist() == []
+    with pytest.raises(ValueError, match="alignment must be one of"):
+        frame_labels(success, "next")
+    demo = DemoEpisode(0, success, {"cam": np.zeros((4, 4, 4, 3), np.uint8)})
+    with pytest.raises(ValueError, match="alignment must be one of"):
+        PrefixClipDataset([demo], camera="cam", num_demos=1, alignment="shifted")
+    assert "frame alignment" in repr(PrefixClipDataset([demo], camera="cam", num_demos=1))
 
 
 def test_split_is_by_demo_order_and_deterministic():

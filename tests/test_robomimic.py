@@ -38,7 +38,47 @@ def test_convert_round_trips(robomimic_file, tmp_path):
             assert moved > 3 * still
             assert ep.task.startswith("A can is placed in a bin")
     d_sub = PrefixClipDataset(eps, camera="agentview", num_demos=2, num_test=0)
-    assert len(d_sub) == 24 and d_sub.labels().tolist() == ([False] * 7 + [True] * 5) * 2
+    # frame t shows states[t]: the first positive frame is 8, the first that shows the can in its bin
+    assert len(d_sub) == 24 and d_sub.labels().tolist() == ([False] * 8 + [True] * 4) * 2
+    official = PrefixClipDataset(eps, camera="agentview", num_demos=2, num_test=0, alignment="official")
+    assert official.labels().tolist() == ([False] * 7 + [True] * 5) * 2
+
+
+def test_first_positive_frame_satisfies_the_success_predicate_in_the_simulator(robomimic_file, tmp_path):
+    """The label alignment, checked against robosuite itself: the first frame D_sub labels a success shows a
+    state for which the task's ``_check_success()`` holds, and the frame before it one for which it does not.
+    The official alignment labels that frame before a success (the documented difference)."""
+    from torchrl_d2r.envs.robosuite import make_robosuite_sim
+
+    path, _ = robomimic_file
+    out = tmp_path / "can"
+    assert main(["convert-robomimic", str(path), "--out", str(out)]) == 0
+    eps = read_demo_episodes(out, progress=False)
+    d_sub = PrefixClipDataset(eps, camera="agentview", num_demos=2, num_test=0, success_once_is_enough=False)
+    official = PrefixClipDataset(eps, camera="agentview", num_demos=2, num_test=0, success_once_is_enough=False,
+                                 alignment="official")
+    sim = make_robosuite_sim("PickPlaceCan", render=False)
+
+    def success_of_state(demo, t: int) -> bool:  # robosuite's predicate on the stored state itself
+        sim.sim.set_state_from_flattened(demo["states"][t])
+        sim.sim.forward()
+        return bool(sim._check_success())
+
+    try:
+        with h5py.File(path) as f:
+            for d in range(2):
+                demo = f[f"data/demo_{d}"]
+                sim.reset()
+                sim.reset_from_xml_string(sim.edit_model_xml(demo.attrs["model_file"]))
+                first = next(c.t for c in d_sub if c.demo == d and c.label)
+                assert success_of_state(demo, first) and not success_of_state(demo, first - 1)
+                # every frame's label is its own state's success
+                for c in (c for c in d_sub if c.demo == d):
+                    assert c.label == success_of_state(demo, c.t), c.t
+                first_official = next(c.t for c in official if c.demo == d and c.label)
+                assert first_official == first - 1 and not success_of_state(demo, first_official)
+    finally:
+        sim.close()
 
 
 def test_states_are_replayed_into_the_state_vector(robomimic_file, tmp_path):

@@ -112,7 +112,7 @@ def _load_d_sub(args: argparse.Namespace):
     available = open_lerobot_dataset(args.demos).meta.total_episodes
     demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted[:available])
     d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,
-                              success_once_is_enough=not args.raw_labels)
+                              success_once_is_enough=not args.raw_labels, alignment=args.label_alignment)
     task = side.get("instruction") or demos[0].task
     args._demo_task = side.get("task")
     return d_sub, task
@@ -295,6 +295,10 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--num-demos", type=int, default=3, help="optimization demos (default 3)")
     p.add_argument("--num-test", type=int, default=None, help="held-out demos after them (default: the task's)")
     p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
+    p.add_argument("--label-alignment", choices=["frame", "official"], default="frame",
+                   help="frame (default): a frame is labelled with the success of the state it shows (row t-1's "
+                        "next.success); official: row t's next.success, the official code's pairing (exact "
+                        "reproduction; labels the frame before a success a success)")
     p.add_argument("--threshold", type=float, default=0.5, help="decision threshold on P(1)")
     p.add_argument("--lam", type=float, default=0.01, help="λ of TNR + λ·TPR")
     p.add_argument("--real-robot", action="store_true", help="drop 'simulated' from the prompts")

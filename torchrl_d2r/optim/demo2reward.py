@@ -13,7 +13,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
-from torchrl_d2r.data.prefix_clips import PrefixClipDataset, sticky_labels
+from torchrl_d2r.data.prefix_clips import PrefixClipDataset
 from torchrl_d2r.optim.evaluate import Evaluation, RaceRejection, evaluate_instruction, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.vlm.base import SamplingParams, VLMBackend
@@ -185,7 +185,7 @@ class Demo2RewardOptimizer:
         opt_demos = sorted({c.demo for c in self.d_sub.split("optimize")})
         demo = opt_demos[0] if self.settings.reference == "first" else int(rng.choice(opt_demos))
         episode = self.d_sub.demos[demo]
-        labels = sticky_labels(episode.success) if self.d_sub.success_once_is_enough else episode.success
+        labels = self.d_sub.frame_labels(demo)
         offset = int(rng.integers(0, self.settings.nth_frame + 1))
         frames = episode.images[self.d_sub.camera][offset::self.settings.nth_frame]
         return frames, labels[offset::self.settings.nth_frame], demo, offset
