@@ -96,26 +96,51 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _load_d_sub(args: argparse.Namespace):
-    """D_sub and the task instruction from a demo dataset (its d2r.json sidecar gives the defaults)."""
+    """D_sub and the task instruction from a demo dataset: ours (its d2r.json sidecar gives the defaults) or
+    any LeRobot v3 dataset (camera, labels and episodes from the flags)."""
     from torchrl_d2r.data import PrefixClipDataset, open_lerobot_dataset, read_demo_episodes
+    from torchrl_d2r.data.demos import parse_episodes, resolve_camera, success_rule_description
     from torchrl_d2r.data.lerobot_io import read_sidecar
     from torchrl_d2r.envs.tasks import get_task_info
 
     side = read_sidecar(args.demos) if Path(args.demos).exists() else {}
-    camera = args.camera or side.get("critic_camera")
-    if camera is None:
-        raise ValueError(f"{args.demos}: no d2r.json says which camera the critic reads; pass --camera.")
+    camera = resolve_camera(args.demos, args.camera or side.get("critic_camera"))
+    total = open_lerobot_dataset(args.demos).meta.total_episodes
+    pool = parse_episodes(args.episodes) if args.episodes else list(range(total))
+    what = f"the selection --episodes {args.episodes}" if args.episodes else f"the dataset {args.demos}"
+    n = len(pool)
+    num_demos = args.num_demos
+    if num_demos is None:  # the official 3, or every episode there is
+        num_demos = min(3, n)
+        if num_demos < 3:
+            print(f"NOTE: {what} has {n} episode(s): all are optimization demos (--num-demos {num_demos}; "
+                  "the default is 3).")
+    elif not 1 <= num_demos <= n:
+        raise ValueError(f"--num-demos {num_demos}: {what} has {n} episode(s); pass --num-demos between 1 and {n}.")
+    rest = n - num_demos
     num_test = args.num_test
-    if num_test is None:
-        num_test = get_task_info(side["task"]).num_test_demos if "task" in side else 0
-    wanted = list(range(args.num_demos + num_test))
-    available = open_lerobot_dataset(args.demos).meta.total_episodes
-    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted[:available])
-    d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,
+    if num_test is None:  # the task's official held-out split; 5 (MetaWorld's and the real robot's) otherwise
+        default = get_task_info(side["task"]).num_test_demos if "task" in side else 5
+        num_test = min(default, rest)
+        if num_test < default:
+            print(f"NOTE: held-out test split of {num_test} demo(s) (--num-test {num_test}; the default is {default}): "
+                  f"{what} has {rest} episode(s) after the {num_demos} optimization demos.")
+    elif not 0 <= num_test <= rest:
+        raise ValueError(f"--num-test {num_test}: {what} has {n} episode(s), {rest} after the {num_demos} "
+                         f"optimization demos (--num-demos); pass --num-test {rest} or fewer.")
+    labels = dict(success_key=args.success_key, success_last_k=args.success_last_k,
+                  success_reward_above=args.success_reward_above)
+    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=pool[:num_demos + num_test],
+                               frame_size=args.frame_size, **labels)
+    d_sub = PrefixClipDataset(demos, camera=camera, num_demos=num_demos, num_test=num_test,
                               success_once_is_enough=not args.raw_labels, alignment=args.label_alignment)
-    task = side.get("instruction") or demos[0].task
+    print(f"demos: camera {camera!r}, episodes {[d.episode_index for d in demos]} (lengths {[len(d) for d in demos]}), "
+          f"labels from {success_rule_description(**labels)}, {args.label_alignment} alignment")
+    task = args.task_description or side.get("instruction") or demos[0].task
+    if not task:
+        raise ValueError(f"{args.demos}: the dataset names no task; pass --task-description TEXT.")
     args._demo_task = side.get("task")
-    return d_sub, task
+    return d_sub, task.strip().rstrip(".")  # the generic instruction adds its own period
 
 
 def _instruction(text: str | None, task: str, args: argparse.Namespace) -> str | None:
@@ -291,9 +316,30 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
 def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demos", required=True, help="LeRobot demo dataset (folder or hub repo id)")
     p.add_argument("--critic", required=True, help="critic model (hub id or folder) or server URL (http://.../v1)")
-    p.add_argument("--camera", default=None, help="image feature the critic reads (default: from d2r.json)")
-    p.add_argument("--num-demos", type=int, default=3, help="optimization demos (default 3)")
-    p.add_argument("--num-test", type=int, default=None, help="held-out demos after them (default: the task's)")
+    p.add_argument("--camera", default=None,
+                   help="image feature the critic reads, full name (observation.images.front) or short (front); "
+                        "default: from d2r.json, or the dataset's only image feature")
+    p.add_argument("--episodes", default=None, metavar="LIST",
+                   help="episode indices to use, in order (e.g. 0-9 or 0,2,5): the first --num-demos optimize, "
+                        "the next --num-test are held out (default: all, in dataset order)")
+    p.add_argument("--num-demos", type=int, default=None,
+                   help="optimization demos (default 3, or every episode of a smaller dataset)")
+    p.add_argument("--num-test", type=int, default=None,
+                   help="held-out demos after them (default: the task's; 5 for datasets made elsewhere; fewer if "
+                        "the dataset has fewer)")
+    p.add_argument("--task-description", default=None, metavar="TEXT",
+                   help="the task in words, for the generic instruction (default: d2r.json, else the dataset's task)")
+    labels = p.add_mutually_exclusive_group()
+    labels.add_argument("--success-key", default="next.success", metavar="FEATURE",
+                        help="per-frame success label feature, next.* meaning (default next.success)")
+    labels.add_argument("--success-last-k", type=int, default=None, metavar="K",
+                        help="datasets without labels: every episode is a successful demo whose last K frames "
+                             "show success")
+    labels.add_argument("--success-reward-above", type=float, default=None, metavar="X",
+                        help="datasets without labels: success where next.reward > X")
+    p.add_argument("--frame-size", type=int, default=224,
+                   help="decoded frames of any resolution are resized to this square size, as the critic does "
+                        "(default 224, the paper's)")
     p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
     p.add_argument("--label-alignment", choices=["frame", "official"], default="frame",
                    help="frame (default): a frame is labelled with the success of the state it shows (row t-1's "

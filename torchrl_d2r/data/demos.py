@@ -19,7 +19,8 @@ from torchrl_d2r.data.lerobot_io import (
     read_sidecar,
 )
 
-__all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer", "DEFAULT_BUFFER_KEY_MAP"]
+__all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer", "DEFAULT_BUFFER_KEY_MAP",
+           "camera_name", "resolve_camera", "parse_episodes", "success_rule_description"]
 
 
 @dataclass
@@ -28,8 +29,10 @@ class DemoEpisode:
 
     Args:
         episode_index: the episode's index in the dataset.
-        success: ``[T]`` bool, the GT success after each step (``next.success``).
-        images: image feature suffix (``"corner2"``) -> ``uint8 [T, H, W, 3]``.
+        success: ``[T]`` bool, the success after each step with LeRobot's ``next.*`` meaning: row ``t`` is the
+            success of the state after frame ``t``'s action (``next.success``, or a label rule's equivalent).
+        images: camera name (``"corner2"``, the feature's suffix after ``observation.images.``) ->
+            ``uint8 [T, H, W, 3]``.
         state: ``[T, D]`` float32, or ``None`` if the dataset has no state.
         action: ``[T, A]`` float32, or ``None``.
         reward: ``[T]`` float32 (``next.reward``), or ``None``.
@@ -48,12 +51,76 @@ class DemoEpisode:
         return len(self.success)
 
 
-def _image_features(meta_features: dict) -> dict[str, tuple]:
+def _image_features(meta_features: dict) -> dict[str, str]:
+    """Camera name -> image/video feature name. A camera is named by its feature's suffix after
+    ``observation.images.`` (``"front"``), or by the whole name for features outside that prefix
+    (``"observation.image"``, a common single-camera layout)."""
     return {
-        k[len(IMAGE_PREFIX):]: tuple(v["shape"])
-        for k, v in meta_features.items()
-        if k.startswith(IMAGE_PREFIX) and v["dtype"] in ("video", "image")
+        camera_name(k): k for k, v in meta_features.items() if v.get("dtype") in ("video", "image")
     }
+
+
+def camera_name(feature: str) -> str:
+    """The camera name of an image feature: ``"observation.images.front"`` -> ``"front"``."""
+    return feature[len(IMAGE_PREFIX):] if feature.startswith(IMAGE_PREFIX) else feature
+
+
+def resolve_camera(source: str | Path, camera: str | None, *, flag: str = "--camera") -> str:
+    """The camera name of the dataset's image feature ``camera`` (full name or short), or of its only one.
+
+    Args:
+        source: a LeRobot dataset (folder or hub repo id).
+        camera: ``"observation.images.front"``, ``"front"``, or ``None`` for the dataset's only image feature.
+
+    Keyword Args:
+        flag: the option named in errors.
+
+    Raises:
+        ValueError: an unknown camera, or ``None`` with several (or no) image features; the message lists them.
+    """
+    ds = open_lerobot_dataset(source)
+    return _resolve_camera(source, _image_features(ds.meta.features), camera, flag)
+
+
+def _resolve_camera(source, available: dict[str, str], camera: str | None, flag: str = "--camera") -> str:
+    listing = ", ".join(available.values()) or "none"
+    if camera is None:
+        if len(available) == 1:
+            return next(iter(available))
+        raise ValueError(
+            f"{source}: the dataset has {len(available)} image features ({listing}); say which one the critic "
+            f"reads with {flag} NAME (the full feature name or the part after {IMAGE_PREFIX!r})."
+        )
+    if camera in available:
+        return camera
+    if camera_name(camera) in available:
+        return camera_name(camera)
+    raise ValueError(
+        f"{source}: missing camera feature {IMAGE_PREFIX + camera_name(camera) if '.' not in camera else camera!r}. "
+        f"Available image features: {listing}. Pass one of them as the camera ({flag}; the full name or the part "
+        f"after {IMAGE_PREFIX!r})."
+    )
+
+
+def _resize_square(frame: np.ndarray, size: int) -> np.ndarray:
+    # the critic's own resize (torchrl_d2r.critics.frames.resize_frames: cv2 INTER_AREA to size x size), so
+    # frames resized here reach the model exactly as if the critic had resized them
+    import cv2
+
+    if frame.shape[:2] == (size, size):
+        return frame
+    return cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def success_rule_description(*, success_key: str = SUCCESS_KEY, success_last_k: int | None = None,
+                             success_reward_above: float | None = None) -> str:
+    """How the success labels are obtained, in words (for logs and reports)."""
+    if success_last_k is not None:
+        return (f"every episode is a successful demonstration whose last {success_last_k} frames show success "
+                f"(--success-last-k {success_last_k})")
+    if success_reward_above is not None:
+        return f"success where {REWARD_KEY} > {success_reward_above:g} (--success-reward-above {success_reward_above:g})"
+    return f"the dataset's {success_key!r} column"
 
 
 def read_demo_episodes(
@@ -61,78 +128,129 @@ def read_demo_episodes(
     *,
     cameras: Sequence[str] | None = None,
     image_size: int | None = None,
+    frame_size: int | None = None,
     success_key: str = SUCCESS_KEY,
+    success_last_k: int | None = None,
+    success_reward_above: float | None = None,
     episodes: Sequence[int] | None = None,
     progress: bool = True,
 ) -> list[DemoEpisode]:
-    """Reads and decodes demonstrations with lerobot's ``LeRobotDataset``.
+    """Reads and decodes demonstrations with lerobot's ``LeRobotDataset``, from any LeRobot v3 dataset.
+
+    Datasets written by this project (``d2r collect``, ``d2r convert-robomimic``) carry ``next.success``;
+    datasets recorded elsewhere (e.g. with LeRobot on a real robot) may not, and then a label rule must be
+    chosen explicitly — labels are never guessed:
+
+    - ``success_key``: a per-frame bool feature with LeRobot's ``next.*`` meaning (row ``t``: the success of
+      the state after frame ``t``'s action). Default ``next.success``.
+    - ``success_last_k=K``: every episode is a successful demonstration and its last ``K`` frames show
+      success. Stored as ``next.*`` labels, ``success[t] = t >= T - K - 1``, so that the frame-aligned labels
+      of D_sub (:func:`~torchrl_d2r.data.frame_labels`) are exactly the last ``K`` frames.
+    - ``success_reward_above=X``: success where ``next.reward > X`` (e.g. a recorded sparse reward).
 
     Args:
         source: a LeRobot dataset folder or a hub repo id.
 
     Keyword Args:
-        cameras: image features to decode, by suffix after ``observation.images.`` (e.g.
-            ``["corner2"]``). ``None``: every image feature; ``[]``: none.
-        image_size: if given, every decoded camera must be ``image_size`` square.
-        success_key: the per-frame success label.
+        cameras: image features to decode: full names (``"observation.images.front"``) or the part after
+            ``observation.images.`` (``"front"``); ``None``: every image feature; ``[]``: none. Decoded frames
+            are keyed by the short name.
+        image_size: if given, every decoded camera must be ``image_size`` square (our own datasets).
+        frame_size: if given, decoded frames of any resolution are resized to ``frame_size`` square as the
+            critic resizes them (224 in the paper); saves memory on high-resolution recordings.
+        success_key: the per-frame success label feature (``next.*`` meaning).
+        success_last_k: label rule for datasets without labels (see above).
+        success_reward_above: label rule from ``next.reward`` (see above).
         episodes: which episodes to read (default all), in this order.
         progress: show a progress bar.
 
     Raises:
-        ValueError: an empty dataset, no success labels, a missing camera or a wrong image shape,
-            each naming the feature and the fix.
+        ValueError: an empty dataset, no success labels (naming both label rules and their flags), a missing
+            camera or a wrong image shape, an unknown episode, each naming the feature and the fix.
+
+    Examples:
+        >>> demos = read_demo_episodes("outputs/demos/lid", cameras=["front"], frame_size=224,  # doctest: +SKIP
+        ...                            success_last_k=10, episodes=[0, 2, 5])
     """
+    if success_last_k is not None and success_reward_above is not None:
+        raise ValueError("read_demo_episodes: give one label rule, success_last_k or success_reward_above, "
+                         "not both (--success-last-k / --success-reward-above).")
+    if success_last_k is not None and success_last_k < 1:
+        raise ValueError(f"read_demo_episodes: success_last_k must be >= 1 (--success-last-k), got {success_last_k}.")
     ds = open_lerobot_dataset(source)
     feats = ds.meta.features
     if ds.meta.total_episodes == 0 or ds.meta.total_frames == 0:
         raise ValueError(f"{source}: the dataset is empty (0 episodes). Record demos first, e.g. `d2r collect`.")
-    if success_key not in feats:
-        raise ValueError(
-            f"{source}: no success labels: the feature {success_key!r} is missing (features: {sorted(feats)}). "
-            f"Demo2Reward needs a per-frame success label; record demos with `d2r collect` / "
-            f"`d2r convert-robomimic`, or pass success_key=<your label feature>."
-        )
-    available = _image_features(feats)
-    cams = list(available) if cameras is None else list(cameras)
-    for cam in cams:
-        if cam not in available:
+    if success_last_k is None:
+        label_key = REWARD_KEY if success_reward_above is not None else success_key
+        if label_key not in feats:
+            what = ("no rewards to threshold" if success_reward_above is not None else "no success labels")
             raise ValueError(
-                f"{source}: missing camera feature {IMAGE_PREFIX + cam!r}. Available image features: "
-                f"{[IMAGE_PREFIX + c for c in available] or 'none'}. Pass one of them as the camera."
+                f"{source}: {what}: the feature {label_key!r} is missing (features: {sorted(feats)}). "
+                "Demo2Reward needs a per-frame success label. Choose one explicitly: "
+                "--success-last-k K (every episode is a successful demonstration whose last K frames show "
+                "success; Python: success_last_k=K), or --success-reward-above X (success where next.reward > X; "
+                "success_reward_above=X), or --success-key FEATURE for a label column under another name "
+                "(success_key=FEATURE). Datasets from `d2r collect` / `d2r convert-robomimic` have next.success."
             )
-        shape = available[cam]
-        if len(shape) != 3 or shape[-1] != 3 or (image_size is not None and shape[:2] != (image_size, image_size)):
+    available = _image_features(feats)
+    cams = list(available) if cameras is None else [_resolve_camera(source, available, c) for c in cameras]
+    for cam in cams:
+        shape = tuple(feats[available[cam]]["shape"])
+        names = feats[available[cam]].get("names") or []
+        hw = shape[1:] if len(shape) == 3 and "channels" in names[:1] else shape[:2]
+        if len(shape) != 3 or 3 not in (shape[0], shape[-1]) or (image_size is not None and hw != (image_size,
+                                                                                                  image_size)):
             want = f"({image_size}, {image_size}, 3)" if image_size else "(H, W, 3)"
             raise ValueError(
-                f"{source}: image feature {IMAGE_PREFIX + cam!r} has shape {shape}, expected {want}. "
+                f"{source}: image feature {available[cam]!r} has shape {shape}, expected {want}. "
                 f"Record the critic camera at {image_size or 'the critic'} px (`d2r collect --critic-size`)."
             )
     hf = ds.hf_dataset.with_format("numpy")
-    ep_col = np.asarray(hf["episode_index"])
-    wanted = range(ds.meta.total_episodes) if episodes is None else episodes
+    # whole columns once (not per episode): datasets from real robots hold many long episodes
+    columns = {k: np.asarray(hf[k]) for k in ("episode_index", "frame_index", "task_index")}
+    for key in (success_key, REWARD_KEY, STATE_KEY, "action"):
+        if key in feats and key not in columns:
+            columns[key] = np.asarray(hf[key])
+    ep_col = columns["episode_index"]
+    present = np.unique(ep_col)
+    wanted = [int(e) for e in present] if episodes is None else [int(e) for e in episodes]
+    missing = [e for e in wanted if e not in set(present.tolist())]
+    if missing:
+        raise ValueError(f"{source}: episode(s) {missing} do not exist; the dataset has episodes "
+                         f"{_ranges(present.tolist())} (--episodes).")
     instruction = read_sidecar(ds.root).get("instruction")
     out: list[DemoEpisode] = []
     total = sum(int((ep_col == e).sum()) for e in wanted) if cams else 0
     bar = tqdm(total=total, desc="decoding demo frames", disable=not progress or not cams, leave=False)
     for e in wanted:
         rows = np.flatnonzero(ep_col == e)
-        if len(rows) == 0:
-            raise ValueError(f"{source}: episode {e} does not exist (the dataset has {ds.meta.total_episodes}).")
         # frame_index order, not storage order, defines time
-        rows = rows[np.argsort(np.asarray(hf["frame_index"])[rows])]
-        col = lambda key: np.asarray(hf[key])[rows] if key in feats else None  # noqa: E731
-        success = col(success_key).reshape(len(rows), -1)[:, 0].astype(bool)
+        rows = rows[np.argsort(columns["frame_index"][rows])]
+        T = len(rows)
+        col = lambda key: columns[key][rows] if key in columns else None  # noqa: E731
+        reward = col(REWARD_KEY)
+        reward = None if reward is None else reward.reshape(T, -1)[:, 0].astype(np.float32)
+        if success_last_k is not None:
+            if success_last_k >= T:
+                raise ValueError(f"{source}: episode {e} has {T} frames; --success-last-k {success_last_k} would "
+                                 "label every frame a success. Pass a K smaller than the shortest episode.")
+            success = np.arange(T) >= T - success_last_k - 1
+        elif success_reward_above is not None:
+            success = reward > success_reward_above
+        else:
+            success = col(success_key).reshape(T, -1)[:, 0].astype(bool)
         images: dict[str, list[np.ndarray]] = {c: [] for c in cams}
         task = instruction or ""
         for i in rows if cams else ():
             item = ds[int(i)]
             task = task or item["task"]
             for c in cams:
-                images[c].append(item[IMAGE_PREFIX + c].permute(1, 2, 0).numpy())  # CHW -> HWC
+                frame = item[available[c]].permute(1, 2, 0).numpy()  # lerobot returns CHW
+                images[c].append(frame if frame_size is None else _resize_square(frame, frame_size))
             bar.update(1)
         if not task:
-            task = ds.meta.tasks.index[int(np.asarray(hf["task_index"])[rows[0]])]
-        reward = col(REWARD_KEY)
+            task = ds.meta.tasks.index[int(columns["task_index"][rows[0]])]
         out.append(
             DemoEpisode(
                 episode_index=int(e),
@@ -140,11 +258,49 @@ def read_demo_episodes(
                 images={c: np.stack(v) for c, v in images.items()},
                 state=None if col(STATE_KEY) is None else col(STATE_KEY).astype(np.float32),
                 action=None if col("action") is None else col("action").astype(np.float32),
-                reward=None if reward is None else reward.reshape(len(rows), -1)[:, 0].astype(np.float32),
+                reward=reward,
                 task=task,
             )
         )
     bar.close()
+    return out
+
+
+def _ranges(values: Sequence[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
+    parts, run = [], []
+    for v in sorted(values):
+        if run and v == run[-1] + 1:
+            run.append(v)
+            continue
+        if run:
+            parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [v]
+    if run:
+        parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ", ".join(parts)
+
+
+def parse_episodes(text: str) -> list[int]:
+    """``"0-2,5"`` -> ``[0, 1, 2, 5]``: episode indices as a user writes them (``--episodes``).
+
+    Examples:
+        >>> parse_episodes("0-2,5")
+        [0, 1, 2, 5]
+    """
+    out: list[int] = []
+    for part in text.replace(" ", "").split(","):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+        except ValueError:
+            raise ValueError(f"--episodes: {part!r} is not an episode index or a range like 0-4 (got {text!r}).")
+    if not out:
+        raise ValueError(f"--episodes: no episode indices in {text!r}; write e.g. 0,2,5 or 0-9.")
+    if len(set(out)) != len(out):
+        raise ValueError(f"--episodes: an episode is listed twice in {text!r}.")
     return out
 
 
@@ -191,6 +347,10 @@ def load_demo_buffer(
     episodes: Sequence[int] | None = None,
     transform=None,
     progress: bool = True,
+    frame_size: int | None = None,
+    success_key: str = SUCCESS_KEY,
+    success_last_k: int | None = None,
+    success_reward_above: float | None = None,
 ):
     """A LeRobot demo dataset as a TorchRL replay buffer of TED transitions.
 
@@ -208,29 +368,44 @@ def load_demo_buffer(
     halves have the same keys (drop ``episode``, ``frame`` and ``language_instruction`` with
     ``transform=ExcludeTransform(...)`` when the online data comes straight from the env).
 
+    Datasets recorded elsewhere (e.g. with LeRobot on a real robot) work too: cameras by full or short name,
+    any resolution (``frame_size`` resizes), episodes of different lengths, and a label rule where there is no
+    ``next.success`` (as in :func:`read_demo_episodes`). Without ``next.reward`` the reward is derived from the
+    labels the way ``d2r collect`` records it and the paper's critic pays it: 1 at an episode's last step if
+    the episode ends in success, else 0.
+
     Args:
         source: a LeRobot dataset folder or hub repo id.
 
     Keyword Args:
         batch_size: sampling batch size.
         slice_len: sample whole slices of this many consecutive steps of one episode.
-        critic_camera: image feature suffix to load as ``critic_pixels`` (e.g. ``"corner2"``).
-        policy_camera: image feature suffix to load as ``pixels`` (e.g. ``"corner2_84"``).
+        critic_camera: image feature to load as ``critic_pixels`` (e.g. ``"corner2"`` or
+            ``"observation.images.corner2"``).
+        policy_camera: image feature to load as ``pixels`` (e.g. ``"corner2_84"``).
         episodes: which episodes (default all).
         transform: a transform applied to every sample.
         progress: progress bar while decoding video.
+        frame_size: resize decoded frames to this square size.
+        success_key, success_last_k, success_reward_above: the success labels (:func:`read_demo_episodes`).
 
     Returns:
         a :class:`DemoReplayBuffer`.
     """
-    cams = {k: v for k, v in (("critic", critic_camera), ("policy", policy_camera)) if v is not None}
-    demos = read_demo_episodes(source, cameras=list(dict.fromkeys(cams.values())), episodes=episodes, progress=progress)
+    cams = {k: camera_name(v) for k, v in (("critic", critic_camera), ("policy", policy_camera)) if v is not None}
+    demos = read_demo_episodes(source, cameras=list(dict.fromkeys(cams.values())), episodes=episodes,
+                               progress=progress, frame_size=frame_size, success_key=success_key,
+                               success_last_k=success_last_k, success_reward_above=success_reward_above)
     for d in demos:
-        if d.state is None or d.action is None or d.reward is None:
+        if d.state is None or d.action is None:
             raise ValueError(
-                f"{source}: a demo buffer needs {STATE_KEY!r}, 'action' and {REWARD_KEY!r} in every frame; "
-                f"episode {d.episode_index} lacks one. Record demos with `d2r collect`."
+                f"{source}: a demo buffer needs {STATE_KEY!r} and 'action' in every frame; episode "
+                f"{d.episode_index} lacks one (a policy learns from them). Record demos with `d2r collect`, or with "
+                "LeRobot's recorder, which writes both."
             )
+        if d.reward is None:  # the sparse episode-end reward the critic pays, from the labels
+            d.reward = np.zeros(len(d), np.float32)
+            d.reward[-1] = float(d.success[-1])
 
     def shifted(x: np.ndarray) -> np.ndarray:  # row t -> row t+1 within the episode, last row repeated
         return np.concatenate([x[1:], x[-1:]], axis=0)
