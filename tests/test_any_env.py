@@ -1,0 +1,81 @@
+"""The VLM reward on any TorchRL env that renders: a gymnasium MuJoCo env in ``GymEnv``, not one of ours.
+
+The recipe of docs/critic.md ("Any TorchRL env"), run as written: ``GymEnv(..., from_pixels=True)`` (or torchrl's
+``PixelRenderTransform``), a fixed horizon with ``StepCounter(max_steps)``, the critic reading ``"pixels"``, an
+instruction written by hand. Pusher-v5 renders headless here (EGL) and never terminates early.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from doubles import LastFrameBrightnessBackend
+from torchrl.envs import Compose, GymEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_d2r.critics import VLMSuccessDetector, resize_frames
+from torchrl_d2r.transforms import VLMRewardTransform
+
+T = 6
+SIZE = 64
+INSTRUCTION = ("The robot arm must push the white object onto the red target on the table. Output 1 if, in the "
+               "final frame, the object rests on the red target; otherwise output 0.")
+
+
+def make_gym_reward_env(critic, *, render_transform: bool = False, max_steps: int = T) -> TransformedEnv:
+    """The recipe: a gymnasium env with pixels, a fixed horizon, and the VLM reward at each episode's end."""
+    if render_transform:  # the env's observations stay as they are; torchrl renders into "pixels"
+        from torchrl.record import PixelRenderTransform
+
+        base = GymEnv("Pusher-v5", render_mode="rgb_array", width=SIZE, height=SIZE)
+        render = [PixelRenderTransform(out_keys=["pixels"],
+                                       preproc=lambda x: torch.from_numpy(np.ascontiguousarray(x)))]
+    else:
+        base = GymEnv("Pusher-v5", from_pixels=True, pixels_only=False, width=SIZE, height=SIZE)
+        render = []
+    return TransformedEnv(base, Compose(
+        *render,
+        StepCounter(max_steps=max_steps),  # sets truncated (so done) at max_steps: the episode end the critic scores
+        VLMRewardTransform(critic, in_keys=["pixels"], instruction=INSTRUCTION),
+    ))
+
+
+@pytest.mark.parametrize("render_transform", [False, True], ids=["from_pixels", "PixelRenderTransform"])
+def test_gym_env_recipe_rewards_each_episode_end(render_transform):
+    backend = LastFrameBrightnessBackend()
+    env = make_gym_reward_env(VLMSuccessDetector(backend, image_size=32), render_transform=render_transform)
+    check_env_specs(env)
+    backend.queries.clear()
+    td = env.rollout(2 * T, break_when_any_done=False)
+    done = td["next", "done"].squeeze(-1)
+    # a fixed horizon: episodes end at exactly max_steps, never earlier, and only by truncation
+    assert done.nonzero().squeeze(-1).tolist() == [T - 1, 2 * T - 1]
+    assert not td["next", "terminated"].any()
+    scored = td["next", "vlm_scored"].squeeze(-1)
+    assert torch.equal(scored, done)  # one critic call per episode, at its end
+    reward = td["next", "reward"].squeeze(-1)
+    assert (reward[~done] == 0).all()
+    assert len(backend.queries) == 2
+    for q, end in zip(backend.queries, (T - 1, 2 * T - 1)):
+        # the critic saw the episode's own rendered pixels: its last frame is the final observation, resized
+        last = td["next", "pixels"][end].numpy()
+        assert np.array_equal(np.asarray(q.images[-1]), resize_frames(last[None], 32)[0])
+        assert len(q.images) == 5 and f"Instruction: {INSTRUCTION}\n" in q.content[-1]
+    # its decision is the reward (the double says 1 for a frame brighter than half)
+    p = td["next", "vlm_p_success"].squeeze(-1)[done]
+    assert torch.equal(reward[done], (p > 0.5).float())
+    env.close()
+
+
+def test_gym_env_recipe_with_the_tiny_qwen3_vl(tiny_vlm):
+    """The same recipe on the real Qwen3-VL architecture (random weights: the decision means nothing)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = make_gym_reward_env(VLMSuccessDetector(tiny_vlm), max_steps=4)
+        td = env.rollout(4, break_when_any_done=False)
+    assert td["next", "vlm_scored"].squeeze(-1).tolist() == [False, False, False, True]
+    assert td["next", "reward"][-1].item() in (0.0, 1.0)
+    assert 0.0 <= td["next", "vlm_p_success"][-1].item() <= 1.0
+    env.close()
