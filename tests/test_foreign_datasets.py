@@ -203,3 +203,24 @@ def test_demo_buffer_on_a_real_robot_dataset(robot_dataset):
     # no next.reward in the dataset: 1 at the last step of each (successful) episode, as the critic pays it
     assert data["next", "reward"].squeeze(-1).nonzero().squeeze(-1).tolist() == ends
     assert data["next", "success"].sum() == 3 * 6  # the last K + 1 rows: the states after the last K + 1 actions
+
+
+def test_frame_stride_keeps_labels_aligned(robot_dataset, capsys):
+    """Every N-th frame of a high-fps recording: the kept frames are the recorded ones, and each kept frame's
+    label is the success of its own state (the last-K rule counts recorded frames)."""
+    full = read_demo_episodes(robot_dataset, cameras=["front"], success_last_k=7, frame_size=32, progress=False)
+    strided = read_demo_episodes(robot_dataset, cameras=["front"], success_last_k=7, frame_size=32, frame_stride=3,
+                                 progress=False)
+    for a, b, T in zip(full, strided, LENGTHS):
+        kept = np.arange(0, T, 3)
+        assert np.array_equal(b.images["front"], a.images["front"][kept])
+        assert np.array_equal(b.state, a.state[kept]) and b.action is None and b.reward is None
+        d_full = PrefixClipDataset([a], camera="front", num_demos=1, success_once_is_enough=False)
+        d_strided = PrefixClipDataset([b], camera="front", num_demos=1, success_once_is_enough=False)
+        assert d_strided.labels().tolist() == d_full.labels()[kept].tolist() == (kept >= T - 7).tolist()
+    d_sub, _ = main_or_raise(["--demos", str(robot_dataset), "--success-last-k", "7", "--frame-size", "32",
+                              "--frame-stride", "3"])
+    assert [len(d) for d in d_sub.demos] == [len(range(0, T, 3)) for T in LENGTHS]
+    assert "every 3-th frame" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="--frame-stride"):
+        read_demo_episodes(robot_dataset, cameras=[], success_last_k=3, frame_stride=0, progress=False)

@@ -131,11 +131,12 @@ def _load_d_sub(args: argparse.Namespace):
     labels = dict(success_key=args.success_key, success_last_k=args.success_last_k,
                   success_reward_above=args.success_reward_above)
     demos = read_demo_episodes(args.demos, cameras=[camera], episodes=pool[:num_demos + num_test],
-                               frame_size=args.frame_size, **labels)
+                               frame_size=args.frame_size, frame_stride=args.frame_stride, **labels)
     d_sub = PrefixClipDataset(demos, camera=camera, num_demos=num_demos, num_test=num_test,
                               success_once_is_enough=not args.raw_labels, alignment=args.label_alignment)
     print(f"demos: camera {camera!r}, episodes {[d.episode_index for d in demos]} (lengths {[len(d) for d in demos]}), "
-          f"labels from {success_rule_description(**labels)}, {args.label_alignment} alignment")
+          f"labels from {success_rule_description(**labels)}, {args.label_alignment} alignment"
+          + (f", every {args.frame_stride}-th frame" if args.frame_stride > 1 else ""))
     task = args.task_description or side.get("instruction") or demos[0].task
     if not task:
         raise ValueError(f"{args.demos}: the dataset names no task; pass --task-description TEXT.")
@@ -340,6 +341,9 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frame-size", type=int, default=224,
                    help="decoded frames of any resolution are resized to this square size, as the critic does "
                         "(default 224, the paper's)")
+    p.add_argument("--frame-stride", type=int, default=1, metavar="N",
+                   help="keep every N-th recorded frame (high-fps recordings: fewer clips, a shorter reference demo "
+                        "for the meta-critic; labels stay aligned). Default 1")
     p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
     p.add_argument("--label-alignment", choices=["frame", "official"], default="frame",
                    help="frame (default): a frame is labelled with the success of the state it shows (row t-1's "

@@ -133,6 +133,7 @@ def read_demo_episodes(
     success_last_k: int | None = None,
     success_reward_above: float | None = None,
     episodes: Sequence[int] | None = None,
+    frame_stride: int = 1,
     progress: bool = True,
 ) -> list[DemoEpisode]:
     """Reads and decodes demonstrations with lerobot's ``LeRobotDataset``, from any LeRobot v3 dataset.
@@ -162,6 +163,11 @@ def read_demo_episodes(
         success_last_k: label rule for datasets without labels (see above).
         success_reward_above: label rule from ``next.reward`` (see above).
         episodes: which episodes to read (default all), in this order.
+        frame_stride: keep every ``frame_stride``-th frame (0, N, 2N, ...) of a high-fps recording, so that
+            D_sub has fewer clips and the meta-critic's reference demo fewer images. Labels stay aligned:
+            row ``j`` becomes the success of the state the next kept frame shows, so a kept frame's
+            frame-aligned label is the success of its own state (the last-K rule counts recorded frames).
+            ``action`` and ``reward`` are dropped (``None``: they do not compose over skipped steps).
         progress: show a progress bar.
 
     Raises:
@@ -175,6 +181,8 @@ def read_demo_episodes(
     if success_last_k is not None and success_reward_above is not None:
         raise ValueError("read_demo_episodes: give one label rule, success_last_k or success_reward_above, "
                          "not both (--success-last-k / --success-reward-above).")
+    if frame_stride < 1:
+        raise ValueError(f"read_demo_episodes: frame_stride must be >= 1 (--frame-stride), got {frame_stride}.")
     if success_last_k is not None and success_last_k < 1:
         raise ValueError(f"read_demo_episodes: success_last_k must be >= 1 (--success-last-k), got {success_last_k}.")
     ds = open_lerobot_dataset(source)
@@ -221,7 +229,7 @@ def read_demo_episodes(
                          f"{_ranges(present.tolist())} (--episodes).")
     instruction = read_sidecar(ds.root).get("instruction")
     out: list[DemoEpisode] = []
-    total = sum(int((ep_col == e).sum()) for e in wanted) if cams else 0
+    total = sum(-(-int((ep_col == e).sum()) // frame_stride) for e in wanted) if cams else 0
     bar = tqdm(total=total, desc="decoding demo frames", disable=not progress or not cams, leave=False)
     for e in wanted:
         rows = np.flatnonzero(ep_col == e)
@@ -240,6 +248,13 @@ def read_demo_episodes(
             success = reward > success_reward_above
         else:
             success = col(success_key).reshape(T, -1)[:, 0].astype(bool)
+        state = None if col(STATE_KEY) is None else col(STATE_KEY).astype(np.float32)
+        action = None if col("action") is None else col("action").astype(np.float32)
+        if frame_stride > 1:
+            kept = np.arange(0, T, frame_stride)
+            # the success of the state the next kept frame shows (frame kept + N), as next.* rows mean
+            success = success[np.minimum(kept + frame_stride - 1, T - 1)]
+            rows, state, action, reward = rows[kept], None if state is None else state[kept], None, None
         images: dict[str, list[np.ndarray]] = {c: [] for c in cams}
         task = instruction or ""
         for i in rows if cams else ():
@@ -256,8 +271,8 @@ def read_demo_episodes(
                 episode_index=int(e),
                 success=success,
                 images={c: np.stack(v) for c, v in images.items()},
-                state=None if col(STATE_KEY) is None else col(STATE_KEY).astype(np.float32),
-                action=None if col("action") is None else col("action").astype(np.float32),
+                state=state,
+                action=action,
                 reward=reward,
                 task=task,
             )
