@@ -79,3 +79,75 @@ def test_gym_env_recipe_with_the_tiny_qwen3_vl(tiny_vlm):
     assert td["next", "reward"][-1].item() in (0.0, 1.0)
     assert 0.0 <= td["next", "vlm_p_success"][-1].item() <= 1.0
     env.close()
+
+
+def _record_pusher_demos(root, episodes: int = 2, steps: int = 8):
+    """Demonstrations of Pusher-v5 as a LeRobot recording would hold them (state, action, a camera; no
+    labels), written by lerobot's own writer. Random actions: a stand-in for teleoperated demos."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    env = GymEnv("Pusher-v5", from_pixels=True, pixels_only=False, width=SIZE, height=SIZE)
+    feats = {"observation.state": {"dtype": "float32", "shape": (23,), "names": None},
+             "action": {"dtype": "float32", "shape": (7,), "names": None},
+             "observation.images.top": {"dtype": "video", "shape": (SIZE, SIZE, 3),
+                                        "names": ["height", "width", "channels"]}}
+    ds = LeRobotDataset.create("me/pusher", fps=20, features=feats, root=root, use_videos=True)
+    for e in range(episodes):
+        td = env.rollout(steps, break_when_any_done=False)
+        for t in range(steps):
+            ds.add_frame({"observation.state": td["observation"][t].float().numpy(),
+                          "action": td["action"][t].float().numpy(),
+                          "observation.images.top": td["pixels"][t].numpy(), "task": "push the object"})
+        ds.save_episode(parallel_encoding=False)
+    ds.finalize()
+    env.close()
+    return root
+
+
+def test_rlpd_on_a_gym_env_with_demos_recorded_elsewhere(tmp_path):
+    """docs/real-robot.md's "RLPD on your own env": demos from a LeRobot recording (a label rule, no next.reward)
+    as the offline half, the gym env with the critic's episode-end reward as the online half, RLPDLoss updates."""
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
+    from torchrl.envs import DoubleToFloat
+    from torchrl.objectives import SoftUpdate
+
+    from torchrl_d2r.data import load_demo_buffer
+    from torchrl_d2r.objectives import RLPDLoss, make_ensemble_qvalue, make_tanh_normal_actor
+
+    torch.manual_seed(0)
+    path = _record_pusher_demos(tmp_path / "pusher")
+    keys = ["observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
+            ("next", "terminated")]
+    critic = VLMSuccessDetector(LastFrameBrightnessBackend(), image_size=32)
+    env = TransformedEnv(GymEnv("Pusher-v5", from_pixels=True, pixels_only=False, width=SIZE, height=SIZE),
+                         Compose(DoubleToFloat(), StepCounter(max_steps=T),
+                                 VLMRewardTransform(critic, in_keys=["pixels"], instruction=INSTRUCTION)))
+    demos = load_demo_buffer(path, success_last_k=2, progress=False)[:]
+    assert demos["next", "reward"].sum() == 2  # 1 at each demo's last step
+    offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
+    offline.extend(demos.select(*keys))
+    rb = OfflineToOnlineReplayBuffer(offline, online_capacity=1000, offline_fraction=0.5, batch_size=16)
+    obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
+    actor = make_tanh_normal_actor(obs_dim, env.action_spec, hidden=(32, 32))
+    qnet = make_ensemble_qvalue(obs_dim, act_dim, num_heads=4, hidden=(32, 32))
+    loss = RLPDLoss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=2)
+    loss.make_value_estimator(gamma=0.99)
+    target = SoftUpdate(loss, tau=0.005)
+    optim = torch.optim.Adam(loss.parameters(), lr=3e-4)
+    collector = Collector(env, actor, frames_per_batch=T, total_frames=2 * T, auto_register_policy_transforms=False)
+    before = [p.detach().clone() for p in actor.parameters()]
+    for batch in collector:
+        batch = batch.reshape(-1)
+        assert batch["next", "vlm_scored"].sum() == 1  # one critic call per collected episode, at its end
+        rb.extend(batch.select(*keys))
+        for _ in range(2):
+            sample = rb.sample()
+            assert sample.shape == (16,)
+            out = loss(sample)
+            optim.zero_grad()
+            (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+            optim.step()
+            target.step()
+    collector.shutdown()
+    assert any(not torch.equal(a, b) for a, b in zip(before, actor.parameters()))
