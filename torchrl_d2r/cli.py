@@ -351,7 +351,9 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
                         "reproduction; labels the frame before a success a success)")
     p.add_argument("--threshold", type=float, default=0.5, help="decision threshold on P(1)")
     p.add_argument("--lam", type=float, default=0.01, help="λ of TNR + λ·TPR")
-    p.add_argument("--real-robot", action="store_true", help="drop 'simulated' from the prompts")
+    p.add_argument("--real-robot", action="store_true",
+                   help="real-robot demos: 'a robot', not 'a simulated robot', in the critic's and meta-critic's "
+                        "prompts, 'this robot' in the generic instruction (the paper's wording; docs/real-robot.md)")
     p.add_argument("--threads", type=int, default=1, help="torch threads for in-process models")
     p.add_argument("--no-shared-prefix", action="store_true",
                    help="score every prompt in full (in-process critic; default: shared image prefix)")
