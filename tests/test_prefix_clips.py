@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from torchrl_d2r.data import DemoEpisode, PrefixClipDataset, clip_frame_indices, frame_labels, sticky_labels
 
@@ -100,3 +101,33 @@ def test_bad_input():
         PrefixClipDataset([demo], camera="cam", num_demos=3)
     with pytest.raises(ValueError, match="has no camera 'corner2'"):
         PrefixClipDataset([demo], camera="corner2", num_demos=1)
+
+
+def test_frame_labels_are_the_success_of_the_state_each_frame_shows_in_metaworld(demo_episodes):
+    """``d2r collect``'s next.success, aligned by D_sub: replaying the demo's actions in MetaWorld, each frame's
+    label equals MetaWorld's own success predicate (``evaluate_state``) on the state that frame shows."""
+    from conftest import DEMO_SEED, DEMO_TASK
+
+    from torchrl_d2r.envs import make_env
+
+    demo = demo_episodes[0]
+    d_sub = PrefixClipDataset([demo], camera="corner2", num_demos=1, success_once_is_enough=False)
+    env = make_env(DEMO_TASK, seed=DEMO_SEED, max_steps=len(demo))
+    td = env.reset()
+    own = []
+    for a in demo.action:  # state s_t is shown by frame t; the predicate reads the state's observation
+        mw = env.sim_env.unwrapped
+        own.append(bool(mw.evaluate_state(env.last_sim_obs, np.zeros(4))[1]["success"] > 0.5))
+        td["action"] = torch.as_tensor(a)
+        td = env.step(td)["next"]
+    env.close()
+    assert any(own) and not own[0]
+    assert d_sub.labels().tolist() == own
+    first = own.index(True)
+    assert official_first(demo) == first - 1  # the official pairing labels the frame before it
+
+
+def official_first(demo) -> int:
+    official = PrefixClipDataset([demo], camera="corner2", num_demos=1, success_once_is_enough=False,
+                                 alignment="official")
+    return official.labels().tolist().index(True)
