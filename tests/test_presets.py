@@ -113,7 +113,7 @@ def test_d2r_presets_lists_and_prints(capsys):
     out = capsys.readouterr().out
     for p in list_presets():
         row = next(line for line in out.splitlines() if line.startswith(p.name + " "))
-        assert p.which in row and " ".join(p.text.split()[:5]) in row
+        assert p.which in row and p.paper_task in row and " ".join(p.text.split()[:5]) in row
     assert main(["presets", "metaworld/box-close#3"]) == 0
     assert preset("metaworld/box-close#3") in capsys.readouterr().out
     assert main(["presets", "box-close"]) == 2

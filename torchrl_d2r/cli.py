@@ -168,11 +168,11 @@ def _cmd_presets(args: argparse.Namespace) -> int:
         print(f"{p.name}  ({p.paper_task}, {p.which}; the paper's supplementary \"Discovered Instructions\")")
         print(p.text)
         return 0
-    rows = [(p.name, p.which, p.first_words) for p in list_presets()]
+    rows = [(p.name, p.paper_task, p.which, p.first_words) for p in list_presets()]
     width = max(len(r[0]) for r in rows) + 2
-    print(f"{'preset':<{width}}{'which':<32}first words")
-    for name, which, words in rows:
-        print(f"{name:<{width}}{which:<32}{words}")
+    print(f"{'preset':<{width}}{'task (paper)':<20}{'which':<30}first words")
+    for name, task, which, words in rows:
+        print(f"{name:<{width}}{task:<20}{which:<30}{words}")
     print("use as --instruction preset:NAME (evaluate), --initial-instruction preset:NAME (optimize), "
           "reward.instruction=preset:NAME (recipes); `d2r presets NAME` prints the full text")
     return 0
