@@ -28,16 +28,20 @@ def _int_at_least(low: int):
     return parse
 
 
-def _number(low: float, high: float | None = None, *, low_open: bool = False):
-    """An argparse ``type``: a float in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+def _number(low: float | None = None, high: float | None = None, *, low_open: bool = False):
+    """An argparse ``type``: a float in ``[low, high]`` (``(low, high]`` with ``low_open``; no bound where
+    ``None``; never NaN)."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        too_low = value <= low if low_open else value < low
-        if too_low or (high is not None and value > high) or value != value:
-            bounds = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
+        if value != value:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text}")
+        too_low = low is not None and (value <= low if low_open else value < low)
+        if too_low or (high is not None and value > high):
+            bounds = " and ".join(([f"{'>' if low_open else '>='} {low:g}"] if low is not None else [])
+                                  + ([f"<= {high:g}"] if high is not None else []))
             raise argparse.ArgumentTypeError(f"must be {bounds}, got {text}")
         return value
 
@@ -146,8 +150,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _load_d_sub(args: argparse.Namespace):
-    """D_sub and the task instruction from a demo dataset (its d2r.json sidecar gives the defaults)."""
+    """D_sub and the task instruction from a demo dataset: ours (its d2r.json sidecar gives the defaults) or
+    any LeRobot v3 dataset (camera, labels and episodes from the flags)."""
     from torchrl_d2r.data import PrefixClipDataset, open_lerobot_dataset, read_demo_episodes
+    from torchrl_d2r.data.demos import parse_episodes, resolve_camera, success_rule_description
     from torchrl_d2r.data.lerobot_io import check_demos_source, read_sidecar
     from torchrl_d2r.envs.tasks import get_task_info
 
@@ -156,25 +162,91 @@ def _load_d_sub(args: argparse.Namespace):
     except (FileNotFoundError, ValueError) as err:
         raise type(err)(f"--demos {err}") from None
     side = read_sidecar(args.demos) if Path(args.demos).exists() else {}
-    camera = args.camera or side.get("critic_camera")
-    if camera is None:
-        raise ValueError(f"{args.demos}: no d2r.json says which camera the critic reads; pass --camera.")
-    num_test = args.num_test
-    if num_test is None:
-        num_test = get_task_info(side["task"]).num_test_demos if "task" in side else 0
+    camera = resolve_camera(args.demos, args.camera or side.get("critic_camera"))
+    total = open_lerobot_dataset(args.demos).meta.total_episodes
     first = args.first_demo
-    if first < 0:
-        raise ValueError(f"--first-demo must be >= 0, got {first}.")
-    available = open_lerobot_dataset(args.demos).meta.total_episodes
-    wanted = [i for i in range(first, first + args.num_demos + num_test) if i < available]
-    if len(wanted) < args.num_demos:
-        raise ValueError(f"{args.demos} has {available} demos: --first-demo {first} leaves {len(wanted)}, fewer than "
-                         f"--num-demos {args.num_demos}. Lower --first-demo or --num-demos.")
-    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=wanted)
-    d_sub = PrefixClipDataset(demos, camera=camera, num_demos=args.num_demos, num_test=num_test,
-                              success_once_is_enough=not args.raw_labels)
-    task = side.get("instruction") or demos[0].task
-    return d_sub, task
+    if args.episodes and first is not None:
+        raise ValueError(f"--first-demo {first} and --episodes {args.episodes} both choose the episodes; pass one "
+                         f"(e.g. --episodes {first}-{total - 1} instead of --first-demo {first}).")
+    if args.episodes:
+        pool = parse_episodes(args.episodes)
+        what = f"the selection --episodes {args.episodes}"
+    else:  # every episode from --first-demo on, in dataset order
+        first = first or 0
+        pool = list(range(first, total))
+        what = f"the dataset {args.demos}" + (f" from --first-demo {first}" if first else "")
+        if not pool:
+            raise ValueError(f"{args.demos} has {total} demos: --first-demo {first} leaves 0. Lower --first-demo "
+                             f"(at most {total - 1}).")
+    n = len(pool)
+    num_demos = args.num_demos
+    if num_demos is None:  # the official 3, or every episode there is
+        num_demos = min(3, n)
+        if num_demos < 3:
+            print(f"NOTE: {what} has {n} episode(s): all are optimization demos (--num-demos {num_demos}; "
+                  "the default is 3).")
+    elif not 1 <= num_demos <= n:
+        raise ValueError(f"--num-demos {num_demos}: {what} has {n} episode(s); pass --num-demos between 1 and {n}"
+                         + (" or lower --first-demo." if first else "."))
+    rest = n - num_demos
+    num_test = args.num_test
+    if num_test is None:  # the task's official held-out split; 5 (MetaWorld's and the real robot's) otherwise
+        default = get_task_info(side["task"]).num_test_demos if "task" in side else 5
+        num_test = min(default, rest)
+        if num_test < default:
+            print(f"NOTE: held-out test split of {num_test} demo(s) (--num-test {num_test}; the default is {default}): "
+                  f"{what} has {rest} episode(s) after the {num_demos} optimization demos.")
+    elif not 0 <= num_test <= rest:
+        raise ValueError(f"--num-test {num_test}: {what} has {n} episode(s), {rest} after the {num_demos} "
+                         f"optimization demos (--num-demos); pass --num-test {rest} or fewer.")
+    labels = dict(success_key=args.success_key, success_last_k=args.success_last_k,
+                  success_reward_above=args.success_reward_above)
+    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=pool[:num_demos + num_test],
+                               frame_size=args.frame_size, frame_stride=args.frame_stride, **labels)
+    d_sub = PrefixClipDataset(demos, camera=camera, num_demos=num_demos, num_test=num_test,
+                              success_once_is_enough=not args.raw_labels, alignment=args.label_alignment)
+    print(f"demos: camera {camera!r}, episodes {[d.episode_index for d in demos]} (lengths {[len(d) for d in demos]}), "
+          f"labels from {success_rule_description(**labels)}, {args.label_alignment} alignment"
+          + (f", every {args.frame_stride}-th frame" if args.frame_stride > 1 else ""))
+    task = args.task_description or side.get("instruction") or demos[0].task
+    if not task:
+        raise ValueError(f"{args.demos}: the dataset names no task; pass --task-description TEXT.")
+    args._demo_task = side.get("task")
+    return d_sub, task.strip().rstrip(".")  # the generic instruction adds its own period
+
+
+def _instruction(text: str | None, task: str, args: argparse.Namespace) -> str | None:
+    """An instruction argument: ``generic`` (the paper's initial one), ``preset:NAME`` or the text itself."""
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.critics.presets import PRESET_PREFIX, get_preset
+
+    if text == "generic":
+        return generic_instruction(task, real_robot=args.real_robot)
+    if text is not None and text.startswith(PRESET_PREFIX):
+        p = get_preset(text)
+        side_task = getattr(args, "_demo_task", None)
+        if side_task and side_task != p.task:
+            print(f"NOTE: preset {p.name!r} was discovered for {p.task}, but these demos are {side_task}.")
+        return p.text
+    return text
+
+
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from torchrl_d2r.critics.presets import get_preset, list_presets
+
+    if args.name:
+        p = get_preset(args.name)
+        print(f"{p.name}  ({p.paper_task}, {p.which}; the paper's supplementary \"Discovered Instructions\")")
+        print(p.text)
+        return 0
+    rows = [(p.name, p.paper_task, p.which, p.first_words) for p in list_presets()]
+    width = max(len(r[0]) for r in rows) + 2
+    print(f"{'preset':<{width}}{'task (paper)':<20}{'which':<30}first words")
+    for name, task, which, words in rows:
+        print(f"{name:<{width}}{task:<20}{which:<30}{words}")
+    print("use as --instruction preset:NAME (evaluate), --initial-instruction preset:NAME (optimize), "
+          "reward.instruction=preset:NAME (recipes); `d2r presets NAME` prints the full text")
+    return 0
 
 
 def _is_url(spec: str) -> bool:
@@ -238,7 +310,6 @@ def _print_confusion(title: str, c: dict) -> None:
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
-    from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams
@@ -253,7 +324,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         reference=args.reference, real_robot=args.real_robot,
         sampling=SamplingParams(max_new_tokens=args.max_new_tokens, temperature=1.3, top_p=0.97, top_k=50),
     )
-    initial = args.initial_instruction or generic_instruction(task, real_robot=args.real_robot)
+    initial = _instruction(args.initial_instruction or "generic", task, args)
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache)
     result = opt.run()
@@ -282,7 +353,6 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.optim import evaluate_instruction
 
     if args.reward_model:
@@ -293,8 +363,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     instruction = args.instruction
     if args.run is not None:
         instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
-    if instruction == "generic":
-        instruction = generic_instruction(task, real_robot=args.real_robot)
+    instruction = _instruction(instruction, task, args)
     critic = _critic(args)
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name,
@@ -332,7 +401,6 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.critics.registry import make_reward_model
     from torchrl_d2r.optim.evaluate import evaluate_reward_model
 
@@ -340,8 +408,7 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     instruction = args.instruction
     if args.run is not None:
         instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
-    if instruction in (None, "generic"):
-        instruction = generic_instruction(task, real_robot=args.real_robot)
+    instruction = _instruction(instruction or "generic", task, args)
     critic = _critic(args)  # the backend (and its thread/prefix settings)
     _random_weights_notice(critic.backend)
     rng = np.random.default_rng(args.seed)
@@ -378,12 +445,37 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
 def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--demos", required=True, help="LeRobot demo dataset (folder or hub repo id)")
     p.add_argument("--critic", required=True, help="critic model (hub id or folder) or server URL (http://.../v1)")
-    p.add_argument("--camera", default=None, help="image feature the critic reads (default: from d2r.json)")
-    p.add_argument("--num-demos", type=_POSITIVE, default=3, help="optimization demos (default 3)")
-    p.add_argument("--num-test", type=_NON_NEGATIVE, default=None, help="held-out demos after them (default: the task's)")
-    p.add_argument("--first-demo", type=_NON_NEGATIVE, default=0,
-                   help="episode index of the first optimization demo (default 0; the official code starts its "
-                        "real-robot set at 3)")
+    p.add_argument("--camera", default=None,
+                   help="image feature the critic reads, full name (observation.images.front) or short (front); "
+                        "default: from d2r.json, or the dataset's only image feature")
+    p.add_argument("--episodes", default=None, metavar="LIST",
+                   help="episode indices to use, in order (e.g. 0-9 or 0,2,5): the first --num-demos optimize, "
+                        "the next --num-test are held out (default: all, in dataset order, from --first-demo)")
+    p.add_argument("--first-demo", type=_NON_NEGATIVE, default=None, metavar="N",
+                   help="episode index of the first optimization demo: the episodes used are N, N+1, ... "
+                        "(default 0; the official code starts its real-robot set at 3; not with --episodes, "
+                        "which names the episodes itself)")
+    p.add_argument("--num-demos", type=_POSITIVE, default=None,
+                   help="optimization demos (default 3, or every episode of a smaller dataset)")
+    p.add_argument("--num-test", type=_NON_NEGATIVE, default=None,
+                   help="held-out demos after them (default: the task's; 5 for datasets made elsewhere; fewer if "
+                        "the dataset has fewer)")
+    p.add_argument("--task-description", default=None, metavar="TEXT",
+                   help="the task in words, for the generic instruction (default: d2r.json, else the dataset's task)")
+    labels = p.add_mutually_exclusive_group()
+    labels.add_argument("--success-key", default="next.success", metavar="FEATURE",
+                        help="per-frame success label feature, next.* meaning (default next.success)")
+    labels.add_argument("--success-last-k", type=_POSITIVE, default=None, metavar="K",
+                        help="datasets without labels: every episode is a successful demo whose last K frames "
+                             "show success")
+    labels.add_argument("--success-reward-above", type=_number(), default=None, metavar="X",
+                        help="datasets without labels: success where next.reward > X")
+    p.add_argument("--frame-size", type=_POSITIVE, default=224,
+                   help="decoded frames of any resolution are resized to this square size, as the critic does "
+                        "(default 224, the paper's)")
+    p.add_argument("--frame-stride", type=_POSITIVE, default=1, metavar="N",
+                   help="keep every N-th recorded frame (high-fps recordings: fewer clips, a shorter reference demo "
+                        "for the meta-critic; labels stay aligned). Default 1")
     p.add_argument("--answer-rule", choices=["official", "renormalize"], default="official",
                    help="a critic answer that is not exactly 0/1: 'official' (default) counts it as an error (a "
                         "false positive on a negative clip, a false negative on a positive one; no success in RL); "
@@ -392,9 +484,15 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
                    help="also malformed when P(0) + P(1) is below this (e.g. 0.5; for logit-only backends; "
                         "default 0 = off)")
     p.add_argument("--raw-labels", action="store_true", help="turn off 'success once is enough'")
+    p.add_argument("--label-alignment", choices=["frame", "official"], default="frame",
+                   help="frame (default): a frame is labelled with the success of the state it shows (row t-1's "
+                        "next.success); official: row t's next.success, the official code's pairing (exact "
+                        "reproduction; labels the frame before a success a success)")
     p.add_argument("--threshold", type=_number(0.0, 1.0), default=0.5, help="decision threshold on P(1)")
     p.add_argument("--lam", type=_number(0.0), default=0.01, help="λ of TNR + λ·TPR")
-    p.add_argument("--real-robot", action="store_true", help="drop 'simulated' from the prompts")
+    p.add_argument("--real-robot", action="store_true",
+                   help="real-robot demos: 'a robot', not 'a simulated robot', in the critic's and meta-critic's "
+                        "prompts, 'this robot' in the generic instruction (the paper's wording; docs/real-robot.md)")
     p.add_argument("--threads", type=_POSITIVE, default=1, help="torch threads for in-process models")
     p.add_argument("--no-shared-prefix", action="store_true",
                    help="score every prompt in full (in-process critic; default: shared image prefix)")
@@ -465,7 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", choices=["first", "random"], default="first",
                    help="reference demo shown to the meta-critic (official code: the first)")
     p.add_argument("--max-new-tokens", type=_POSITIVE, default=1000, help="meta-critic token budget")
-    p.add_argument("--initial-instruction", default=None, help="default: the paper's generic instruction")
+    p.add_argument("--initial-instruction", default=None,
+                   help="default: the paper's generic instruction; preset:NAME starts from a paper's result "
+                        "(`d2r presets`)")
     p.add_argument("--out", required=True, help="run directory (an existing one is resumed)")
     p.add_argument("--no-racing", action="store_true",
                    help="score every candidate on every clip (default: stop once it cannot beat the incumbent)")
@@ -476,7 +576,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="confusion matrix of an instruction (or of reward models) on D_sub")
     _add_dsub_args(p)
-    p.add_argument("--instruction", default=None, help="instruction text ('generic' = the paper's initial one)")
+    p.add_argument("--instruction", default=None,
+                   help="instruction text, 'generic' (the paper's initial one) or preset:NAME (`d2r presets`)")
     p.add_argument("--run", default=None, help="an optimize run directory (uses its best.json)")
     p.add_argument("--json", default=None, help="write the report here")
     p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
@@ -486,6 +587,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--s3d-weights", default=None, help="roboclip: s3d_howto100m.pth (local path)")
     p.add_argument("--s3d-dict", default=None, help="roboclip: s3d_dict.npy (local path)")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("presets", help="the paper's instructions (generic and discovered), usable as preset:NAME")
+    p.add_argument("name", nargs="?", default=None, help="print this preset's full text")
+    p.set_defaults(func=_cmd_presets)
 
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")
     p.add_argument("--out", required=True, help="model folder")
