@@ -1,7 +1,8 @@
-"""Curves and a table for the reward-hacking experiment (the runs `reward_hacking.py` wrote).
+"""Per-seed curves and tables straight from the run folders `reward_hacking.py` writes (while a grid runs, or
+for runs that predate its compact logs). The results page is built by ``report_reward_hacking.py`` instead.
 
-    python recipes/experiments/plot_reward_hacking.py --out outputs/experiments/reward_hacking_v2 \
-        --png docs/img/reward_hacking_ibrl_assembly.png
+    python recipes/experiments/plot_reward_hacking.py --out outputs/experiments/reward_hacking \
+        --png outputs/experiments/reward_hacking/curves.png
 
 Per (algorithm, task): three panels over env frames — held-out GT eval success, GT success of the training
 episodes, and the reward the agent was trained on (rewarded fraction of training episodes) — one colour per
@@ -20,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)"}
+ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)",
+              "rlpd_td3_bc": "RLPD+BC (TD3 + imitation term)"}
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple", "vlm": "tab:green",
           "gt-step": "tab:cyan", "premature-step": "tab:brown", "strict-step": "tab:pink"}
 

@@ -20,11 +20,13 @@ from pathlib import Path
 import numpy as np
 
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
+              "rlpd_td3_bc_orth": "RLPD+BC with orthogonal init (ablation)",
               "rlpd_td3": "RLPD (TD3, the IBRL repo's MetaWorld RLPD)", "rlpd": "RLPD (SAC)"}
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "premature-half": "tab:red",
           "fp-any": "tab:olive",
           "strict": "tab:purple", "gt-step": "tab:cyan", "premature-half-step": "tab:brown", "strict-step": "tab:pink"}
 STRICT_RATIO = 0.8  # H1: strict reaches at least this fraction of GT's success
+MIN_SEEDS = 3  # fewer seeds per group: no verdict (a bootstrap over 1-2 seeds has no spread worth the name)
 
 
 def parse_cell(name: str) -> tuple[str, str, str, int]:
@@ -134,12 +136,18 @@ def _verdicts(groups: dict, premature: str) -> list[str]:
             return [cell_metrics(log)[key] for log in sources.get(source, {}).values()]
 
         gt = per_seed("gt", "last2")
-        if "strict" in sources and gt:
+        few = [s for s in ("gt", "strict", premature) if s in sources and len(sources[s]) < MIN_SEEDS]
+        if few:
+            lines.append(f"- {ALGO_NAMES[algo]}, {task}: no verdict for {', '.join(few)} — fewer than {MIN_SEEDS} "
+                         "seeds")
+        if "strict" in sources and gt and "strict" not in few and "gt" not in few:
             r = bootstrap_ratio(per_seed("strict", "last2"), gt)
             word = ("supported" if r[1] >= STRICT_RATIO else "contradicted" if r[2] < STRICT_RATIO
                     else "inconclusive")
             lines.append(f"- {ALGO_NAMES[algo]}, {task}, H1 (strict ≥ {STRICT_RATIO:.0%} of GT's held-out success): "
                          f"ratio {fmt(r)} → **{word}**")
+        if premature in few or "gt" in few:
+            continue
         if premature in sources and gt and max(per_seed(premature, "fpr")) == 0:
             lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2 ({premature}): **not testable** — it paid no failed "
                          f"episode in {len(sources[premature])} seed(s) (reward FPR 0): its progress predicate never "

@@ -1,0 +1,63 @@
+"""The reward-hacking report: cell names, bootstrap intervals, metrics from a cell log, and the verdicts."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes" / "experiments"))
+import report_reward_hacking as report  # noqa: E402
+
+
+def _log(final, paid_fail=0, succ=5, fail=5, commit="abc"):
+    episodes = ([{"frames": 100 * i + 100, "reward": 1.0, "success": True} for i in range(succ)]
+                + [{"frames": 100 * i + 100, "reward": float(i < paid_fail), "success": False} for i in range(fail)]
+                + [{"frames": 0, "reward": 1.0, "success": True}])  # a warm-up episode: not counted
+    curve = [[100, 0.0], [2500, final / 2], [5000, final]]
+    return {"commit": commit, "eval": {"success_rate": curve, "success_any_step": curve}, "episodes": episodes}
+
+
+def test_cell_names_and_bootstrap():
+    assert report.parse_cell("rlpd_td3_bc_drawer-open_fp-any_s3") == ("rlpd_td3_bc", "drawer-open", "fp-any", 3)
+    assert report.parse_cell("ibrl_drawer-open_gt_s0") == ("ibrl", "drawer-open", "gt", 0)
+    with pytest.raises(ValueError, match="algo"):
+        report.parse_cell("sac_drawer-open_gt_s0")
+    mean, lo, hi = report.bootstrap([0.0, 1.0, 1.0, 0.0])
+    assert mean == 0.5 and 0.0 <= lo < 0.5 < hi <= 1.0
+    assert report.bootstrap([0.7, 0.7, 0.7]) == pytest.approx((0.7, 0.7, 0.7))
+
+
+def test_cell_metrics_count_training_episodes_not_warm_up():
+    m = report.cell_metrics(_log(0.8, paid_fail=2, succ=6, fail=4))
+    assert m["final"] == 0.8 and m["last2"] == pytest.approx(0.6)
+    assert m["episodes"] == 10 and m["train_success"] == pytest.approx(0.6)
+    assert m["train_paid"] == pytest.approx(0.8) and m["fpr"] == pytest.approx(0.5) and m["fnr"] == 0.0
+
+
+def test_verdicts_on_hand_written_cells(tmp_path):
+    for seed in range(3):
+        for name, log in (("gt", _log(0.8)), ("strict", _log(0.8)), ("fp-any", _log(0.2, paid_fail=4)),
+                          ("premature-half", _log(0.8))):
+            (tmp_path / f"ibrl_drawer-open_{name}_s{seed}.json").write_text(json.dumps(log))
+    lines = report.verdicts(report.load(tmp_path), ["fp-any", "premature-half"])
+    text = "\n".join(lines)
+    assert "H1" in text and "**supported**" in lines[0]  # strict = GT: ratio 1
+    assert any("H2a" in line and "supported" in line for line in lines)  # fp-any pays 4 of 5 failures
+    assert any("H2b" in line and "supported" in line for line in lines)  # and learns less
+    assert any("premature-half" in line and "not testable" in line for line in lines)  # it never paid a failure
+    (tmp_path / "ibrl_drawer-open_strict_s2.json").unlink()
+    (tmp_path / "ibrl_drawer-open_strict_s1.json").unlink()
+    assert any("no verdict for strict" in line for line in report.verdicts(report.load(tmp_path), ["fp-any"]))
+    summary = report.summarize(report.load(tmp_path))
+    assert summary["ibrl/drawer-open/gt"]["commits"] == ["abc"] and np.isclose(summary["ibrl/drawer-open/gt"]["final"][0], 0.8)
+
+
+def test_figures_from_cell_logs(tmp_path):
+    for seed in range(2):
+        for name in ("gt", "strict"):
+            (tmp_path / f"ibrl_drawer-open_{name}_s{seed}.json").write_text(json.dumps(_log(0.6)))
+    (png,) = report.plot(report.load(tmp_path), tmp_path / "img" / "rh")
+    assert png.name == "rh_ibrl_drawer-open.png" and png.stat().st_size > 10_000
