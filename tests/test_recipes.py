@@ -28,8 +28,10 @@ def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False
             f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
     if algo == "ibrl":
         args += ["bc.steps=5", "bc.warmup_episodes=1"]
-    if algo.startswith("rlpd_td3"):
+    if algo.startswith(("rlpd_td3", "rlpd_sac")):
         args[2:2] = ["--config-name", "config" + algo.removeprefix("rlpd")]  # hydra reads it before the overrides
+        args += ["collector.warmup_episodes=1"]
+    if algo == "rlpd_sac_sparse":
         args += ["collector.warmup_episodes=1"]
     res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
     if expect_failure:
@@ -109,6 +111,26 @@ def test_episode_counts_of_a_hand_written_log(tmp_path):
     path.write_text("")
     with pytest.raises(ValueError, match="no episodes logged"):
         _plot_module().episode_counts(path)
+
+
+def test_sac_sparse_config_turns_off_the_entropy_backup(demo_dataset, tmp_path):
+    """config_sac_sparse: RLPD's sparse-task settings reach the loss (no entropy backup, α₀ 0.1, random warm-up)."""
+    run = _run("rlpd_sac_sparse", "gt", demo_dataset, tmp_path)
+    cfg = (tmp_path / "hydra" / ".hydra" / "config.yaml").read_text()
+    assert "backup_entropy: false" in cfg and "alpha_init: 0.1" in cfg
+    (alpha,) = run.rglob("scalars/train/alpha.csv")
+    first = float(alpha.read_text().splitlines()[0].split(",")[1])
+    assert first == pytest.approx(0.1, rel=0.05)
+    assert len((run / "episodes.jsonl").read_text().splitlines()) == 4 + 1  # 1 random warm-up episode
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3_bc"])
+def test_recipe_with_the_time_feature(algo, demo_dataset, tmp_path):
+    """env.time_feature=true: the networks read the 39-d state plus t / max_steps, the demos included."""
+    run = _run(algo, "gt", demo_dataset, tmp_path, extra=["env.time_feature=true"])
+    state = torch.load(run / "checkpoint.pt")["actor"]
+    first = next(v for k, v in state.items() if k.endswith("weight") and v.ndim == 2)
+    assert first.shape[-1] == 40
 
 
 def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):

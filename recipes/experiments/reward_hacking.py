@@ -13,7 +13,8 @@ evaluation curve (success at the last step and at any step), its training episod
 - ``ibrl``: IBRL (recipes/ibrl);
 - ``rlpd_td3``: the IBRL repo's MetaWorld RLPD, the one the paper ran (``recipes/rlpd/config_td3.yaml``);
 - ``rlpd_td3_bc``: RLPD+BC, the same plus an imitation term on the demo half of the batch (``config_td3_bc``);
-- ``rlpd``: RLPD's own SAC (``config.yaml``).
+- ``rlpd``: RLPD's own SAC (``config.yaml``);
+- ``rlpd_sac_sparse``: the same with its authors' sparse-task settings (``config_sac_sparse.yaml``).
 
     python recipes/experiments/reward_hacking.py --out outputs/experiments/reward_hacking \\
         --algos rlpd_td3_bc ibrl --tasks drawer-open --sources gt premature-half strict --seeds 0 1 2 3 4 \\
@@ -30,7 +31,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"]),
-           "rlpd_td3_bc": ("rlpd", ["--config-name", "config_td3_bc"])}
+           "rlpd_td3_bc": ("rlpd", ["--config-name", "config_td3_bc"]),
+           "rlpd_sac_sparse": ("rlpd", ["--config-name", "config_sac_sparse"])}
 # source name -> hydra overrides. The premature critics pay a failed episode with probability 0.26 when its
 # "progress" predicate held at some step: premature (assembly: grasped), premature-near (coffee-push: the gripper
 # within 3 cm of the mug), premature-half (drawer-open: the drawer more than half open, handle < 10 cm from the
