@@ -1,7 +1,8 @@
 """Gradient updates/s of IBRLLoss, EnsembleTD3Loss and RLPDLoss (state and pixel inputs, CPU, batch 256).
 
 Usage:
-    .venv/bin/python benchmarks/loss_speed.py [--updates 30] [--batch 256] [--threads 1] [--wide 1024]
+    .venv/bin/python benchmarks/loss_speed.py [--updates 30] [--batch 256] [--threads 1] [--wide 1024] \
+        [--device cpu|cuda] [--state-only]
 
 One update = loss forward, backward of all loss terms, an Adam step per network and a soft target update.
 State: 39-d MetaWorld observations, 256x256 networks, 10 Q heads each (the recipes' defaults; IBRL and TD3 take
@@ -76,25 +77,28 @@ def _batch(n: int, pixels: bool) -> TensorDict:
 
 
 def updates_per_second(kind: str, pixels: bool, n_updates: int, batch: int, heads: int = 10,
-                       width: int = 256) -> float:
+                       width: int = 256, device: str = "cpu") -> float:
     torch.manual_seed(0)
-    actor, q, bc = _nets(kind, pixels, heads=heads, width=width)
+    actor, q, bc = (net.to(device) for net in _nets(kind, pixels, heads=heads, width=width))
+    spec = SPEC.to(device)
     if kind == "ibrl":
-        loss = IBRLLoss(actor, q, bc, action_spec=SPEC, num_min_qvalue_nets=2)
+        loss = IBRLLoss(actor, q, bc, action_spec=spec, num_min_qvalue_nets=2)
         keys = ("loss_actor", "loss_qvalue")
         tau = 0.01
     elif kind == "td3":
-        loss = EnsembleTD3Loss(actor, q, action_spec=SPEC, num_min_qvalue_nets=2)
+        loss = EnsembleTD3Loss(actor, q, action_spec=spec, num_min_qvalue_nets=2)
         keys = ("loss_actor", "loss_qvalue")
         tau = 0.01
     else:
-        loss = RLPDLoss(actor, q, action_spec=SPEC)
+        loss = RLPDLoss(actor, q, action_spec=spec)
         keys = ("loss_actor", "loss_qvalue", "loss_alpha")
         tau = 0.005
     loss.make_value_estimator(gamma=0.99)
+    loss.to(device)
     optim = torch.optim.Adam([p for p in loss.parameters() if p.requires_grad], lr=3e-4)
     updater = SoftUpdate(loss, tau=tau)
-    data = _batch(batch, pixels)
+    data = _batch(batch, pixels).to(device)
+    sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else (lambda: None)
 
     def step():
         out = loss(data)
@@ -104,9 +108,11 @@ def updates_per_second(kind: str, pixels: bool, n_updates: int, batch: int, head
         updater.step()
 
     step()  # warm-up
+    sync()
     start = time.perf_counter()
     for _ in range(n_updates):
         step()
+    sync()
     return n_updates / (time.perf_counter() - start)
 
 
@@ -117,15 +123,18 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--wide", type=int, nargs="*", default=[], metavar="W",
                         help="also time the state losses with W x W networks")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N")
+    parser.add_argument("--state-only", action="store_true", help="skip the pixel rows")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"{'loss':<10} {'input':<7} {'width':>6} {'updates/s':>10} {'ratio':>7}")
+    print(f"{'loss':<10} {'input':<7} {'width':>6} {'updates/s':>10} {'ratio':>7}   (device {args.device})")
     base = None
-    rows = [(kind, pixels, 256) for kind in ("ibrl", "td3", "rlpd") for pixels in (False, True)]
+    inputs = (False,) if args.state_only else (False, True)
+    rows = [(kind, pixels, 256) for kind in ("ibrl", "td3", "rlpd") for pixels in inputs]
     rows += [(kind, False, w) for w in args.wide for kind in ("ibrl", "td3", "rlpd")]
     for kind, pixels, width in rows:
         n = args.updates if not pixels else max(3, args.updates // 10)
-        ups = updates_per_second(kind, pixels, n, args.batch, width=width)
+        ups = updates_per_second(kind, pixels, n, args.batch, width=width, device=args.device)
         base = base or ups
         print(f"{kind:<10} {'pixels' if pixels else 'state':<7} {width:>6} {ups:10.2f} {ups / base:7.3f}",
               flush=True)
