@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import re
 
+import pytest
+
 from torchrl_d2r.cli import main
 
 
@@ -36,17 +38,83 @@ def test_optimize_and_evaluate_on_real_demos_with_the_tiny_model(demo_dataset, t
     # resuming a finished run changes nothing
     assert main(args) == 0
     assert json.loads((run / "best.json").read_text())["instruction"] == best["instruction"]
-    # evaluate: the run's best instruction, confusion matrix as JSON
+    # the run recorded its split and decision settings
+    data = json.loads((run / "data.json").read_text())
+    assert data["demos"] == str(demo_dataset.resolve()) and data["episodes"] == best["demo_episodes"]
+    assert (data["optimize_episodes"], data["test_episodes"], data["num_demos"], data["num_test"]) == ([0], [1], 1, 1)
+    assert data["camera"] == "corner2" and data["lam"] == 0.01 and data["answer_rule"] == "official"
+    # resuming it on another split or threshold is refused before any model is loaded
+    capsys.readouterr()
+    assert main([*args[:-2], "--threshold", "0.7", "--out", str(run)]) == 2
+    assert "holds a run on other demos or settings" in capsys.readouterr().err
+    # evaluate: the run's best instruction on the run's own split (no split flags: the dataset's 3 episodes
+    # would otherwise give 3 optimization demos and no test split), confusion matrix as JSON
     report = tmp_path / "eval.json"
     assert main(["evaluate", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--run", str(run),
-                 "--num-demos", "1", "--num-test", "1", "--json", str(report)]) == 0
+                 "--json", str(report)]) == 0
     got = json.loads(report.read_text())
+    assert got["demo_episodes"] == best["demo_episodes"] == [0, 1]
     assert got["instruction"] == best["instruction"] and got["optimize"]["malformed"] == best["malformed"]["optimize"]
-    assert got["backend"]["cache_hits"] == 200 and "critic backend:" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"split and settings from the run ({run / 'data.json'})" in out and "test episodes [1]" in out
+    assert got["backend"]["cache_hits"] == 200 and "critic backend:" in out
     assert json.loads((run / "evaluations.jsonl").read_text().splitlines()[-1])["optimize"] == got["optimize"]
     assert got["optimize"]["confusion"] == best["confusion"]
     assert got["scores_from_cache"] == 200  # both splits from the finished run's score cache: nothing scored twice
+    # a split flag given with another value than the run's is an error naming it
+    evaluate = ["evaluate", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--run", str(run)]
+    assert main([*evaluate, "--num-test", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--num-test 0 differs from the run's 1" in err and "drop --num-test to reuse the run's split" in err
+    assert "evaluate without --run" in err
+    assert main([*evaluate, "--num-test", "1", "--num-demos", "1", "--json", str(report)]) == 0  # the same: fine
+    assert json.loads(report.read_text())["demo_episodes"] == [0, 1]
     assert main(["evaluate", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path)]) == 2
+    # a run directory from before data.json: the command's own flags, with a NOTE
+    (run / "data.json").unlink()
+    capsys.readouterr()
+    assert main([*evaluate, "--num-demos", "1", "--num-test", "0", "--json", str(report)]) == 0
+    assert "has no data.json" in capsys.readouterr().out and json.loads(report.read_text())["demo_episodes"] == [0]
+
+
+def _fake_run(tmp_path, demo_dataset, **changes):
+    """A run directory with a best.json and a data.json as `d2r optimize` writes them (no optimization)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best.json").write_text(json.dumps({"instruction": "Is it done?"}))
+    data = {"demos": str(demo_dataset.resolve()), "camera": "corner2", "episodes": [1, 2],
+            "optimize_episodes": [1], "test_episodes": [2], "num_demos": 1, "num_test": 1,
+            "task_description": "push the mug", "label_alignment": "frame", "raw_labels": False, "frame_size": 224,
+            "frame_stride": 1, "success_key": "next.success", "success_last_k": None, "success_reward_above": None,
+            "threshold": 0.5, "lam": 0.01, "answer_rule": "official", "min_answer_mass": 0.0, "real_robot": False}
+    (run / "data.json").write_text(json.dumps({**data, **changes}))
+    return run
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--num-demos", "2"], "--num-demos 2 differs from the run's 1"),
+    (["--episodes", "0-2"], "--episodes 0-2 differs from the run's 1,2"),
+    (["--first-demo", "0"], "--first-demo 0 differs from the run's episodes 1,2"),
+    (["--camera", "corner2_84"], "--camera corner2_84 differs from the run's corner2"),
+    (["--lam", "0.5"], "--lam 0.5 differs from the run's 0.01"),
+    (["--threshold", "0.7"], "--threshold 0.7 differs from the run's 0.5"),
+    (["--answer-rule", "renormalize"], "--answer-rule renormalize differs from the run's official"),
+    (["--success-last-k", "5"], "--success-last-k 5 differs from the run's (not set)"),
+    (["--raw-labels"], "--raw-labels True differs from the run's False"),
+    (["--frame-stride", "2"], "--frame-stride 2 differs from the run's 1"),
+    (["--task-description", "close the box"], "--task-description 'close the box' differs"),
+])
+def test_evaluate_run_refuses_a_flag_that_changes_the_runs_split(flags, message, demo_dataset, tmp_path, capsys):
+    run = _fake_run(tmp_path, demo_dataset)
+    assert main(["evaluate", "--demos", str(demo_dataset), "--critic", "unused", "--run", str(run), *flags]) == 2
+    err = capsys.readouterr().err
+    assert message in err and f"drop {flags[0]} to reuse the run's split" in err, err
+
+
+def test_evaluate_run_needs_the_runs_dataset(demo_dataset, tmp_path, capsys):
+    run = _fake_run(tmp_path, demo_dataset, demos="/somewhere/else")
+    assert main(["evaluate", "--demos", str(demo_dataset), "--critic", "unused", "--run", str(run)]) == 2
+    assert "is not the run's dataset /somewhere/else" in capsys.readouterr().err
 
 
 def test_evaluate_refuses_when_the_server_answers_http_500(demo_dataset, monkeypatch, capsys):

@@ -211,8 +211,111 @@ def _load_d_sub(args: argparse.Namespace):
     task = args.task_description or side.get("instruction") or demos[0].task
     if not task:
         raise ValueError(f"{args.demos}: the dataset names no task; pass --task-description TEXT.")
+    task = task.strip().rstrip(".")  # the generic instruction adds its own period
     args._demo_task = side.get("task")
-    return d_sub, task.strip().rstrip(".")  # the generic instruction adds its own period
+    used = [d.episode_index for d in demos]
+    args._run_data = {  # what `d2r optimize` writes to RUN/data.json (_RUN_DATA), and `evaluate --run` reuses
+        "demos": _resolved_demos(args.demos), "camera": camera, "episodes": used,
+        "optimize_episodes": used[:num_demos], "test_episodes": used[num_demos:],
+        "num_demos": num_demos, "num_test": num_test, "task_description": task,
+        **{key: getattr(args, key) for key in _RUN_DATA_FLAGS},
+    }
+    return d_sub, task
+
+
+# ---- the run's D_sub and decision settings (RUN/data.json): written by optimize, reused by evaluate --run ----
+_RUN_DATA = "data.json"
+# flags kept as given (their argparse dest names); the split (episodes, counts), camera and task are resolved
+_RUN_DATA_FLAGS = ("label_alignment", "raw_labels", "frame_size", "frame_stride", "success_key", "success_last_k",
+                   "success_reward_above", "threshold", "lam", "answer_rule", "min_answer_mass", "real_robot")
+
+
+def _resolved_demos(demos: str) -> str:
+    """A local dataset as its absolute path; a hub repo id as given."""
+    path = Path(demos)
+    return str(path.resolve()) if path.exists() else demos
+
+
+def _dsub_defaults() -> dict:
+    """The defaults of the flags in ``_RUN_DATA_FLAGS``, from the parser's own definitions (:func:`_add_dsub_args`):
+    ``evaluate --run`` counts a flag whose value is its default as not given (so ``--frame-size 224``, the default,
+    reuses the run's frame size without a word)."""
+    p = argparse.ArgumentParser(add_help=False)
+    _add_dsub_args(p)
+    return {dest: p.get_default(dest) for dest in _RUN_DATA_FLAGS}
+
+
+def _write_run_data(args: argparse.Namespace, *, check_only: bool = False) -> None:
+    """``d2r optimize``: RUN/data.json holds the D_sub and decision settings the run used; a resumed run must
+    match it. ``check_only``: compare with an existing file, write nothing."""
+    import json
+
+    path = Path(args.out) / _RUN_DATA
+    if path.is_file():
+        old = json.loads(path.read_text())
+        diff = [k for k in sorted(set(old) | set(args._run_data)) if old.get(k) != args._run_data.get(k)]
+        if diff:
+            raise ValueError(f"{args.out} holds a run on other demos or settings ({path}: "
+                             + ", ".join(f"{k} {old.get(k)!r}, now {args._run_data.get(k)!r}" for k in diff)
+                             + "); use a new --out.")
+    elif not check_only:
+        path.write_text(json.dumps(args._run_data, indent=2))
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _reuse_run_data(args: argparse.Namespace) -> None:
+    """``d2r evaluate --run RUN``: every D_sub and decision setting not given comes from RUN/data.json; one
+    given with another value, or other ``--demos``, is an error naming the flag. A run written before data.json
+    existed: the command's own flags, with a NOTE."""
+    import json
+
+    from torchrl_d2r.data.demos import parse_episodes, resolve_camera
+
+    run = Path(args.run)
+    path = run / _RUN_DATA
+    if not path.is_file():
+        print(f"NOTE: {run} has no {_RUN_DATA} (a run from before d2r recorded its split): D_sub and the decision "
+              "settings come from this command's flags, which must match the run's (its settings.json lists its "
+              "demo_episodes).")
+        return
+    data = json.loads(path.read_text())
+    fix = "or evaluate without --run."
+
+    def conflict(flag: str, given, theirs) -> ValueError:
+        return ValueError(f"{flag} {given} differs from the run's {theirs} ({path}): drop {flag} to reuse the run's "
+                          f"split and settings, {fix}")
+
+    if _resolved_demos(args.demos) != data["demos"]:
+        raise ValueError(f"--demos {args.demos} is not the run's dataset {data['demos']} ({path}): pass --demos "
+                         f"{data['demos']}, {fix}")
+    defaults = _dsub_defaults()
+    n, eps = data["num_demos"] + data["num_test"], data["episodes"]
+    for dest in ("num_demos", "num_test"):
+        if getattr(args, dest) is not None and getattr(args, dest) != data[dest]:
+            raise conflict(_flag(dest), getattr(args, dest), data[dest])
+    if args.episodes and parse_episodes(args.episodes)[:n] != eps:
+        raise conflict("--episodes", args.episodes, ",".join(map(str, eps)))
+    if args.first_demo is not None and list(range(args.first_demo, args.first_demo + n)) != eps:
+        raise conflict("--first-demo", args.first_demo, f"episodes {','.join(map(str, eps))}")
+    if args.camera is not None and resolve_camera(args.demos, args.camera) != data["camera"]:
+        raise conflict("--camera", args.camera, data["camera"])
+    if args.task_description is not None and args.task_description.strip().rstrip(".") != data["task_description"]:
+        raise conflict("--task-description", repr(args.task_description), repr(data["task_description"]))
+    for dest in _RUN_DATA_FLAGS:
+        given = getattr(args, dest)
+        if given != defaults[dest] and given != data[dest]:
+            raise conflict(_flag(dest), given, "(not set)" if data[dest] is None else data[dest])
+    args.episodes, args.first_demo = ",".join(map(str, eps)), None
+    args.num_demos, args.num_test = data["num_demos"], data["num_test"]
+    args.camera, args.task_description = data["camera"], data["task_description"]
+    for dest in _RUN_DATA_FLAGS:
+        setattr(args, dest, data[dest])
+    print(f"split and settings from the run ({path}): demos {data['demos']}, camera {data['camera']!r}, "
+          f"optimization episodes {data['optimize_episodes']}, test episodes {data['test_episodes']}, "
+          + ", ".join(f"{_flag(k)[2:]} {data[k]}" for k in _RUN_DATA_FLAGS if data[k] is not None))
 
 
 def _instruction(text: str | None, task: str, args: argparse.Namespace) -> str | None:
@@ -315,6 +418,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from torchrl_d2r.vlm import SamplingParams
 
     d_sub, task = _load_d_sub(args)
+    _write_run_data(args, check_only=True)  # a resumed run on other demos or settings stops before any work
     critic = _critic(args)
     metas = [critic.backend if m == args.critic else _backend(args, m) for m in args.meta]
     _random_weights_notice(critic.backend, *metas)
@@ -328,6 +432,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache)
     result = opt.run()
+    _write_run_data(args)  # after run(): settings.json has accepted this directory (a new or a matching run)
     plots = write_run_plots(opt, result)
     _print_confusion("before (optimization set)", result.initial["confusion"])
     _print_confusion("after  (optimization set)", result.confusion)
@@ -355,6 +460,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     from torchrl_d2r.optim import evaluate_instruction
 
+    if args.run is not None:
+        _reuse_run_data(args)
     if args.reward_model:
         return _evaluate_reward_models(args)
     if (args.instruction is None) == (args.run is None):
@@ -578,7 +685,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_dsub_args(p)
     p.add_argument("--instruction", default=None,
                    help="instruction text, 'generic' (the paper's initial one) or preset:NAME (`d2r presets`)")
-    p.add_argument("--run", default=None, help="an optimize run directory (uses its best.json)")
+    p.add_argument("--run", default=None,
+                   help="an optimize run directory: its best.json's instruction, on the run's own split and settings "
+                        "(RUN/data.json; a D_sub/decision flag given with another value is an error)")
     p.add_argument("--json", default=None, help="write the report here")
     p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
                    help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
