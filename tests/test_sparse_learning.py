@@ -20,7 +20,7 @@ from torchrl.objectives import BCLoss, SoftUpdate
 from sparse_reach import SparseReachEnv, scripted_policy
 from torchrl_d2r.objectives import (EnsembleTD3Loss, IBRLActor, IBRLLoss, make_deterministic_actor,
                                     make_ensemble_qvalue)
-from torchrl_d2r.training import evaluate_policy, to_training_data, transition_keys
+from torchrl_d2r.training import evaluate_policy, optimize_step, to_training_data, transition_keys
 
 GAMMA, N_STEP, HIDDEN = 0.99, 3, (64, 64)
 KEYS = transition_keys(False, n_steps=N_STEP)
@@ -46,13 +46,7 @@ def _train(loss, policy, rb, env, *, episodes, updates_per_episode, extra_keys=(
         with set_exploration_type(ExplorationType.RANDOM):
             rb.extend(_transitions(_episodes(env, policy, 1), *extra_keys))
         for _ in range(updates_per_episode):
-            out = loss(rb.sample())
-            for opt in optims:
-                opt.zero_grad()
-            sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
-            for opt in optims:
-                opt.step()
-            updater.step()
+            optimize_step(loss, rb.sample(), optims, updater)
         if after_episode is not None:
             after_episode()
 

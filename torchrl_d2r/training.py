@@ -13,7 +13,7 @@ from torchrl_d2r.envs import make_env
 from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, TimeFeature,
                                     VLMRewardTransform)
 
-__all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
+__all__ = ["REWARD_SOURCES", "augment_pixels", "optimize_step", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
            "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
@@ -178,6 +178,25 @@ def _n_step(flat: TensorDictBase, n_steps: int, gamma: float) -> TensorDictBase:
         parts.append(out)
         start = end
     return torch.cat(parts, 0)
+
+
+def optimize_step(loss, batch: TensorDictBase, optimizers, updater=None) -> TensorDictBase:
+    """One gradient update: ``loss(batch)``, one backward of the sum of its ``loss_*`` outputs, a step of every
+    optimizer, then the target networks' soft update. Each loss term reaches only its own network's parameters,
+    so one backward serves every optimizer. Returns the loss outputs.
+
+    Examples:
+        >>> out = optimize_step(loss, rb.sample(), [critic_optim, actor_optim], SoftUpdate(loss, tau=0.01))  # doctest: +SKIP
+    """
+    out = loss(batch)
+    for opt in optimizers:
+        opt.zero_grad()
+    sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
+    for opt in optimizers:
+        opt.step()
+    if updater is not None:
+        updater.step()
+    return out
 
 
 def augment_pixels(batch: TensorDictBase, *, pad: int = 4) -> TensorDictBase:

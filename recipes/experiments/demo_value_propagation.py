@@ -56,6 +56,8 @@ def run_variant(demos_path: str, overrides: list[str], *, config: str, updates: 
     sys.path.insert(0, str(ROOT / "recipes" / "rlpd"))
     import utils as rlpd
 
+    from torchrl_d2r.training import optimize_step
+
     cfg = _compose(demos_path, [f"env.seed={seed}", f"collector.warmup_episodes={random_episodes}", *overrides],
                    config)
     torch.manual_seed(seed)
@@ -70,13 +72,7 @@ def run_variant(demos_path: str, overrides: list[str], *, config: str, updates: 
     thirds = demo_thirds(demos, horizon)
     rows, start = {}, time.perf_counter()
     for step in range(1, updates + 1):
-        out = loss(rb.sample())
-        for opt in optimizers:
-            opt.zero_grad()
-        sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
-        for opt in optimizers:
-            opt.step()
-        updater.step()
+        optimize_step(loss, rb.sample(), optimizers, updater)
         if step in checkpoints:
             rows[step] = measure(loss, demos, thirds, cfg.optim.gamma, horizon)
     env.close(raise_if_closed=False)

@@ -15,7 +15,7 @@ import time
 import hydra
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_policy, finish_run,
-                                  log_metrics, recipe_device, reward_monitor, start_run)
+                                  log_metrics, optimize_step, recipe_device, reward_monitor, start_run)
 from utils import (make_collector, make_environment, make_loss_module, make_optimizers, make_policy, make_replay_buffer,
                    make_rlpd_agent, make_transitions, train_metrics, warm_up_randomly)
 
@@ -44,14 +44,7 @@ def main(cfg):
         rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
-            out = loss(augment_pixels(rb.sample().to(device)))
-            for opt in optimizers:
-                opt.zero_grad()
-            # each loss reaches only its own parameters, so one backward serves every optimizer
-            sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
-            for opt in optimizers:
-                opt.step()
-            updater.step()
+            out = optimize_step(loss, augment_pixels(rb.sample().to(device)), optimizers, updater)
             metrics = train_metrics(out)
         metrics.update(batch_metrics(batch, monitor))
         metrics["time/elapsed"] = time.perf_counter() - start
