@@ -82,12 +82,21 @@ def test_ibrl_gradients_go_only_to_their_own_network():
     assert all(p.grad is None and not p.requires_grad for p in loss.bc_actor_network.parameters())
 
 
-def test_ibrl_leaves_the_input_unchanged():
+def _check_unchanged_but_priority(td, before, loss):
+    """TorchRL's losses leave their input unchanged except the priority key, where they write the TD error."""
+    key = loss.tensor_keys.priority
+    assert set(td.keys(True)) == set(before.keys(True)) | {key}
+    assert (td.exclude(key) == before).all()
+    prio = td.get(key)
+    assert prio.shape == td.shape and not prio.requires_grad and (prio >= 0).all()
+
+
+def test_ibrl_leaves_the_input_unchanged_except_the_priority():
     loss = _ibrl()
     td = _data()
     before = td.clone()
     loss(td)
-    assert (td == before).all() and set(td.keys(True)) == set(before.keys(True))
+    _check_unchanged_but_priority(td, before, loss)
 
 
 def test_ibrl_target_matches_a_direct_computation():
@@ -206,7 +215,7 @@ def test_ibrl_actor_in_a_collector():
 
 # ---- ensemble TD3 (the IBRL repo's RLPD agent) -----------------------------------------------
 
-def test_td3_gradients_go_only_to_their_own_network_and_input_unchanged():
+def test_td3_gradients_go_only_to_their_own_network_and_input_unchanged_but_the_priority():
     loss = _td3(num_min_qvalue_nets=2)
     td = _data()
     before = td.clone()
@@ -217,7 +226,7 @@ def test_td3_gradients_go_only_to_their_own_network_and_input_unchanged():
     loss(td)["loss_qvalue"].backward()
     assert all(g is not None for g in _grads(loss.qvalue_network_params))
     assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.actor_network_params))
-    assert (td == before).all() and set(td.keys(True)) == set(before.keys(True))
+    _check_unchanged_but_priority(td, before, loss)
     assert "bc_action_chosen" not in loss(td).keys()
 
 
@@ -262,12 +271,121 @@ def test_rlpd_gradients_go_only_to_their_own_network():
     assert all(g is None or g.abs().sum() == 0 for g in _grads(loss.actor_network_params))
 
 
-def test_rlpd_leaves_the_input_unchanged():
+def test_rlpd_leaves_the_input_unchanged_except_the_priority():
     loss = _rlpd()
     td = _data()
     before = td.clone()
     loss(td)
-    assert (td == before).all()
+    _check_unchanged_but_priority(td, before, loss)
+
+
+# ---- what the three losses share: priority, value estimators, constructors --------------------
+
+_LOSSES = {"ibrl": _ibrl, "td3": _td3, "rlpd": _rlpd}
+
+
+class _PyTree:
+    """A sum/min "segment tree" in plain torch: the API PrioritizedSampler uses. The pinned stack's torchrl
+    C++ extension does not load against torch 2.11 (undefined symbol), so torchrl's own trees are None here."""
+
+    def __init__(self, capacity, reduce):
+        self.values, self.reduce = torch.zeros(capacity, dtype=torch.float64), reduce
+
+    def __getitem__(self, index):
+        return self.values[torch.as_tensor(index)]
+
+    def __setitem__(self, index, value):
+        self.values[torch.as_tensor(index)] = torch.as_tensor(value, dtype=torch.float64)
+
+    def query(self, start, end):
+        v = self.values[start:end]
+        return float(v.sum() if self.reduce == "sum" else v.min())
+
+    def scan_lower_bound(self, mass):
+        return torch.searchsorted(self.values.cumsum(0), torch.as_tensor(mass, dtype=torch.float64)).numpy()
+
+
+def _prioritized_rb(priority_key):
+    from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
+    from torchrl.data.replay_buffers.samplers import SumSegmentTreeFp32
+
+    class Sampler(PrioritizedSampler):
+        def _init(self):
+            if SumSegmentTreeFp32 is not None:  # torchrl's extension works: use its trees
+                return super()._init()
+            self._sum_tree, self._min_tree = _PyTree(self._max_capacity, "sum"), _PyTree(self._max_capacity, "min")
+            self._max_priority = None
+
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(64), sampler=Sampler(64, alpha=0.7, beta=0.5),
+                                  batch_size=B, priority_key=priority_key)
+
+
+@pytest.mark.parametrize("name", list(_LOSSES))
+def test_priority_is_the_td_error_and_feeds_a_prioritized_buffer(name):
+    loss = _LOSSES[name]()
+    rb = _prioritized_rb(loss.tensor_keys.priority)
+    rb.extend(_data())
+    batch = rb.sample()
+    out = loss(batch)
+    prio = batch.get(loss.tensor_keys.priority)
+    # the max over heads of the squared TD error of each transition (TorchRL's TD3Loss/REDQLoss reduction)
+    want = (out["pred_value"] - out["target_value"].unsqueeze(-1)).pow(2).max(-1).values
+    assert prio.shape == batch.shape and torch.allclose(prio, want)
+    rb.update_tensordict_priority(batch)
+    sampler = rb._sampler
+    index = batch["index"]
+    stored = torch.as_tensor(sampler._sum_tree[index], dtype=torch.float32)
+    expected = (prio + sampler._eps).pow(sampler._alpha)
+    # an index sampled twice keeps one of its two priorities
+    same = index[:, None] == index[None, :]
+    assert (((stored[:, None] - expected[None, :]).abs() < 1e-4 * expected.max()) & same).any(-1).all()
+    loss.set_keys(priority="my_priority")
+    loss(batch)
+    assert "my_priority" in batch.keys()
+
+
+def _has_torchrl_trees() -> bool:
+    from torchrl.data.replay_buffers.samplers import SumSegmentTreeFp32
+
+    return SumSegmentTreeFp32 is not None
+
+
+@pytest.mark.skipif(not _has_torchrl_trees(), reason="torchrl's C++ extension does not load against this torch build")
+def test_priority_with_torchrls_own_prioritized_buffer():
+    from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer
+
+    loss = _td3()
+    rb = TensorDictPrioritizedReplayBuffer(alpha=0.7, beta=0.5, storage=LazyTensorStorage(64), batch_size=B)
+    rb.extend(_data())
+    batch = rb.sample()
+    loss(batch)
+    rb.update_tensordict_priority(batch)
+    assert torch.isfinite(rb.sample()["priority_weight"]).all()
+
+
+@pytest.mark.parametrize("name", list(_LOSSES))
+def test_trajectory_value_estimators_are_refused_with_the_reason(name):
+    from torchrl.objectives import ValueEstimators
+
+    loss = _LOSSES[name]()
+    for vt in (ValueEstimators.TD1, ValueEstimators.TDLambda):
+        with pytest.raises(ValueError, match="no trajectory"):
+            loss.make_value_estimator(vt, gamma=0.9)
+    with pytest.raises(NotImplementedError, match="TD0"):
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=0.9)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.5)
+    assert loss.value_estimator.gamma == 0.5
+
+
+@pytest.mark.parametrize("name", list(_LOSSES))
+def test_shared_constructor(name):
+    loss = _LOSSES[name]()
+    assert torch.equal(loss.min_action, -torch.ones(ACT)) and torch.equal(loss.max_action, torch.ones(ACT))
+    assert loss.reduction == "mean" and loss.loss_function == "l2"
+    assert loss.target_qvalue_network_params is not None
+    none = _LOSSES[name](reduction="none")
+    out = none(_data())
+    assert out["loss_qvalue"].shape == (B,) and out["loss_actor"].shape == (B,)
 
 
 @pytest.mark.parametrize("backup_entropy", [True, False])

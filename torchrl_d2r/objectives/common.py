@@ -7,8 +7,10 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
+from tensordict.nn import TensorDictModule
+from torchrl.data import TensorSpec
 from torchrl.objectives import LossModule, ValueEstimators
-from torchrl.objectives.utils import default_value_kwargs
+from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, default_value_kwargs
 
 __all__ = ["EnsembleCriticLoss", "action_bounds"]
 
@@ -29,7 +31,24 @@ def action_bounds(action_spec, bounds) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class EnsembleCriticLoss(LossModule):
-    """Base of the actor / Q-ensemble losses: ``qvalue_network`` writes ``state_action_value`` ``[..., H]``."""
+    """Base of the actor / Q-ensemble losses: ``qvalue_network`` writes ``state_action_value`` ``[..., H]``.
+
+    It holds what the subclasses' constructors share (the ``gamma`` refusal, the functional actor and critic
+    with their optional target parameters, the action bounds as ``min_action``/``max_action`` buffers, the
+    loss function and the reduction), the accepted keys, the Q-ensemble call, the priority write and the
+    value estimator.
+
+    Args:
+        actor_network: the actor.
+        qvalue_network: the Q ensemble.
+
+    Keyword Args:
+        action_spec / bounds: the action bounds (one of the two).
+        delay_actor, delay_qvalue: keep target parameters for the actor / the critic.
+        loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+        gamma: refused (``TypeError``): pass it to :meth:`make_value_estimator`.
+        reduction: ``"mean"``, ``"sum"`` or ``"none"``.
+    """
 
     @dataclass
     class _AcceptedKeys:
@@ -57,6 +76,31 @@ class EnsembleCriticLoss(LossModule):
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
 
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        qvalue_network: TensorDictModule,
+        *,
+        action_spec: TensorSpec | None = None,
+        bounds: tuple | None = None,
+        delay_actor: bool = True,
+        delay_qvalue: bool = True,
+        loss_function: str = "l2",
+        gamma: float | None = None,
+        reduction: str = "mean",
+    ) -> None:
+        if gamma is not None:
+            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
+        super().__init__()
+        self._in_keys = None
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
+        self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=delay_qvalue)
+        low, high = action_bounds(action_spec, bounds)
+        self.register_buffer("min_action", low)
+        self.register_buffer("max_action", high)
+        self.loss_function = loss_function
+        self.reduction = reduction
+
     # ---- keys -----------------------------------------------------------------------------------
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:
@@ -82,6 +126,12 @@ class EnsembleCriticLoss(LossModule):
         with params.to_module(self.qvalue_network):
             return self.qvalue_network(td)[self.tensor_keys.state_action_value]  # [..., H]
 
+    def _write_priority(self, tensordict: TensorDictBase, td_error: torch.Tensor) -> None:
+        """Writes the TD error (detached, the batch's shape: the max over heads of the squared error) into the
+        input tensordict under ``tensor_keys.priority``, as TorchRL's ``TD3Loss`` and ``REDQLoss`` do, so a
+        :class:`~torchrl.data.TensorDictPrioritizedReplayBuffer` can ``update_tensordict_priority`` from it."""
+        tensordict.set(self.tensor_keys.priority, td_error.detach().reshape(tensordict.shape))
+
     def _reduce_loss(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
         weights = tensordict.get(self.tensor_keys.priority_weight, None)
         if weights is not None:
@@ -93,18 +143,33 @@ class EnsembleCriticLoss(LossModule):
         return loss
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """TD0 by default; TD1/TD(λ) for n-step-like targets. ``gamma`` goes here, not in the constructor."""
-        from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator
+        """TD(0), the only estimator these losses take. ``gamma`` goes here, not in the constructor.
+
+        n-step targets come from the data, not the estimator: TorchRL's ``MultiStep`` writes n-step rewards and
+        ``steps_to_next_obs``, and TD(0) discounts the bootstrap by γⁿ (``torchrl_d2r.training.to_training_data``).
+
+        Raises:
+            ValueError: TD(1) or TD(λ). They compute returns along the batch's time dimension, and the recipes
+                (and any replay buffer sampling transitions) hand these losses flat batches of independently
+                sampled transitions: there is no trajectory, so the "return" would mix unrelated transitions
+                without a word.
+            NotImplementedError: any other estimator (GAE, V-trace need a state-value network).
+        """
+        from torchrl.objectives.value import TD0Estimator
 
         value_type = value_type or self.default_value_estimator
+        if value_type in (ValueEstimators.TD1, ValueEstimators.TDLambda):
+            raise ValueError(
+                f"{type(self).__name__}: {value_type} is a trajectory estimator (returns accumulated along the "
+                "batch's time dimension), but these losses train on flat batches of independently sampled "
+                "transitions, which have no trajectory, so its targets would be wrong. Use ValueEstimators.TD0; "
+                "for n-step returns, transform the data with torchrl's MultiStep (steps_to_next_obs) instead.")
+        if value_type != ValueEstimators.TD0:
+            raise NotImplementedError(f"{type(self).__name__} supports only ValueEstimators.TD0, got {value_type}.")
         self.value_type = value_type
         hp = dict(default_value_kwargs(value_type))
         hp.update(hyperparams)
-        classes = {ValueEstimators.TD0: TD0Estimator, ValueEstimators.TD1: TD1Estimator,
-                   ValueEstimators.TDLambda: TDLambdaEstimator}
-        if value_type not in classes:
-            raise NotImplementedError(f"{type(self).__name__} supports {list(classes)}, got {value_type}.")
-        self._value_estimator = classes[value_type](value_network=None, **hp)
+        self._value_estimator = TD0Estimator(value_network=None, **hp)
         self._value_estimator.set_keys(value=self.tensor_keys.state_action_value, reward=self.tensor_keys.reward,
                                        done=self.tensor_keys.done, terminated=self.tensor_keys.terminated)
         return self

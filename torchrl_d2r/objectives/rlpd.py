@@ -7,9 +7,9 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, dispatch
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import step_mdp
-from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, distance_loss
+from torchrl.objectives.utils import distance_loss
 
-from torchrl_d2r.objectives.common import EnsembleCriticLoss, action_bounds
+from torchrl_d2r.objectives.common import EnsembleCriticLoss
 
 __all__ = ["RLPDLoss"]
 
@@ -76,18 +76,11 @@ class RLPDLoss(EnsembleCriticLoss):
         gamma: float | None = None,
         reduction: str = "mean",
     ) -> None:
-        if gamma is not None:
-            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
-        super().__init__()
-        self._in_keys = None
-        self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
-        self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=delay_qvalue)
-        low, _ = action_bounds(action_spec, bounds)
-        action_dim = int(low.numel())
+        super().__init__(actor_network, qvalue_network, action_spec=action_spec, bounds=bounds, delay_actor=False,
+                         delay_qvalue=delay_qvalue, loss_function=loss_function, gamma=gamma, reduction=reduction)
+        action_dim = int(self.min_action.numel())
         self.num_min_qvalue_nets = num_min_qvalue_nets
         self.backup_entropy = backup_entropy
-        self.loss_function = loss_function
-        self.reduction = reduction
         self.fixed_alpha = fixed_alpha
         log_alpha = torch.tensor(math.log(alpha_init))
         if fixed_alpha:
@@ -131,7 +124,9 @@ class RLPDLoss(EnsembleCriticLoss):
         target = self.value_estimator.value_estimate(td).squeeze(-1)
         pred = self._q(td, td.get(self.tensor_keys.action), self.qvalue_network_params)
         loss = distance_loss(pred, target.unsqueeze(-1).expand_as(pred), loss_function=self.loss_function).sum(-1)
-        return self._reduce_loss(loss, tensordict), {"pred_value": pred.detach(), "target_value": target.detach()}
+        td_error = (pred.detach() - target.detach().unsqueeze(-1)).pow(2).max(-1).values
+        return self._reduce_loss(loss, tensordict), {"pred_value": pred.detach(), "target_value": target.detach(),
+                                                     "td_error": td_error}
 
     def alpha_loss(self, log_prob: torch.Tensor) -> torch.Tensor:
         if self.fixed_alpha:
@@ -142,6 +137,7 @@ class RLPDLoss(EnsembleCriticLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss_actor, meta_actor = self.actor_loss(tensordict)
         loss_qvalue, meta_value = self.value_loss(tensordict)
+        self._write_priority(tensordict, meta_value.pop("td_error"))
         log_prob = meta_actor.pop("log_prob")
         return TensorDict(loss_actor=loss_actor, loss_qvalue=loss_qvalue, loss_alpha=self.alpha_loss(log_prob),
                           alpha=self.alpha.detach(), entropy=-log_prob.mean(), **meta_actor, **meta_value)

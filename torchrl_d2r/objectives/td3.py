@@ -9,9 +9,9 @@ from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import step_mdp
-from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, distance_loss
+from torchrl.objectives.utils import distance_loss
 
-from torchrl_d2r.objectives.common import EnsembleCriticLoss, action_bounds
+from torchrl_d2r.objectives.common import EnsembleCriticLoss
 
 __all__ = ["EnsembleTD3Loss", "ACTOR_CLAMPS", "straight_through_clamp"]
 
@@ -118,15 +118,9 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         gamma: float | None = None,
         reduction: str = "mean",
     ) -> None:
-        if gamma is not None:
-            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
-        super().__init__()
-        self._in_keys = None
-        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
-        self.convert_to_functional(qvalue_network, "qvalue_network", create_target_params=delay_qvalue)
-        low, high = action_bounds(action_spec, bounds)
-        self.register_buffer("min_action", low)
-        self.register_buffer("max_action", high)
+        super().__init__(actor_network, qvalue_network, action_spec=action_spec, bounds=bounds,
+                         delay_actor=delay_actor, delay_qvalue=delay_qvalue, loss_function=loss_function,
+                         gamma=gamma, reduction=reduction)
         self.num_min_qvalue_nets = num_min_qvalue_nets
         self.policy_noise = policy_noise
         self.noise_clip = noise_clip
@@ -137,8 +131,6 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
             raise ValueError(f"bc_coef={bc_coef} must be >= 0 (0: no imitation term).")
         self.actor_clamp = actor_clamp
         self.bc_coef = float(bc_coef)
-        self.loss_function = loss_function
-        self.reduction = reduction
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _noise(self, like: torch.Tensor) -> torch.Tensor:
@@ -229,5 +221,5 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss_actor, meta_actor = self.actor_loss(tensordict)
         loss_qvalue, meta_value = self.value_loss(tensordict)
-        meta_value.pop("td_error")
+        self._write_priority(tensordict, meta_value.pop("td_error"))
         return TensorDict(loss_actor=loss_actor, loss_qvalue=loss_qvalue, **meta_actor, **meta_value)
