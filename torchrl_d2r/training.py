@@ -6,12 +6,12 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_d2r.envs import make_env
-from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, TimeFeature,
-                                    VLMRewardTransform)
+from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, SeedingTransformedEnv,
+                                    TimeFeature, VLMRewardTransform)
 
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
@@ -104,7 +104,8 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     kwargs = dict(max_steps=max_steps, seed=seed, pixels=pixels, policy_size=policy_size, shadows=shadows)
     monitor = RewardHackingMonitor(every_step=per_step)
     if source == "gt":
-        return TransformedEnv(make_env(task, reward_mode="gt_step" if per_step else "gt_sparse", **kwargs), monitor)
+        return SeedingTransformedEnv(make_env(task, reward_mode="gt_step" if per_step else "gt_sparse", **kwargs),
+                                     monitor)
     if source == "vlm":
         transform = _vlm_transform({**dict(reward), "task": task, "demos": demos})
         # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
@@ -112,13 +113,14 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
         on_demand = reward.get("render_on_demand", True) and transform.mode == "episode_end" and k is not None
         base = make_env(task, reward_mode="none", critic_pixels=True,
                         critic_frames="episode_end" if on_demand else "all", critic_num_frames=k or 5, **kwargs)
-        return TransformedEnv(base, Compose(transform, monitor))
+        return SeedingTransformedEnv(base, Compose(transform, monitor))
     progress = reward.get("progress_key", None) or "grasp_success"
     base = make_env(task, reward_mode="none", info_keys=(progress,), **kwargs)
     critic = ConfusionModelReward(source, in_keys=["success", ("info", progress)], fp_rate=reward.get("fp_rate", 1.0),
                                   fn_rate=reward.get("fn_rate", 0.31), progress_below=reward.get("progress_below"),
                                   mode=mode, seed=seed)
-    return TransformedEnv(base, Compose(critic, monitor))
+    # env.set_seed(s) reseeds the critic's draws too (ParallelEnv workers differ); without it: seed=seed
+    return SeedingTransformedEnv(base, Compose(critic, monitor))
 
 
 def reward_monitor(env) -> RewardHackingMonitor:

@@ -15,13 +15,13 @@ from tensordict.utils import NestedKey
 from torchrl.data import Binary, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
-from torchrl_d2r.transforms._episode import (REWARD_TIMINGS, RewardTiming, per_env, reset_mask,
+from torchrl_d2r.transforms._episode import (REWARD_TIMINGS, EpisodeState, RewardTiming, per_env, reset_mask,
                                              unit_reward_spec)
 
 __all__ = ["ConfusionModelReward", "RewardHackingMonitor"]
 
 
-class ConfusionModelReward(Transform):
+class ConfusionModelReward(EpisodeState, Transform):
     """A binary reward with errors defined from the simulator's state.
 
     - ``"premature"``: fires on every true success (TPR 100 %) and also, with probability ``fp_rate``, on
@@ -54,7 +54,14 @@ class ConfusionModelReward(Transform):
             0.03). None (default): the key is a flag, progress is ``value > 0.5``.
         done_key: what ends an episode.
         decision_key: where the decision is written.
-        seed: seeds the error draws.
+        seed: seeds the error draws (its own ``torch.Generator``). :meth:`set_seed` reseeds them; a
+            :class:`~torchrl_d2r.transforms.SeedingTransformedEnv` calls it from ``env.set_seed``, so the workers
+            of a ``ParallelEnv`` seeded with ``set_seed`` draw differently. ``set_seed(s)`` draws exactly what
+            ``seed=s`` does.
+
+    Its episode state (the generator, the progress seen, the per-episode draws) is its own in a
+    :meth:`clone` and is saved in ``state_dict()``. It works in an env only: replay-buffer samples raise
+    ``NotImplementedError``.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -98,9 +105,18 @@ class ConfusionModelReward(Transform):
         self.progress_below = progress_below
         self.done_key = done_key
         self.decision_key = decision_key
+        self.seed = seed
         self._generator = torch.Generator().manual_seed(seed)
         self._progress_seen: torch.Tensor | None = None
         self._episode_u: torch.Tensor | None = None  # per_step: the episode's error draw
+
+    _state_attrs = ("_generator", "_progress_seen", "_episode_u")
+    _env_only = True
+
+    def set_seed(self, seed: int) -> None:
+        """Reseeds the error draws: from here on they are those of ``ConfusionModelReward(..., seed=seed)``."""
+        self.seed = int(seed)
+        self._generator.manual_seed(self.seed)
 
     def _flat(self, td: TensorDictBase, key: NestedKey) -> torch.Tensor:
         hint = ". For the premature critic, build the env with make_env(..., info_keys=('grasp_success',))."
@@ -157,11 +173,11 @@ class ConfusionModelReward(Transform):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(kind={self.kind!r}, mode={self.mode!r}, fp_rate={self.fp_rate}, "
-                f"fn_rate={self.fn_rate}, progress_below={self.progress_below}, in_keys={self.in_keys}, "
+                f"fn_rate={self.fn_rate}, progress_below={self.progress_below}, seed={self.seed}, in_keys={self.in_keys}, "
                 f"out_keys={self.out_keys})")
 
 
-class RewardHackingMonitor(Transform):
+class RewardHackingMonitor(EpisodeState, Transform):
     """Counts the reward source's decisions against GT success: the running FPR/FNR of the reward trained on.
 
     Put it after the reward transform. By default it counts one decision per finished episode, the reward
@@ -181,7 +197,13 @@ class RewardHackingMonitor(Transform):
         threshold: a reward above it counts as the source saying "success".
         every_step: count every step, not only episode ends.
         malformed_key: the reward transform's malformed-answer flag.
+
+    Its counts are its own in a :meth:`clone` and saved in ``state_dict()``. It works in an env only:
+    replay-buffer samples raise ``NotImplementedError``.
     """
+
+    _state_attrs = ("counts", "malformed")
+    _env_only = True
 
     def __init__(self, in_keys: Sequence[NestedKey] | None = None, *, done_key: NestedKey = "done",
                  threshold: float = 0.5, every_step: bool = False,
@@ -229,3 +251,7 @@ class RewardHackingMonitor(Transform):
     def log_stats(self, logger, step: int, prefix: str = "reward_monitor") -> None:
         for key, value in self.rates().items():
             logger.log_scalar(f"{prefix}/{key}", float(value), step=step)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(in_keys={self.in_keys}, done_key={self.done_key!r}, "
+                f"threshold={self.threshold}, every_step={self.every_step})")

@@ -15,13 +15,14 @@ from torchrl.envs.transforms import Transform
 from torchrl_d2r.critics.frames import subsample_indices
 from torchrl_d2r.critics.base import RewardModel
 from torchrl_d2r.critics.presets import resolve_instruction
-from torchrl_d2r.transforms._episode import REWARD_TIMINGS, RewardTiming, per_env, reset_mask, unit_reward_spec
+from torchrl_d2r.transforms._episode import (REWARD_TIMINGS, EpisodeState, RewardTiming, per_env, reset_mask,
+                                             unit_reward_spec)
 from torchrl_d2r.vlm.base import VLMError
 
 __all__ = ["VLMRewardTransform"]
 
 
-class VLMRewardTransform(Transform):
+class VLMRewardTransform(EpisodeState, Transform):
     """Makes a VLM critic the environment's reward.
 
     The transform keeps the critic-camera frames of each running episode (one buffer per env of a
@@ -42,6 +43,9 @@ class VLMRewardTransform(Transform):
     answer at all (server errors after retries) raises :class:`VLMError` by default; with
     ``on_unscored="mark"`` its reward and P("1") are ``nan`` and ``scored_key`` is ``False`` instead —
     never a silent 0.
+
+    Its episode state (each running episode's frames) and counters are its own in a :meth:`clone` and are
+    saved in ``state_dict()`` (the critic itself is not copied: a clone scores with the same model).
 
     Args:
         critic: a reward model (:class:`~torchrl_d2r.critics.RewardModel`: VLM-SD, its ablations, a baseline);
@@ -102,6 +106,8 @@ class VLMRewardTransform(Transform):
         self._episode_frames: list[list[np.ndarray]] = []
         self.counters = {"calls": 0, "clips_scored": 0, "episodes_scored": 0, "unscored": 0, "malformed": 0,
                          "seconds": 0.0}
+
+    _state_attrs = ("_episode_frames", "counters")
 
     # ---- counters -------------------------------------------------------------------------------
     def stats(self) -> dict[str, float]:
@@ -246,7 +252,7 @@ class VLMRewardTransform(Transform):
         return observation_spec
 
     def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(in_keys={self.in_keys}, out_keys={self.out_keys}, mode={self.mode!r}, "
-            f"backend={self.critic.backend.name!r})"
-        )
+        backend = getattr(self.critic, "backend", None)  # None for a model without a VLM (RoboCLIP)
+        backend = f", backend={backend.name!r}" if backend is not None else ""
+        return (f"{type(self).__name__}(critic={type(self.critic).__name__}{backend}, in_keys={self.in_keys}, "
+                f"out_keys={self.out_keys}, mode={self.mode!r})")
