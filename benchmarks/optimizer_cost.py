@@ -56,7 +56,8 @@ def run(model: Path, d_sub, task: str, out: Path, *, optimized: bool, steps: int
 
     steps = [json.loads(x) for x in (out / "runs" / "meta0_restart0" / "steps.jsonl").read_text().splitlines()][1:]
     rejected = [x["clips_scored"] for x in steps if x.get("candidate") and not x["accepted"]]
-    return {"result": result, "rejected clips": rejected, "prefill tokens": stats.prefill_tokens, "vision-encoder images": stats.vision_images,
+    return {"result": result, "rejected clips": rejected, "prefill tokens": stats.prefill_tokens,
+            "vision-encoder images": stats.vision_images,
             "clips scored": opt.clips_scored, "critic wall time (s)": stats.seconds, "optimizer wall time (s)": wall}
 
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 
-def write_robomimic_hdf5(path: Path, *, num_demos: int = 2, steps: int = 12, place_from: int = 8, seed: int = 0) -> dict:
+def write_robomimic_hdf5(path: Path, *, num_demos: int = 2, steps: int = 12, place_from: int = 8,
+                         seed: int = 0) -> dict:
     """Rolls out PickPlaceCan with small random actions and, from step ``place_from`` on, moves the
     can into its target bin (the gripper stays far away), so that ``_check_success()`` turns true.
 

@@ -40,7 +40,8 @@ def test_prompts_are_the_papers():
     assert GVL_SYSTEM_PROMPT.startswith("You are an expert roboticist tasked with predicting task completion "
                                         "percentages.")
     assert "Frames may be presented in random order. Do not assume any temporal ordering." in GVL_SYSTEM_PROMPT
-    assert GVL_SYSTEM_PROMPT.endswith('"Frame {i}: Task Completion Percentages:{}%"\nDo not include any additional text.')
+    assert GVL_SYSTEM_PROMPT.endswith(
+        '"Frame {i}: Task Completion Percentages:{}%"\nDo not include any additional text.')
     text = ROBOREWARD_PROMPT.format(instruction="close the box")
     assert text.startswith("Given the task, assign a discrete progress score reward (1,2,3,4,5) for the robot in the "
                            "video in the format: ANSWER: <score>")

@@ -73,7 +73,8 @@ def test_no_labels_is_an_error_naming_both_rules(robot_dataset):
     msg = str(err.value)
     assert "'next.success' is missing" in msg and "--success-last-k K" in msg and "--success-reward-above X" in msg
     # every Python argument it mentions comes with its command-line flag
-    for arg, flag in (("success_last_k=K", "--success-last-k K"), ("success_reward_above=X", "--success-reward-above X"),
+    for arg, flag in (("success_last_k=K", "--success-last-k K"),
+                      ("success_reward_above=X", "--success-reward-above X"),
                       ("success_key=FEATURE", "--success-key FEATURE")):
         assert arg in msg and flag in msg
 
@@ -162,7 +163,8 @@ def test_cli_episode_selection_and_split_sizes(robot_dataset, capsys):
     common = ["--demos", str(robot_dataset), "--success-last-k", "3", "--frame-size", "32"]
     d_sub, _ = main_or_raise([*common, "--episodes", "2,0", "--num-demos", "1", "--num-test", "1"])
     assert [d.episode_index for d in d_sub.demos] == [2, 0]
-    assert {c.episode_index for c in d_sub.split("optimize")} == {2} and {c.episode_index for c in d_sub.split("test")} == {0}
+    assert {c.episode_index for c in d_sub.split("optimize")} == {2}
+    assert {c.episode_index for c in d_sub.split("test")} == {0}
     # a 1-episode selection: the default 3 optimization demos become 1, and that is said
     d_sub, _ = main_or_raise([*common, "--episodes", "1"])
     assert d_sub.num_demos == 1 and d_sub.num_test == 0 and len(d_sub) == LENGTHS[1]

@@ -202,7 +202,8 @@ def test_ibrl_actor_in_a_collector():
     torch.manual_seed(0)
     obs_dim = env.observation_spec["observation"].shape[-1]
     spec = env.action_spec
-    loss = IBRLLoss(make_deterministic_actor(obs_dim, spec, hidden=(16,)), make_ensemble_qvalue(obs_dim, 4, hidden=(16,)),
+    loss = IBRLLoss(make_deterministic_actor(obs_dim, spec, hidden=(16,)),
+                    make_ensemble_qvalue(obs_dim, 4, hidden=(16,)),
                     make_deterministic_actor(obs_dim, spec, hidden=(16,)), action_spec=spec)
     # IBRLActor keeps no recurrent state: opt out of torchrl 0.14's InitTracker auto-registration, as the recipes do
     collector = Collector(env, IBRLActor(loss), frames_per_batch=5, total_frames=10,

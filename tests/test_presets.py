@@ -103,7 +103,8 @@ def test_presets_reach_the_critic_the_transform_and_the_reward_factory():
     t._score([np.full((3, 16, 16, 3), 200, np.uint8)])
     assert f"Instruction: {text}\n" in backend.queries[-1].content[-1]
     # the recipes' reward factory builds its model with make_reward_model: reward.instruction=preset:NAME
-    assert make_reward_model("vlm-sd", backend, instruction="preset:robosuite/can").instruction == preset("robosuite/can")
+    model = make_reward_model("vlm-sd", backend, instruction="preset:robosuite/can")
+    assert model.instruction == preset("robosuite/can")
     with pytest.raises(ValueError, match="Known presets"):
         VLMRewardTransform(critic, instruction="preset:nope")
 

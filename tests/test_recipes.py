@@ -23,7 +23,8 @@ def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False
     script = "ibrl" if algo == "ibrl" else "rlpd"
     args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), f"demos.path={demo_dataset}",
             "env.task=metaworld/coffee-push", "env.max_steps=20", f"reward.source={source}",
-            "env.shadows=false", "collector.total_frames=80", "collector.frames_per_batch=40", "optim.updates_per_batch=3",
+            "env.shadows=false", "collector.total_frames=80", "collector.frames_per_batch=40",
+            "optim.updates_per_batch=3",
             "optim.batch_size=32", "eval.episodes=1", "eval.every_frames=40", f"logger.log_dir={log_dir}",
             f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
     if algo == "ibrl":

@@ -52,7 +52,8 @@ def test_verdicts_on_hand_written_cells(tmp_path):
     (tmp_path / "ibrl_drawer-open_strict_s1.json").unlink()
     assert any("no verdict for strict" in line for line in report.verdicts(report.load(tmp_path), ["fp-any"]))
     summary = report.summarize(report.load(tmp_path))
-    assert summary["ibrl/drawer-open/gt"]["commits"] == ["abc"] and np.isclose(summary["ibrl/drawer-open/gt"]["final"][0], 0.8)
+    cell = summary["ibrl/drawer-open/gt"]
+    assert cell["commits"] == ["abc"] and np.isclose(cell["final"][0], 0.8)
 
 
 def test_figures_from_cell_logs(tmp_path):

@@ -582,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the report here")
     p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
                    help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
-    p.add_argument("--seed", type=_NON_NEGATIVE, default=0, help="which demo is in context (icl, gvl) and GVL's shuffles")
+    p.add_argument("--seed", type=_NON_NEGATIVE, default=0,
+                   help="which demo is in context (icl, gvl) and GVL's shuffles")
     p.add_argument("--clip-stride", type=_POSITIVE, default=1, help="reward models: every K-th clip only (quick look)")
     p.add_argument("--s3d-weights", default=None, help="roboclip: s3d_howto100m.pth (local path)")
     p.add_argument("--s3d-dict", default=None, help="roboclip: s3d_dict.npy (local path)")

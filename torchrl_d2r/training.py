@@ -10,12 +10,13 @@ from torchrl.envs import Compose
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_d2r.envs import make_env
-from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor, SeedingTransformedEnv,
-                                    TimeFeature, VLMRewardTransform)
+from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor,
+                                    SeedingTransformedEnv, TimeFeature, VLMRewardTransform)
 
 __all__ = ["REWARD_SOURCES", "augment_pixels", "make_reward_env", "transition_keys", "demo_transitions",
            "to_training_data",
-           "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics", "make_recipe_env",
+           "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics",
+           "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
            "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing", "recipe_device"]
 

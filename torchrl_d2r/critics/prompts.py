@@ -101,8 +101,8 @@ def generic_instruction(task: str, real_robot: bool = False) -> str:
     """Demo2Reward's initial instruction ℓ for a task string.
 
     Examples:
-        >>> generic_instruction("grasp the cover and close the box with it")
-        'Evaluate the behavior of this simulated robot. The robot was instructed with the task: grasp the cover and close the box with it.'
+        >>> generic_instruction("close the box")
+        'Evaluate the behavior of this simulated robot. The robot was instructed with the task: close the box.'
     """
     noun = "this robot" if real_robot else "this simulated robot"
     return f"Evaluate the behavior of {noun}. The robot was instructed with the task: {task}."

@@ -19,7 +19,9 @@ from torchrl_d2r.data.lerobot_io import (
     read_sidecar,
 )
 
-__all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer", "DEFAULT_BUFFER_KEY_MAP",
+# DemoReplayBuffer is defined lazily by the module's __getattr__ (importing torchrl.data.datasets is slow)
+__all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer",  # noqa: F822
+           "DEFAULT_BUFFER_KEY_MAP",
            "camera_name", "resolve_camera", "parse_episodes", "success_rule_description"]
 
 
@@ -119,7 +121,8 @@ def success_rule_description(*, success_key: str = SUCCESS_KEY, success_last_k: 
         return (f"every episode is a successful demonstration whose last {success_last_k} frames show success "
                 f"(--success-last-k {success_last_k})")
     if success_reward_above is not None:
-        return f"success where {REWARD_KEY} > {success_reward_above:g} (--success-reward-above {success_reward_above:g})"
+        return (f"success where {REWARD_KEY} > {success_reward_above:g} "
+                f"(--success-reward-above {success_reward_above:g})")
     return f"the dataset's {success_key!r} column"
 
 

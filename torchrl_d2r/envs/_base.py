@@ -142,7 +142,8 @@ class FixedLengthSimEnv(EnvBase):
             raise ValueError(f"{type(self).__name__}: no critic camera to render on demand (critic_pixels=False).")
         bad = [t for t in steps if not 0 <= t <= self.max_steps]
         if bad:
-            raise ValueError(f"{type(self).__name__}: critic render steps {sorted(bad)} are outside [0, {self.max_steps}].")
+            raise ValueError(f"{type(self).__name__}: critic render steps {sorted(bad)} are outside "
+                             f"[0, {self.max_steps}].")
         self._critic_steps = steps
 
     # ---- what a simulator must provide -------------------------------------------------------
@@ -283,7 +284,8 @@ class FixedLengthSimEnv(EnvBase):
         }
         obs.update(self.render_cameras())
         if self.info_keys:
-            obs["info"] = {k: torch.tensor([float(self._info.get(k, 0.0))], dtype=torch.float32) for k in self.info_keys}
+            obs["info"] = {k: torch.tensor([float(self._info.get(k, 0.0))], dtype=torch.float32)
+                           for k in self.info_keys}
         return obs
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

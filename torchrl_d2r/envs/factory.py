@@ -77,7 +77,8 @@ def make_env(
     policy_cam = CameraConfig(policy_camera or critic_cam, policy_size) if pixels else None
     critic = CameraConfig(critic_cam, critic_size) if critic_pixels else None
     if not pixels and policy_camera is not None:
-        raise ValueError("make_env: policy_camera was given but pixels=False; pass pixels=True to add the policy image.")
+        raise ValueError("make_env: policy_camera was given but pixels=False; pass pixels=True to add the policy "
+                         "image.")
     if not critic_pixels and critic_camera is not None:
         raise ValueError(
             "make_env: critic_camera was given but critic_pixels=False; pass critic_pixels=True to add it."
@@ -106,7 +107,8 @@ def make_env(
     env.instruction = info.instruction
     if isinstance(critic_frames, str):
         if critic_frames not in ("all", "episode_end"):
-            raise ValueError(f"make_env: critic_frames must be 'all', 'episode_end' or step counts, got {critic_frames!r}.")
+            raise ValueError(f"make_env: critic_frames must be 'all', 'episode_end' or step counts, "
+                             f"got {critic_frames!r}.")
         if critic_frames == "episode_end":
             from torchrl_d2r.critics.frames import subsample_indices
 

@@ -120,7 +120,8 @@ class MetaWorldEnv(FixedLengthSimEnv):
         self._last_obs = obs
         for key in self.info_keys:
             if key not in info:
-                raise KeyError(f"MetaWorldEnv: info key {key!r} not reported by {self.scene}; it reports {sorted(info)}.")
+                raise KeyError(f"MetaWorldEnv: info key {key!r} not reported by {self.scene}; "
+                               f"it reports {sorted(info)}.")
             self._info[key] = float(info[key])
         return obs, bool(info["success"] > 0.5)
 

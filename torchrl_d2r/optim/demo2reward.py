@@ -267,8 +267,8 @@ class Demo2RewardOptimizer:
                                  reference_labels=labels, failures=failures, real_robot=self.settings.real_robot)
         sampling = SamplingParams(**{**asdict(self.settings.sampling), "seed": int(rng.integers(2**31 - 1))})
         text = meta.generate([query], sampling)[0]
-        return text, parse_meta_answer(text), {"reference_demo": demo, "offset": offset,
-                                               "failures_shown": [self._clip_id(best, i) for i in fails[:len(failures)]]}
+        shown = [self._clip_id(best, i) for i in fails[:len(failures)]]
+        return text, parse_meta_answer(text), {"reference_demo": demo, "offset": offset, "failures_shown": shown}
 
     @staticmethod
     def _clip_id(ev: Evaluation, i: int) -> list[int]:

@@ -268,7 +268,8 @@ def race_instruction(
 
     Examples:
         >>> out = race_instruction(critic, d_sub, "Is the lid on?", incumbent)  # doctest: +SKIP
-        >>> isinstance(out, RaceRejection) or out.confusion == evaluate_instruction(critic, d_sub, out.instruction).confusion  # doctest: +SKIP
+        >>> (isinstance(out, RaceRejection)  # doctest: +SKIP
+        ...  or out.confusion == evaluate_instruction(critic, d_sub, out.instruction).confusion)
     """
     clips = incumbent.clips
     labels = np.array([c.label for c in clips], bool)

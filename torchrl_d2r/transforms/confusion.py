@@ -173,7 +173,8 @@ class ConfusionModelReward(EpisodeState, Transform):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(kind={self.kind!r}, mode={self.mode!r}, fp_rate={self.fp_rate}, "
-                f"fn_rate={self.fn_rate}, progress_below={self.progress_below}, seed={self.seed}, in_keys={self.in_keys}, "
+                f"fn_rate={self.fn_rate}, progress_below={self.progress_below}, seed={self.seed}, "
+                f"in_keys={self.in_keys}, "
                 f"out_keys={self.out_keys})")
 
 

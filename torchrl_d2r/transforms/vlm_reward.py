@@ -86,7 +86,8 @@ class VLMRewardTransform(EpisodeState, Transform):
         in_keys = list(in_keys) if in_keys is not None else ["critic_pixels"]
         out_keys = list(out_keys) if out_keys is not None else ["reward"]
         if len(in_keys) != 1 or len(out_keys) != 1:
-            raise ValueError(f"{type(self).__name__} takes one frame key and one reward key, got {in_keys}, {out_keys}.")
+            raise ValueError(f"{type(self).__name__} takes one frame key and one reward key, "
+                             f"got {in_keys}, {out_keys}.")
         if mode not in REWARD_TIMINGS:
             raise ValueError(f"{type(self).__name__}: mode must be 'episode_end' or 'per_step', got {mode!r}.")
         if on_unscored not in ("raise", "mark"):

@@ -130,7 +130,8 @@ class OpenAIVLM(VLMBackend):
     P("1") = e^lp("1") / (e^lp("0") + e^lp("1")) from the answer position — the same decision rule as the
     in-process backend. The generated token is the greedy answer (``ScoreResult.answer``; an empty content is
     malformed). An answer whose top logprobs hold neither digit is returned as one malformed answer
-    (``format_ok=False``, ``p1 = nan``), for the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` to judge. Requests run ``concurrency`` at a time; timeouts, HTTP 429/5xx, connection errors and
+    (``format_ok=False``, ``p1 = nan``), for the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` to judge.
+    Requests run ``concurrency`` at a time; timeouts, HTTP 429/5xx, connection errors and
     broken or incomplete answers are retried ``retries`` times with exponential backoff, then the query is
     returned unscored (``ScoreResult.error`` set, ``p1 = nan``) — never as a silent 0. Errors that a retry
     cannot fix (HTTP 400/401/403/404) raise :class:`VLMError` at once.

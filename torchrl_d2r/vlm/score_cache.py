@@ -52,7 +52,8 @@ class CachedVLM(VLMBackend):
         path: the SQLite file (created with its folder).
 
     Examples:
-        >>> vlm = CachedVLM(TransformersVLM("Qwen/Qwen3-VL-8B-Instruct"), "runs/box/score_cache.sqlite")  # doctest: +SKIP
+        >>> vlm = CachedVLM(TransformersVLM("Qwen/Qwen3-VL-8B-Instruct"),  # doctest: +SKIP
+        ...                 "runs/box/score_cache.sqlite")
     """
 
     def __init__(self, backend: VLMBackend, path: str | Path) -> None:
