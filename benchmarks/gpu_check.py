@@ -50,7 +50,8 @@ def vlm_check(model_dir: Path, device: str = "cuda") -> list[str]:
         worst = max(worst, float(np.abs(b.p_success.numpy() - a.p_success.numpy()).max()),
                     float(np.abs(c.p_success.numpy() - a.p_success.numpy()).max()))
     return ["| check | result |", "|---|---|",
-            f"| shared-prefix vs plain decisions on {device} bf16 ({len(clips)} clips × {len(INSTRUCTIONS)} instructions)"
+            f"| shared-prefix vs plain decisions on {device} bf16 "
+            f"({len(clips)} clips × {len(INSTRUCTIONS)} instructions)"
             f" | {'identical' if same else 'DIFFERENT'} |",
             f"| max P(1) difference, {device} bf16 vs CPU fp32 (tolerance {BF16_TOL}) | {worst:.4f} "
             f"({'ok' if worst <= BF16_TOL else 'ABOVE TOLERANCE'}) |"]
@@ -74,7 +75,8 @@ def speed_check() -> list[str]:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from loss_speed import updates_per_second
 
-    rows = ["| loss (state, batch 256) | width | CPU updates/s | CUDA updates/s | CUDA / CPU |", "|---|---|---|---|---|"]
+    rows = ["| loss (state, batch 256) | width | CPU updates/s | CUDA updates/s | CUDA / CPU |",
+            "|---|---|---|---|---|"]
     for width in (256, 1024):
         for kind in ("ibrl", "td3", "rlpd"):
             cpu = updates_per_second(kind, False, 10 if width == 1024 else 30, 256, width=width, device="cpu")
