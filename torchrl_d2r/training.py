@@ -13,8 +13,8 @@ from torchrl_d2r.envs import make_env
 from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor,
                                     SeedingTransformedEnv, TimeFeature, VLMRewardTransform)
 
-__all__ = ["REWARD_SOURCES", "augment_pixels", "optimize_step", "make_reward_env", "transition_keys", "demo_transitions",
-           "to_training_data",
+__all__ = ["REWARD_SOURCES", "augment_pixels", "optimize_step", "make_reward_env", "transition_keys",
+           "demo_transitions", "to_training_data",
            "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics",
            "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
@@ -189,7 +189,8 @@ def optimize_step(loss, batch: TensorDictBase, optimizers, updater=None) -> Tens
     so one backward serves every optimizer. Returns the loss outputs.
 
     Examples:
-        >>> out = optimize_step(loss, rb.sample(), [critic_optim, actor_optim], SoftUpdate(loss, tau=0.01))  # doctest: +SKIP
+        >>> updater = SoftUpdate(loss, tau=0.01)  # doctest: +SKIP
+        >>> out = optimize_step(loss, rb.sample(), [critic_optim, actor_optim], updater)  # doctest: +SKIP
     """
     out = loss(batch)
     for opt in optimizers:
