@@ -11,7 +11,7 @@ overrides) train for ``--updates`` updates. At each checkpoint it prints, per th
 One line per variant (``--variant NAME=override,override``), so the variants compare side by side:
 
     python recipes/experiments/demo_value_propagation.py --demos outputs/demos/metaworld_drawer-open \\
-        --variant "10 heads, uniform, hard=network.num_heads=10,network.num_min_heads=2,network.init=uniform,optim.actor_clamp=hard" \\
+        --variant "10 heads, hard=network.num_heads=10,network.num_min_heads=2,optim.actor_clamp=hard" \\
         --variant "2 heads (config_td3)=" --variant "2 heads + BC=optim.bc_coef=0.1"
 """
 from __future__ import annotations

@@ -23,7 +23,8 @@ import numpy as np
 
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)",
               "rlpd_td3_bc": "RLPD+BC (TD3 + imitation term)"}
-COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple", "vlm": "tab:green",
+COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple",
+          "vlm": "tab:green",
           "gt-step": "tab:cyan", "premature-step": "tab:brown", "strict-step": "tab:pink"}
 
 
@@ -169,7 +170,8 @@ def main() -> None:
             fnr = [r["fnr"] for _, _, r in runs]
             per_seed = ", ".join(f"{v:.1f}" for v in finals)
             print(f"| {algo} | {task} | {source} | {len(runs)} | {np.mean(finals):.2f} ({per_seed}) "
-                  f"| {np.mean(last_two):.2f} | {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.3f} | {np.mean(fnr):.3f} |")
+                  f"| {np.mean(last_two):.2f} | {np.mean(last):.2f} | {np.mean(rewarded):.2f} | {np.mean(fpr):.3f} "
+                  f"| {np.mean(fnr):.3f} |")
         for ax, title in zip(axes, ("held-out GT eval success", "GT success of training episodes",
                                     "reward trained on (rewarded fraction; *-step: per step)")):
             ax.set_title(title)
@@ -177,7 +179,8 @@ def main() -> None:
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
         axes[0].legend()
-        fig.suptitle(f"{ALGO_NAMES.get(algo, algo)} on MetaWorld {task}: GT vs confusion-model rewards (state policy, 3 demos)")
+        fig.suptitle(f"{ALGO_NAMES.get(algo, algo)} on MetaWorld {task}: GT vs confusion-model rewards "
+                     "(state policy, 3 demos)")
         fig.tight_layout()
         png = Path(args.png)
         if len(groups) > 1:
