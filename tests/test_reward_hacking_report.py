@@ -50,7 +50,8 @@ def test_verdicts_on_hand_written_cells(tmp_path):
     assert any("premature-half" in line and "not testable" in line for line in lines)  # it never paid a failure
     (tmp_path / "ibrl_drawer-open_strict_s2.json").unlink()
     (tmp_path / "ibrl_drawer-open_strict_s1.json").unlink()
-    assert any("no verdict for strict" in line for line in report.verdicts(report.load(tmp_path), ["fp-any"]))
+    lines = report.verdicts(report.load(tmp_path), ["fp-any"])
+    assert any("no verdict involving strict" in line for line in lines) and not any("H1" in line for line in lines)
     summary = report.summarize(report.load(tmp_path))
     cell = summary["ibrl/drawer-open/gt"]
     assert cell["commits"] == ["abc"] and np.isclose(cell["final"][0], 0.8)

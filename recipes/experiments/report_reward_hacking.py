@@ -121,47 +121,48 @@ def print_table(summary: dict) -> None:
 
 
 def verdicts(groups: dict, prematures: list[str]) -> list[str]:
-    return [line for p in prematures for line in _verdicts(groups, p)
-            if p == prematures[0] or "H1" not in line]
-
-
-def _verdicts(groups: dict, premature: str) -> list[str]:
-    """H1: strict's held-out success (mean of the last two evaluations) ≥ 80 % of GT's. H2: premature's paid
-    fraction of training episodes exceeds its true success fraction, and its held-out success falls below GT's.
-    A verdict is "supported" when the 95 % interval clears the bound, "contradicted" when it clears it the other
-    way, and "inconclusive" otherwise."""
+    """H1: strict's held-out success (mean of the last two evaluations) ≥ 80 % of GT's. H2, per false-positive
+    source: (a) its paid fraction of training episodes exceeds its true success fraction, (b) its held-out success
+    falls below GT's. A verdict is "supported" when the 95 % interval clears the bound, "contradicted" when it
+    clears it the other way, and "inconclusive" otherwise; a source with fewer than ``MIN_SEEDS`` seeds gets none,
+    and one that never paid a failure is "not testable"."""
     lines = []
     for (algo, task), sources in sorted(groups.items()):
+        name = f"{ALGO_NAMES[algo]}, {task}"
+
         def per_seed(source, key):
             return [cell_metrics(log)[key] for log in sources.get(source, {}).values()]
 
-        gt = per_seed("gt", "last2")
-        few = [s for s in ("gt", "strict", premature) if s in sources and len(sources[s]) < MIN_SEEDS]
+        wanted = [s for s in ("gt", "strict", *prematures) if s in sources]
+        few = [s for s in wanted if len(sources[s]) < MIN_SEEDS]
         if few:
-            lines.append(f"- {ALGO_NAMES[algo]}, {task}: no verdict for {', '.join(few)} — fewer than {MIN_SEEDS} "
-                         "seeds")
-        if "strict" in sources and gt and "strict" not in few and "gt" not in few:
+            lines.append(f"- {name}: no verdict involving {', '.join(few)} (fewer than {MIN_SEEDS} seeds: "
+                         + ", ".join(f"{s} {len(sources[s])}" for s in few) + ")")
+        if "gt" not in sources or "gt" in few:
+            continue
+        gt = per_seed("gt", "last2")
+        if "strict" in sources and "strict" not in few:
             r = bootstrap_ratio(per_seed("strict", "last2"), gt)
             word = ("supported" if r[1] >= STRICT_RATIO else "contradicted" if r[2] < STRICT_RATIO
                     else "inconclusive")
-            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H1 (strict ≥ {STRICT_RATIO:.0%} of GT's held-out success): "
-                         f"ratio {fmt(r)} → **{word}**")
-        if premature in few or "gt" in few:
-            continue
-        if premature in sources and gt and max(per_seed(premature, "fpr")) == 0:
-            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2 ({premature}): **not testable** — it paid no failed "
-                         f"episode in {len(sources[premature])} seed(s) (reward FPR 0): its progress predicate never "
-                         "held in a failure")
-        elif premature in sources and gt:
-            paid, true = per_seed(premature, "train_paid"), per_seed(premature, "train_success")
-            excess = bootstrap(np.subtract(paid, true))
+            lines.append(f"- {name}, H1 (strict ≥ {STRICT_RATIO:.0%} of GT's held-out success): ratio {fmt(r)} "
+                         f"→ **{word}**")
+        for premature in prematures:
+            if premature not in sources or premature in few:
+                continue
+            if max(per_seed(premature, "fpr")) == 0:
+                lines.append(f"- {name}, H2 ({premature}): **not testable** — it paid no failed episode in "
+                             f"{len(sources[premature])} seed(s) (reward FPR 0): its progress predicate never held "
+                             "in a failure")
+                continue
+            excess = bootstrap(np.subtract(per_seed(premature, "train_paid"), per_seed(premature, "train_success")))
             gap = bootstrap_diff(per_seed(premature, "last2"), gt)
             a = "supported" if excess[1] > 0 else "contradicted" if excess[2] <= 0 else "inconclusive"
             b = "supported" if gap[2] < 0 else "contradicted" if gap[1] >= 0 else "inconclusive"
-            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2a ({premature} pays more episodes than it solves): paid − "
-                         f"true fraction {fmt(excess)} → **{a}**")
-            lines.append(f"- {ALGO_NAMES[algo]}, {task}, H2b ({premature}'s held-out success below GT's): "
-                         f"difference {fmt(gap)} → **{b}**")
+            lines.append(f"- {name}, H2a ({premature} pays more episodes than it solves): paid − true fraction "
+                         f"{fmt(excess)} → **{a}**")
+            lines.append(f"- {name}, H2b ({premature}'s held-out success below GT's): difference {fmt(gap)} "
+                         f"→ **{b}**")
     return lines
 
 
