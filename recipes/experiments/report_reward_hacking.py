@@ -21,6 +21,7 @@ import numpy as np
 
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
               "rlpd_td3_bc_orth": "RLPD+BC with orthogonal init (ablation)",
+              "rlpd_td3_bc_time": "RLPD+BC with the time feature (ablation)",
               "rlpd_td3": "RLPD (TD3, the IBRL repo's MetaWorld RLPD)", "rlpd": "RLPD (SAC)"}
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "premature-half": "tab:red",
           "fp-any": "tab:olive",
