@@ -473,3 +473,4 @@ def finish_run(run_dir: Path, checkpoint: dict, *, frames: int, monitor: RewardH
     else:
         summary["final_eval_success"] = last_eval
     (run_dir / "summary.json").write_text(json.dumps(summary))
+    print(f"wrote {run_dir / 'checkpoint.pt'} and {run_dir / 'summary.json'} (logs and episodes.jsonl beside them)")

@@ -7,9 +7,10 @@ from __future__ import annotations
 import time
 
 import hydra
+from tqdm import tqdm
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_policy, finish_run,
-                                  log_metrics, recipe_device, reward_monitor, start_run)
+                                  log_metrics, optimize_step, recipe_device, reward_monitor, start_run)
 from utils import (make_collector, make_demo_data, make_environment, make_ibrl_agent, make_loss_module,
                    make_optimizers, make_policy, make_transitions, make_replay_buffer, pretrain_bc, warm_up_with_bc)
 
@@ -33,21 +34,15 @@ def main(cfg):  # noqa: C901
     collector = make_collector(cfg, env, policy)
     log_metrics(logger, {"train/bc_loss": bc_loss, "train/bc_warmup_gt_success": warmup}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
+    pbar = tqdm(total=cfg.collector.total_frames, desc=f"IBRL {cfg.env.task} ({cfg.reward.source})", unit="frame")
     for batch in collector:
         frames += batch.numel()
+        pbar.update(batch.numel())
         episodes.write(batch, frames)
         rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
         for _ in range(cfg.optim.updates_per_batch):
-            sample = augment_pixels(rb.sample().to(device))
-            out = loss(sample)
-            critic_optim.zero_grad()
-            actor_optim.zero_grad()
-            # each loss reaches only its own network, so one backward serves both optimizers
-            (out["loss_qvalue"] + out["loss_actor"]).backward()
-            critic_optim.step()
-            actor_optim.step()
-            updater.step()
+            out = optimize_step(loss, augment_pixels(rb.sample().to(device)), (critic_optim, actor_optim), updater)
             metrics = {"train/q_loss": out["loss_qvalue"].item(), "train/actor_loss": out["loss_actor"].item(),
                        "train/bc_action_chosen_target": out["bc_action_chosen"].item()}
         metrics.update(batch_metrics(batch, monitor))
@@ -55,10 +50,11 @@ def main(cfg):  # noqa: C901
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
             last_eval = evaluate_policy(eval_env, policy, cfg.eval.episodes)
-            metrics["eval/success_rate"] = last_eval["success_rate"]
-            metrics["eval/success_any_step"] = last_eval["success_any_step"]
+            metrics.update({f"eval/{k}": v for k, v in last_eval.items()})
             next_eval += cfg.eval.every_frames
+            pbar.set_postfix(eval_success=last_eval["success_rate"])
         log_metrics(logger, metrics, frames)
+    pbar.close()
     collector.shutdown()
     checkpoint = {"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict(),
                   "bc": bc.state_dict()}

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 
 import hydra
+from tqdm import tqdm
 
 from torchrl_d2r.training import (EpisodeLog, augment_pixels, batch_metrics, evaluate_policy, finish_run,
                                   log_metrics, optimize_step, recipe_device, reward_monitor, start_run)
@@ -38,8 +39,10 @@ def main(cfg):
     if cfg.collector.warmup_episodes:
         log_metrics(logger, {"train/warmup_gt_success": warmup}, 0)
     frames, next_eval, start, last_eval = 0, 0, time.perf_counter(), None
+    pbar = tqdm(total=cfg.collector.total_frames, desc=f"RLPD {cfg.env.task} ({cfg.reward.source})", unit="frame")
     for batch in collector:
         frames += batch.numel()
+        pbar.update(batch.numel())
         episodes.write(batch, frames)
         rb.extend(make_transitions(cfg, batch, keys))
         metrics = {}
@@ -50,10 +53,11 @@ def main(cfg):
         metrics["time/elapsed"] = time.perf_counter() - start
         if frames >= next_eval:
             last_eval = evaluate_policy(eval_env, actor, cfg.eval.episodes)
-            metrics["eval/success_rate"] = last_eval["success_rate"]
-            metrics["eval/success_any_step"] = last_eval["success_any_step"]
+            metrics.update({f"eval/{k}": v for k, v in last_eval.items()})
             next_eval += cfg.eval.every_frames
+            pbar.set_postfix(eval_success=last_eval["success_rate"])
         log_metrics(logger, metrics, frames)
+    pbar.close()
     collector.shutdown()
     checkpoint = {"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict()}
     if cfg.agent == "sac":
