@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import torch
+from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -71,7 +72,7 @@ def run_variant(demos_path: str, overrides: list[str], *, config: str, updates: 
     horizon = cfg.env.max_steps
     thirds = demo_thirds(demos, horizon)
     rows, start = {}, time.perf_counter()
-    for step in range(1, updates + 1):
+    for step in tqdm(range(1, updates + 1), desc="updates", leave=False):
         optimize_step(loss, rb.sample(), optimizers, updater)
         if step in checkpoints:
             rows[step] = measure(loss, demos, thirds, cfg.optim.gamma, horizon)

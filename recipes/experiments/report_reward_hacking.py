@@ -40,13 +40,18 @@ def parse_cell(name: str) -> tuple[str, str, str, int]:
     return algo, task, source, int(seed)
 
 
+def _resampled_means(x: np.ndarray, rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` means of ``x`` resampled with replacement (the seeds drawn from ``rng``)."""
+    return x[rng.integers(0, len(x), (n, len(x)))].mean(1)
+
+
 def bootstrap(values, *, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
     """Mean and 95 % percentile-bootstrap interval of the mean over ``values`` (seeds)."""
     x = np.asarray(values, float)
     if len(x) == 0:
         return float("nan"), float("nan"), float("nan")
     rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, len(x), (n, len(x)))].mean(1)
+    means = _resampled_means(x, rng, n)
     return float(x.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
@@ -54,8 +59,7 @@ def bootstrap_ratio(num, den, *, n: int = 10_000, seed: int = 0) -> tuple[float,
     """mean(num) / mean(den) and its 95 % interval, resampling the two groups' seeds independently."""
     a, b = np.asarray(num, float), np.asarray(den, float)
     rng = np.random.default_rng(seed)
-    ma = a[rng.integers(0, len(a), (n, len(a)))].mean(1)
-    mb = b[rng.integers(0, len(b), (n, len(b)))].mean(1)
+    ma, mb = _resampled_means(a, rng, n), _resampled_means(b, rng, n)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(mb > 0, ma / np.where(mb > 0, mb, 1), np.nan)
     point = a.mean() / b.mean() if b.mean() > 0 else float("nan")
@@ -171,7 +175,8 @@ def bootstrap_diff(a, b, *, n: int = 10_000, seed: int = 0) -> tuple[float, floa
     """mean(a) − mean(b) and its 95 % interval, resampling the two groups' seeds independently."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     rng = np.random.default_rng(seed)
-    d = a[rng.integers(0, len(a), (n, len(a)))].mean(1) - b[rng.integers(0, len(b), (n, len(b)))].mean(1)
+    ma = _resampled_means(a, rng, n)
+    d = ma - _resampled_means(b, rng, n)
     return float(a.mean() - b.mean()), float(np.percentile(d, 2.5)), float(np.percentile(d, 97.5))
 
 
