@@ -1,5 +1,5 @@
 """Malformed critic answers (issue 21): the official rule makes them errors, ``renormalize`` decides from the two
-answer tokens anyway. With clearly named doubles (tests/doubles.py): a critic that answers in prose for one
+answer tokens anyway. With clearly named doubles (torchrl_d2r.testing): a critic that answers in prose for one
 instruction, the keyword-threshold critic for the others."""
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import json
 
 import numpy as np
 import pytest
-from doubles import ListMetaCritic, ProseAnswerCritic, UnscoredBackend, progress_demos
 
 from torchrl_d2r.critics import VLMSuccessDetector
 from torchrl_d2r.data import PrefixClipDataset
 from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings, evaluate_instruction
 from torchrl_d2r.optim.evaluate import RaceRejection, evaluate_reward_model, race_instruction
+from torchrl_d2r.testing import ListMetaCritic, ProseAnswerCritic, UnscoredBackend, progress_demos
 from torchrl_d2r.vlm import AnswerRule, ScoreResult, VLMError
 
 VAGUE = "Evaluate the behavior of this simulated robot."        # false positives on almost-done clips

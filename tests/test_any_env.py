@@ -11,11 +11,11 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from doubles import LastFrameBrightnessBackend
 from torchrl.envs import Compose, GymEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_d2r.critics import VLMSuccessDetector, resize_frames
+from torchrl_d2r.testing import LastFrameBrightnessBackend
 from torchrl_d2r.transforms import VLMRewardTransform
 
 T = 6

@@ -6,7 +6,6 @@ import warnings
 
 import numpy as np
 import pytest
-from doubles import LastFrameBrightnessBackend, ScriptedTextBackend
 
 from torchrl_d2r.critics import VLMSuccessDetector, parse_final_binary, subsample_indices
 from torchrl_d2r.critics.gvl import GVL_SYSTEM_PROMPT, GVLRewardModel, parse_gvl_answer
@@ -14,6 +13,7 @@ from torchrl_d2r.critics.icl import ICLSuccessDetector
 from torchrl_d2r.critics.registry import REWARD_MODELS, make_reward_model
 from torchrl_d2r.critics.roboreward import ROBOREWARD_PROMPT, RoboRewardModel, parse_roboreward_answer
 from torchrl_d2r.optim.evaluate import roc_auc
+from torchrl_d2r.testing import LastFrameBrightnessBackend, ScriptedTextBackend
 from torchrl_d2r.vlm import Video
 
 rng = np.random.default_rng(0)

@@ -110,7 +110,7 @@ def test_an_existing_out_is_refused_before_any_rollout_and_names_overwrite(tmp_p
 def test_evaluate_against_a_server_that_never_answers_stops_at_the_timeout(demo_dataset, capsys):
     """Issue 16 §2: `d2r evaluate` on a server that accepts the connection and never answers used to hold the
     command for 33 minutes; with --timeout/--retries it is a clear error within one round of timeouts."""
-    from doubles import NeverAnsweringServer
+    from torchrl_d2r.testing import NeverAnsweringServer
 
     from torchrl_d2r.cli import main
 

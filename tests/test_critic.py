@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from doubles import LastFrameBrightnessBackend
 
 from torchrl_d2r.critics import (
     VLMSuccessDetector,
@@ -13,6 +12,7 @@ from torchrl_d2r.critics import (
     subsample_frames,
     subsample_indices,
 )
+from torchrl_d2r.testing import LastFrameBrightnessBackend
 
 # The official code's strings (utils/prompts.py), typed out here independently.
 OFFICIAL_SYSTEM = (

@@ -1,11 +1,10 @@
-"""The Demo2Reward optimizer's mechanics, with clearly named test doubles (tests/doubles.py)."""
+"""The Demo2Reward optimizer's mechanics, with clearly named test doubles (torchrl_d2r.testing)."""
 from __future__ import annotations
 
 import json
 
 import numpy as np
 import pytest
-from doubles import KeywordThresholdCritic, ListMetaCritic, progress_demos
 
 from torchrl_d2r.critics import VLMSuccessDetector
 from torchrl_d2r.data import PrefixClipDataset
@@ -17,6 +16,7 @@ from torchrl_d2r.optim import (
     objective,
     parse_meta_answer,
 )
+from torchrl_d2r.testing import KeywordThresholdCritic, ListMetaCritic, progress_demos
 
 VAGUE = "Evaluate the behavior of this simulated robot."       # threshold 0.3: false positives
 GOOD = "Say 1 only if the lid is closed."                       # 0.7: matches the labels

@@ -1,8 +1,6 @@
 """The run plots name their split, demo and threshold, and a short run gets readable step ticks."""
 from __future__ import annotations
 
-from doubles import KeywordThresholdCritic, ListMetaCritic, progress_demos
-
 from torchrl_d2r.critics import VLMSuccessDetector
 from torchrl_d2r.data import PrefixClipDataset
 from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
@@ -12,6 +10,7 @@ from torchrl_d2r.optim.plots import (
     objective_figure,
     write_run_plots,
 )
+from torchrl_d2r.testing import KeywordThresholdCritic, ListMetaCritic, progress_demos
 
 
 def _run(tmp_path, steps):

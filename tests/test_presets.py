@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from doubles import LastFrameBrightnessBackend
 
 from torchrl_d2r.cli import main
 from torchrl_d2r.critics import VLMSuccessDetector
 from torchrl_d2r.critics.presets import get_preset, list_presets, preset, resolve_instruction
 from torchrl_d2r.critics.registry import make_reward_model
+from torchrl_d2r.testing import LastFrameBrightnessBackend
 from torchrl_d2r.transforms import VLMRewardTransform
 
 # the paper's source (the project keeps it in ../shared/paper/ beside the checkouts); D2R_PAPER_TEX overrides

@@ -4,10 +4,10 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from robomimic_fixture import write_robomimic_hdf5
 
 from torchrl_d2r.cli import main
 from torchrl_d2r.data import PrefixClipDataset, read_demo_episodes
+from torchrl_d2r.testing import write_robomimic_hdf5
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from doubles import LastFrameBrightnessBackend, UnscoredBackend
 from torchrl_d2r.critics import VLMSuccessDetector
+from torchrl_d2r.testing import LastFrameBrightnessBackend, UnscoredBackend
 from torchrl_d2r.vlm import INSTRUCTION_SLOT, CachedVLM, Query, score_key
 
 

@@ -1,17 +1,15 @@
 """The OpenAI-compatible client: against a real server process, and against scripted faults."""
 from __future__ import annotations
 
-import json
 import math
 import os
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
 
 from torchrl_d2r.critics import VLMSuccessDetector
+from torchrl_d2r.testing import FaultServer
 from torchrl_d2r.vlm import INSTRUCTION_SLOT, OpenAIVLM, Query, SamplingParams, VLMError
 
 rng = np.random.default_rng(1)
@@ -53,90 +51,6 @@ def test_unreachable_server_is_a_clear_error_at_construction():
 
 
 # ---- scripted faults ------------------------------------------------------------------------
-
-def _good(p1: float, answer: str | None = None) -> dict:
-    answer = answer if answer is not None else ("1" if p1 > 0.5 else "0")
-    top = [{"token": "1", "logprob": math.log(p1)}, {"token": "0", "logprob": math.log(1 - p1)}]
-    return {"choices": [{"message": {"content": answer},
-                         "logprobs": {"content": [{"token": answer, "logprob": -0.1, "top_logprobs": top}]}}]}
-
-
-class FaultServer:
-    """A loopback HTTP server answering chat completions from a script, one behaviour per request."""
-
-    def __init__(self, script: list[str]):
-        self.script = list(script)
-        self.requests: list[dict] = []
-        self.auth: list[str | None] = []
-        self.released = threading.Event()  # ends the "hang" answers (at close)
-        outer = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *a):
-                pass
-
-            def _json(self, code, body):
-                data = json.dumps(body).encode()
-                self.send_response(code)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-            def do_GET(self):  # noqa: N802
-                self._json(200, {"data": [{"id": "fake-vlm"}]})
-
-            def do_POST(self):  # noqa: N802
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                outer.requests.append(body)
-                outer.auth.append(self.headers.get("Authorization"))
-                kind = outer.script.pop(0) if outer.script else "ok:0.9"
-                if kind.startswith("ok:"):
-                    self._json(200, _good(float(kind[3:])))
-                elif kind.startswith("http:"):
-                    self._json(int(kind[5:]), {"error": {"message": "scripted"}})
-                elif kind == "sleep":
-                    time.sleep(1.5)
-                    self._json(200, _good(0.9))
-                elif kind == "hang":  # accepts the request and never answers (until the server closes)
-                    outer.released.wait(60)
-                elif kind == "truncated":  # the body is cut off mid-JSON
-                    data = json.dumps(_good(0.9)).encode()[:25]
-                    self.send_response(200)
-                    self.send_header("Content-Length", str(len(data)))
-                    self.end_headers()
-                    self.wfile.write(data)
-                elif kind == "no_choices":
-                    self._json(200, {"choices": []})
-                elif kind == "no_logprobs":
-                    self._json(200, {"choices": [{"message": {"content": "1"}, "logprobs": None}]})
-                elif kind == "not01":  # a wordy answer with no 0/1 among the top tokens
-                    self._json(200, {"choices": [{"message": {"content": "Yes"}, "logprobs": {"content": [
-                        {"token": "Yes", "logprob": -0.01, "top_logprobs": [{"token": "Yes", "logprob": -0.01}]}]}}]})
-                elif kind == "answer2":  # a non-binary answer, but 0/1 present in the top logprobs
-                    self._json(200, _good(0.3, answer="2"))
-                elif kind == "empty_length":  # no text (vLLM with max_tokens=1 says "length"), digits in the top
-                    choice = _good(0.7)["choices"][0]
-                    choice["message"]["content"], choice["finish_reason"] = "", "length"
-                    self._json(200, {"choices": [choice]})
-                elif kind == "empty":
-                    self._json(200, {"choices": [{"message": {"content": ""}, "logprobs": {"content": []}}]})
-                elif kind == "drop":  # the connection closes without an answer
-                    self.close_connection = True
-                    self.connection.shutdown(2)
-                elif kind == "gen":
-                    self._json(200, {"choices": [{"message": {"content": "Reasoning: x\nFinal Instruction: y"}}]})
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
-
-    def close(self):
-        self.released.set()
-        self.server.shutdown()
-        self.server.server_close()
-
 
 @pytest.fixture
 def faults():
@@ -196,7 +110,7 @@ def test_an_answer_without_either_digit_is_one_malformed_answer_not_a_fault(faul
 
 
 def test_top_logprobs_without_digits_in_an_evaluation_count_by_the_rule(faults):
-    from doubles import progress_demos
+    from torchrl_d2r.testing import progress_demos
 
     from torchrl_d2r.data import PrefixClipDataset
     from torchrl_d2r.optim import evaluate_instruction
@@ -226,7 +140,7 @@ def test_an_empty_answer_is_malformed_whatever_finish_reason_says(faults):
 
 
 def test_a_server_dying_mid_evaluation_keeps_what_was_scored_in_the_cache(faults, tmp_path):
-    from doubles import progress_demos
+    from torchrl_d2r.testing import progress_demos
 
     from torchrl_d2r.data import PrefixClipDataset
     from torchrl_d2r.optim import evaluate_instruction

@@ -1,7 +1,7 @@
 """Fast learning checks in the paper's RL setting: IBRL and RLPD+BC solve a tiny sparse-reward task.
 
-The task (tests/sparse_reach.py) pays 1 only at the fixed last step, with no early termination, and 3 scripted
-demos go into the replay as the recipes put them (n-step 3, terminal at the end, 50/50 batches for RLPD). A
+The task (torchrl_d2r.testing.SparseReachEnv) pays 1 only at the fixed last step, with no early termination, and 3
+scripted demos go into the replay as the recipes put them (n-step 3, terminal at the end, 50/50 batches for RLPD). A
 broken target, n-step bootstrap, terminal flag, demo flag or actor term fails these: the agent must reach the
 goal from unseen starts and its critic must have carried the end reward back to the demos' first step.
 """
@@ -17,9 +17,9 @@ from torchrl.envs.utils import ExplorationType, RandomPolicy, set_exploration_ty
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import BCLoss, SoftUpdate
 
-from sparse_reach import SparseReachEnv, scripted_policy
 from torchrl_d2r.objectives import (EnsembleTD3Loss, IBRLActor, IBRLLoss, make_deterministic_actor,
                                     make_ensemble_qvalue)
+from torchrl_d2r.testing import SparseReachEnv, scripted_policy
 from torchrl_d2r.training import evaluate_policy, optimize_step, to_training_data, transition_keys
 
 GAMMA, N_STEP, HIDDEN = 0.99, 3, (64, 64)

@@ -1,7 +1,8 @@
 """TorchRL's transform contracts for the reward transforms and the time feature, the way TorchRL tests its own
 (``test/transforms/_transforms_common.py::TransformBase``): single / serial / parallel envs, transforms inside and
-outside batched envs, ``clone``, ``state_dict``, replay buffers, seeding and ``repr``. On :mod:`episode_env`, a
-tiny seeded env with the keys the transforms read, and the brightness VLM double (no model is loaded)."""
+outside batched envs, ``clone``, ``state_dict``, replay buffers, seeding and ``repr``. On
+:class:`~torchrl_d2r.testing.EpisodeEnv`, a tiny seeded env with the keys the transforms read, and the brightness VLM
+double (no model is loaded)."""
 from __future__ import annotations
 
 import functools
@@ -9,13 +10,12 @@ import functools
 import numpy as np
 import pytest
 import torch
-from doubles import LastFrameBrightnessBackend
-from episode_env import EpisodeEnv, make_episode_env
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_d2r.critics import VLMSuccessDetector
+from torchrl_d2r.testing import EpisodeEnv, LastFrameBrightnessBackend, make_episode_env
 from torchrl_d2r.transforms import (ConfusionModelReward, RewardHackingMonitor, SeedingTransformedEnv, TimeFeature,
                                     VLMRewardTransform)
 

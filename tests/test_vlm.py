@@ -142,7 +142,7 @@ def test_bad_images_are_refused(tiny_vlm):
 def test_a_non_digit_greedy_answer_on_the_tiny_model_counts_by_the_rule(tiny_vlm):
     """The tiny model's greedy answer is a random token: a malformed answer. The per-clip record (answer, well
     formed, mass from the full softmax) is checked against a direct forward; the rule then decides its fate."""
-    from doubles import progress_demos
+    from torchrl_d2r.testing import progress_demos
 
     from torchrl_d2r.critics import VLMSuccessDetector
     from torchrl_d2r.data import PrefixClipDataset

@@ -6,13 +6,14 @@ import functools
 import numpy as np
 import pytest
 import torch
-from doubles import LastFrameBrightnessBackend, UnscoredBackend, make_brightness_reward_env, make_pixel_env
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement, TensorDictReplayBuffer
 from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_d2r.critics import VLMSuccessDetector, generic_instruction, resize_frames
+from torchrl_d2r.testing import (LastFrameBrightnessBackend, UnscoredBackend, make_brightness_reward_env,
+                                 make_pixel_env)
 from torchrl_d2r.transforms import VLMRewardTransform
 from torchrl_d2r.vlm import VLMError
 

@@ -1,4 +1,5 @@
-"""Honest, clearly named test doubles for VLM backends (never presented as VLMs)."""
+"""Honest, clearly named test doubles for VLM backends (never presented as VLMs), synthetic demos, and the
+MetaWorld env behind the brightness double."""
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -6,6 +7,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
+
+__all__ = ["LastFrameBrightnessBackend", "UnscoredBackend", "KeywordThresholdCritic", "ProseAnswerCritic",
+           "ListMetaCritic", "ScriptedTextBackend", "progress_demos", "make_brightness_reward_env", "make_pixel_env"]
 
 
 class LastFrameBrightnessBackend(VLMBackend):
@@ -64,6 +68,8 @@ def make_brightness_reward_env(max_steps: int = 4, seed: int = 0):
 
 
 def make_pixel_env(max_steps: int = 4, seed: int = 0):
+    """A MetaWorld coffee-push env with 32 px critic frames and no reward transform (module level, for spawned
+    ParallelEnv workers)."""
     from torchrl_d2r.envs import make_env
 
     return make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=max_steps, seed=seed)
@@ -223,43 +229,3 @@ class ScriptedTextBackend(VLMBackend):
             out.append(self.texts[self._i % len(self.texts)])
             self._i += 1
         return out
-
-
-class NeverAnsweringServer:
-    """An OpenAI-compatible server that lists a model and then never answers a chat completion: it accepts
-    the request and holds it until :meth:`close` (like a stuck inference engine behind a live HTTP front end)."""
-
-    def __init__(self) -> None:
-        import json
-        import threading
-        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
-        self.released = threading.Event()
-        self.posts = 0
-        outer = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *a):
-                pass
-
-            def do_GET(self):  # noqa: N802
-                data = json.dumps({"data": [{"id": "stuck-vlm"}]}).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-            def do_POST(self):  # noqa: N802
-                outer.posts += 1
-                outer.released.wait(120)
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
-
-    def close(self) -> None:
-        self.released.set()
-        self.server.shutdown()
-        self.server.server_close()

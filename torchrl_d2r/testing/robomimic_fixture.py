@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = ["write_robomimic_hdf5"]
+
 
 def write_robomimic_hdf5(path: Path, *, num_demos: int = 2, steps: int = 12, place_from: int = 8,
                          seed: int = 0) -> dict:

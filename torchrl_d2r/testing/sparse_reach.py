@@ -13,6 +13,8 @@ from tensordict.nn import TensorDictModule
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+__all__ = ["SparseReachEnv", "ScriptedReach", "scripted_policy", "GOAL"]
+
 GOAL = (0.6, 0.6)
 
 
@@ -74,4 +76,5 @@ class ScriptedReach(torch.nn.Module):
 
 
 def scripted_policy(step: float = 0.3) -> TensorDictModule:
+    """:class:`ScriptedReach` as a policy module (``observation`` -> ``action``)."""
     return TensorDictModule(ScriptedReach(step), in_keys=["observation"], out_keys=["action"])

@@ -15,8 +15,13 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+__all__ = ["EpisodeEnv", "make_episode_env"]
+
 
 class EpisodeEnv(EnvBase):
+    """The env of this module's docstring: ``max_steps`` steps an episode; ``p_grasp`` / ``p_success`` the chances
+    that an episode grasps and that a grasping one succeeds (drawn at reset from the env's seeded generator)."""
+
     def __init__(self, max_steps: int = 4, seed: int = 0, *, p_grasp: float = 0.7, p_success: float = 0.5):
         super().__init__(batch_size=torch.Size([]))
         self.max_steps, self.p_grasp, self.p_success = max_steps, p_grasp, p_success

@@ -1,0 +1,70 @@
+"""The package's public faces: the top-level docstring names every subpackage, ``critics`` exports its reward models
+and their registry, and test helpers live in ``torchrl_d2r.testing``, which no library module imports."""
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+import pkgutil
+from pathlib import Path
+
+import torchrl_d2r
+
+PACKAGE = Path(torchrl_d2r.__file__).parent
+TESTS = Path(__file__).parent
+
+
+def test_the_package_docstring_names_every_subpackage_and_module():
+    names = [m.name for m in pkgutil.iter_modules(torchrl_d2r.__path__)]
+    assert {"envs", "data", "vlm", "critics", "transforms", "optim", "objectives", "testing"} <= set(names)
+    missing = [n for n in names if f":mod:`torchrl_d2r.{n}`" not in torchrl_d2r.__doc__]
+    assert not missing, f"torchrl_d2r/__init__.py's docstring does not name {missing}"
+
+
+def test_critics_exports_every_reward_model_and_the_registry():
+    import torchrl_d2r.critics as critics
+    from torchrl_d2r.critics.base import RewardModel
+
+    defined = set()
+    for info in pkgutil.iter_modules(critics.__path__):
+        module = importlib.import_module(f"torchrl_d2r.critics.{info.name}")
+        defined |= {name for name, obj in vars(module).items() if inspect.isclass(obj)
+                    and issubclass(obj, RewardModel) and obj.__module__ == module.__name__}
+    assert {"VLMSuccessDetector", "ICLSuccessDetector", "GVLRewardModel", "RoboRewardModel",
+            "RoboCLIPRewardModel"} <= defined
+    assert defined <= set(critics.__all__), f"torchrl_d2r.critics does not export {defined - set(critics.__all__)}"
+    for name in ("REWARD_MODELS", "make_reward_model", *critics.__all__):
+        assert hasattr(critics, name), name
+
+
+def test_testing_exports_resolve_and_vlm_exports_no_double():
+    import torchrl_d2r.testing as testing
+    import torchrl_d2r.vlm as vlm
+
+    for name in testing.__all__:
+        assert getattr(testing, name).__module__.startswith("torchrl_d2r.testing."), name
+    for name in vlm.__all__:
+        doc = inspect.getdoc(getattr(vlm, name)) or ""
+        assert "test double" not in doc.lower(), f"torchrl_d2r.vlm.{name} is a test double: move it to testing"
+
+
+def _imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+    return out
+
+
+def test_no_library_module_imports_the_test_helpers():
+    users = [str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py") if "testing" not in p.relative_to(PACKAGE).parts
+             and any(m == "torchrl_d2r.testing" or m.startswith("torchrl_d2r.testing.") for m in _imports(p))]
+    assert not users, f"library modules import torchrl_d2r.testing: {users}"
+
+
+def test_tests_keep_no_helper_modules_of_their_own():
+    """Shared doubles and envs belong in torchrl_d2r.testing; tests/ holds test modules and conftest only."""
+    helpers = [p.name for p in TESTS.glob("*.py") if not p.name.startswith("test_") and p.name != "conftest.py"]
+    assert not helpers, f"move {helpers} into torchrl_d2r/testing/"
