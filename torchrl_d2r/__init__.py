@@ -1,10 +1,25 @@
 """torchrl_d2r: Demo2Reward — a frozen VLM as a reliable reward for robot RL, TorchRL-native.
 
-Subpackages:
+The pipeline runs vlm → critics → transforms for the reward, data → optim for the instruction, and
+envs + objectives (+ the recipes, outside the package) for the RL. Subpackages:
 
-- :mod:`torchrl_d2r.envs` — MetaWorld and robosuite tasks as TorchRL environments.
-- :mod:`torchrl_d2r.data` — LeRobot v3 demonstrations, demo replay buffers, and the prefix-clip
-  dataset D_sub used to optimize the critic's instruction.
+- :mod:`torchrl_d2r.envs` — MetaWorld and robosuite tasks as TorchRL environments, with the critic's camera.
+- :mod:`torchrl_d2r.data` — LeRobot v3 demonstrations (scripted collection, RoboMimic conversion), demo replay
+  buffers, and the prefix-clip dataset D_sub used to optimize the critic's instruction.
+- :mod:`torchrl_d2r.vlm` — VLM backends: transformers in process, OpenAI-compatible servers (vLLM, SGLang), the
+  score cache, ``d2r serve``'s minimal server and ``d2r tiny-vlm``'s tiny random-weight Qwen3-VL.
+- :mod:`torchrl_d2r.critics` — reward models on a clip: the VLM success detector (VLM-SD), its ablations, the
+  baselines (ICL, GVL, RoboReward, RoboCLIP) and their registry by name.
+- :mod:`torchrl_d2r.transforms` — TorchRL transforms: the reward model as an env reward, confusion-model
+  critics, the reward-hacking monitor, the time feature.
+- :mod:`torchrl_d2r.optim` — Demo2Reward itself: the meta-critic loop that optimizes the instruction on D_sub,
+  its objective, the evaluation of instructions and reward models, and the run plots.
+- :mod:`torchrl_d2r.objectives` — IBRL, RLPD and ensemble TD3 as TorchRL loss modules, and their networks.
+- :mod:`torchrl_d2r.testing` — honest test doubles (VLM backends, envs, fault-injecting servers) for tests and
+  benchmarks, as :mod:`torchrl.testing` is for TorchRL.
+
+Modules: :mod:`torchrl_d2r.training` (what the IBRL and RLPD recipes share) and :mod:`torchrl_d2r.cli` (the ``d2r``
+command line, which calls the library and keeps none of its logic).
 """
 from __future__ import annotations
 
