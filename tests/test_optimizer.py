@@ -15,6 +15,7 @@ from torchrl_d2r.optim import (
     evaluate_instruction,
     objective,
     parse_meta_answer,
+    read_best_instruction,
 )
 from torchrl_d2r.testing import KeywordThresholdCritic, ListMetaCritic, progress_demos
 
@@ -137,6 +138,20 @@ def test_restarts_and_several_meta_critics_keep_the_best(tmp_path):
     assert best["instruction"] == GOOD and best["confusion"]["FP"] == 0
     assert best["initial"]["confusion"]["FP"] == 24 and best["settings"]["restarts"] == 2
     assert metas[0].count == 4 and metas[1].count == 4
+    # the one reader of best.json: from the run directory or the file itself
+    assert read_best_instruction(opt.run_dir) == read_best_instruction(opt.run_dir / "best.json") == GOOD
+
+
+def test_read_best_instruction_names_what_is_wrong(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"run/best.json does not exist: give a `d2r optimize` run directory"):
+        read_best_instruction(tmp_path / "run")
+    bad = tmp_path / "best.json"
+    bad.write_text('{"instruction": ')
+    with pytest.raises(ValueError, match="best.json: not valid JSON"):
+        read_best_instruction(bad)
+    bad.write_text('{"objective": 0.5}')
+    with pytest.raises(ValueError, match='holds no "instruction" text'):
+        read_best_instruction(tmp_path)
 
 
 def test_degenerate_always_zero_prompt_is_detected(tmp_path):

@@ -68,3 +68,15 @@ def test_tests_keep_no_helper_modules_of_their_own():
     """Shared doubles and envs belong in torchrl_d2r.testing; tests/ holds test modules and conftest only."""
     helpers = [p.name for p in TESTS.glob("*.py") if not p.name.startswith("test_") and p.name != "conftest.py"]
     assert not helpers, f"move {helpers} into torchrl_d2r/testing/"
+
+
+def test_best_json_is_named_in_one_place():
+    """``best.json`` is read by :func:`torchrl_d2r.optim.read_best_instruction` only: no other library or recipe
+    module spells the file name (each would be a second reader to keep in step)."""
+    root = PACKAGE.parent
+    spelled = []
+    for path in [*PACKAGE.rglob("*.py"), *(root / "recipes").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and node.value == "best.json":
+                spelled.append(str(path.relative_to(root)))
+    assert spelled == ["torchrl_d2r/optim/demo2reward.py"], spelled

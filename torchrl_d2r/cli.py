@@ -413,7 +413,7 @@ def _print_confusion(title: str, c: dict) -> None:
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
-    from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
+    from torchrl_d2r.optim import BEST_JSON, Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams
 
@@ -451,14 +451,14 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
           + f"; empty proposals skipped {sum(r.empty_proposals for r in result.runs)}")
     _print_backend(opt.critic.backend)  # the score cache's wrapper: its hits and the backend's own counts
     print(f"best instruction ({result.best_run}, objective {result.objective:.4f}):\n{result.instruction}")
-    print(f"wrote {Path(args.out) / 'best.json'} and plots {', '.join(str(p) for p in plots)}")
+    print(f"wrote {Path(args.out) / BEST_JSON} and plots {', '.join(str(p) for p in plots)}")
     return 0
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from torchrl_d2r.optim import evaluate_instruction
+    from torchrl_d2r.optim import evaluate_instruction, read_best_instruction
 
     if args.run is not None:
         _reuse_run_data(args)
@@ -469,7 +469,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     d_sub, task = _load_d_sub(args)
     instruction = args.instruction
     if args.run is not None:
-        instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
+        instruction = read_best_instruction(args.run)
     instruction = _instruction(instruction, task, args)
     critic = _critic(args)
     _random_weights_notice(critic.backend)
@@ -509,12 +509,13 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     import numpy as np
 
     from torchrl_d2r.critics.registry import make_reward_model
+    from torchrl_d2r.optim import read_best_instruction
     from torchrl_d2r.optim.evaluate import evaluate_reward_model
 
     d_sub, task = _load_d_sub(args)
     instruction = args.instruction
     if args.run is not None:
-        instruction = json.loads((Path(args.run) / "best.json").read_text())["instruction"]
+        instruction = read_best_instruction(args.run)
     instruction = _instruction(instruction or "generic", task, args)
     critic = _critic(args)  # the backend (and its thread/prefix settings)
     _random_weights_notice(critic.backend)

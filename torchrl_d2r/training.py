@@ -46,7 +46,9 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
     task_text = get_task_info(cfg["task"]).instruction
     instruction = cfg.get("instruction")
     if cfg.get("best_json"):
-        instruction = json.loads(Path(cfg["best_json"]).read_text())["instruction"]
+        from torchrl_d2r.optim import read_best_instruction
+
+        instruction = read_best_instruction(cfg["best_json"])
     if not instruction:
         instruction = generic_instruction(task_text) if name.startswith("vlm-sd") else task_text
     if not cfg.get("critic") and name != "roboclip":

@@ -1,12 +1,14 @@
 """Demo2Reward: optimizing the critic's instruction on demonstrations."""
 from __future__ import annotations
 
-from torchrl_d2r.optim.demo2reward import Demo2RewardOptimizer, OptimizationResult, OptimizerSettings, RunResult
+from torchrl_d2r.optim.demo2reward import (BEST_JSON, Demo2RewardOptimizer, OptimizationResult, OptimizerSettings,
+                                           RunResult, read_best_instruction)
 from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction
 from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import build_meta_query, meta_critic_system_prompt, parse_meta_answer
 
 __all__ = [
+    "BEST_JSON",
     "Confusion",
     "Demo2RewardOptimizer",
     "Evaluation",
@@ -18,4 +20,5 @@ __all__ = [
     "meta_critic_system_prompt",
     "objective",
     "parse_meta_answer",
+    "read_best_instruction",
 ]
