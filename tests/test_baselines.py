@@ -288,3 +288,29 @@ def test_recipe_reward_env_builds_the_named_reward_model(demo_dataset, tiny_vlm_
     with pytest.raises(ValueError, match="needs the demos"):
         make_reward_env("metaworld/coffee-push", OmegaConf.create({"source": "vlm", "critic": str(tiny_vlm_path),
                                                                     "model": "gvl"}), max_steps=4)
+
+
+def test_compare_reward_models_gives_each_model_its_text_one_rule_and_every_split():
+    """The library behind ``d2r evaluate --reward-model``: VLM-SD variants read the instruction, the baselines the
+    task; every model follows the one answer rule; each model is reported on each non-empty split, and equals
+    evaluating it alone."""
+    from torchrl_d2r.data import PrefixClipDataset
+    from torchrl_d2r.optim.evaluate import compare_reward_models, evaluate_reward_model, format_reward_model_table
+    from torchrl_d2r.testing import progress_demos
+
+    d_sub = PrefixClipDataset(progress_demos(3, T=8), camera="cam", num_demos=2, num_test=1)
+    backend = LastFrameBrightnessBackend()
+    reports = compare_reward_models(["vlm-sd", "icl"], backend, d_sub, instruction="Is the lid on?",
+                                    task="close the box", answer_rule="renormalize", seed=1, progress=False)
+    assert [(r.name.split(" (")[0], r.split) for r in reports] == [("VLM-SD", "optimize"), ("VLM-SD", "test"),
+                                                                    ("ICL VLM-SD", "optimize"), ("ICL VLM-SD", "test")]
+    assert {r.rule for r in reports} == {"renormalize"}
+    texts = [q.content[-1] for q in backend.queries]
+    n_clips = len(d_sub)
+    assert all("Is the lid on?" in t for t in texts[:n_clips])  # VLM-SD: the instruction
+    assert all("close the box" in t and "Is the lid on?" not in t for t in texts[n_clips:])  # ICL: the task
+    alone = VLMSuccessDetector(LastFrameBrightnessBackend(), instruction="Is the lid on?", answer_rule="renormalize")
+    assert reports[1].as_dict() == evaluate_reward_model(alone, d_sub, "test").as_dict()
+    table = format_reward_model_table(reports).splitlines()
+    assert len(table) == 1 + len(reports) and table[0].split()[:2] == ["reward", "model"]
+    assert table[2].split()[-1] == str(reports[1].malformed)

@@ -110,9 +110,8 @@ def test_an_existing_out_is_refused_before_any_rollout_and_names_overwrite(tmp_p
 def test_evaluate_against_a_server_that_never_answers_stops_at_the_timeout(demo_dataset, capsys):
     """Issue 16 §2: `d2r evaluate` on a server that accepts the connection and never answers used to hold the
     command for 33 minutes; with --timeout/--retries it is a clear error within one round of timeouts."""
-    from torchrl_d2r.testing import NeverAnsweringServer
-
     from torchrl_d2r.cli import main
+    from torchrl_d2r.testing import NeverAnsweringServer
 
     srv = NeverAnsweringServer()
     try:
@@ -138,3 +137,39 @@ def test_server_flags_come_from_the_environment(monkeypatch):
     monkeypatch.setenv("D2R_TIMEOUT", "3")
     assert client_setting("retries", args.retries) == 5  # the flag wins
     assert client_setting("timeout", args.timeout) == 3.0  # no flag: the variable
+
+
+# ---- errors: one clear line with their causes; an error from another library keeps its traceback ----------
+
+def test_an_error_of_ours_is_one_line_with_the_message_of_its_cause(monkeypatch, capsys):
+    from torchrl_d2r import cli
+    from torchrl_d2r.vlm import OpenAIVLM
+
+    monkeypatch.setattr(cli, "_cmd_presets", lambda args: OpenAIVLM("http://127.0.0.1:9/v1", timeout=2))
+    assert cli.main(["presets"]) == 2
+    err = capsys.readouterr().err
+    assert "d2r presets: error: OpenAIVLM: cannot reach an OpenAI-compatible server at http://127.0.0.1:9/v1 " \
+           "(ConnectError: " in err and "Traceback" not in err
+    monkeypatch.setenv("D2R_TRACEBACK", "1")  # asked for: the traceback too
+    assert cli.main(["presets"]) == 2
+    assert "Traceback" in capsys.readouterr().err
+    try:  # a cause the message does not quote is added below it
+        try:
+            raise OSError("disk full")
+        except OSError as inner:
+            raise ValueError("could not write the report") from inner
+    except ValueError as outer:
+        assert cli._error_text(outer) == "could not write the report\n  caused by OSError: disk full"
+
+
+def test_a_runtime_error_from_another_library_keeps_its_traceback_and_message(monkeypatch, capsys):
+    import torch
+
+    from torchrl_d2r import cli
+
+    monkeypatch.setattr(cli, "_cmd_presets", lambda args: torch.zeros(2) @ torch.zeros(3))
+    assert cli.main(["presets"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "RuntimeError" in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("d2r presets: error: ") and "inconsistent tensor size" in last, err

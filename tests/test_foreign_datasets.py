@@ -226,3 +226,24 @@ def test_frame_stride_keeps_labels_aligned(robot_dataset, capsys):
     assert "every 3-th frame" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--frame-stride"):
         read_demo_episodes(robot_dataset, cameras=[], success_last_k=3, frame_stride=0, progress=False)
+
+
+def test_load_d_sub_is_the_cli_selection_as_a_library_call(robot_dataset):
+    """``load_d_sub`` (what ``d2r optimize/evaluate`` run on ``--demos``): an episode list or its text choose the
+    same clips, the shrunk defaults come back as notes, the split's episodes and the task text are reported."""
+    from torchrl_d2r.data import load_d_sub
+
+    common = dict(success_last_k=3, frame_size=32, progress=False)
+    sel = load_d_sub(robot_dataset, episodes=[2, 0], num_demos=1, **common)
+    assert sel.camera == "front" and sel.task == TASK.rstrip(".") and sel.dataset_task is None
+    assert sel.episodes == [2, 0] and sel.optimize_episodes == [2] and sel.test_episodes == [0]
+    assert (sel.num_demos, sel.num_test) == (1, 1) and [d.episode_index for d in sel.d_sub.demos] == [2, 0]
+    assert len(sel.notes) == 1 and "held-out test split of 1 demo(s) (--num-test 1; the default is 5)" in sel.notes[0]
+    assert "camera 'front'" in sel.summary and f"lengths {[LENGTHS[2], LENGTHS[0]]}" in sel.summary
+    text = load_d_sub(robot_dataset, episodes="2,0", num_demos=1, **common)
+    assert text.d_sub.labels().tolist() == sel.d_sub.labels().tolist()
+    assert load_d_sub(robot_dataset, first_demo=1, task_description="Lid on. ", **common).task == "Lid on"
+    with pytest.raises(ValueError, match=r"--first-demo 1 and --episodes 0,2 both choose the episodes"):
+        load_d_sub(robot_dataset, episodes=[0, 2], first_demo=1, **common)
+    with pytest.raises(ValueError, match=r"--num-demos 4: the dataset .* has 3 episode\(s\)"):
+        load_d_sub(robot_dataset, num_demos=4, **common)

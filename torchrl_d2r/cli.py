@@ -150,77 +150,27 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _load_d_sub(args: argparse.Namespace):
-    """D_sub and the task instruction from a demo dataset: ours (its d2r.json sidecar gives the defaults) or
-    any LeRobot v3 dataset (camera, labels and episodes from the flags)."""
-    from torchrl_d2r.data import PrefixClipDataset, open_lerobot_dataset, read_demo_episodes
-    from torchrl_d2r.data.demos import parse_episodes, resolve_camera, success_rule_description
-    from torchrl_d2r.data.lerobot_io import check_demos_source, read_sidecar
-    from torchrl_d2r.envs.tasks import get_task_info
+    """D_sub and the task instruction from ``--demos`` and the D_sub flags (:func:`torchrl_d2r.data.load_d_sub`);
+    keeps what ``d2r optimize`` writes to RUN/data.json."""
+    from torchrl_d2r.data import load_d_sub
 
-    try:  # a missing, empty or damaged folder is named before anything else
-        check_demos_source(args.demos)
-    except (FileNotFoundError, ValueError) as err:
-        raise type(err)(f"--demos {err}") from None
-    side = read_sidecar(args.demos) if Path(args.demos).exists() else {}
-    camera = resolve_camera(args.demos, args.camera or side.get("critic_camera"))
-    total = open_lerobot_dataset(args.demos).meta.total_episodes
-    first = args.first_demo
-    if args.episodes and first is not None:
-        raise ValueError(f"--first-demo {first} and --episodes {args.episodes} both choose the episodes; pass one "
-                         f"(e.g. --episodes {first}-{total - 1} instead of --first-demo {first}).")
-    if args.episodes:
-        pool = parse_episodes(args.episodes)
-        what = f"the selection --episodes {args.episodes}"
-    else:  # every episode from --first-demo on, in dataset order
-        first = first or 0
-        pool = list(range(first, total))
-        what = f"the dataset {args.demos}" + (f" from --first-demo {first}" if first else "")
-        if not pool:
-            raise ValueError(f"{args.demos} has {total} demos: --first-demo {first} leaves 0. Lower --first-demo "
-                             f"(at most {total - 1}).")
-    n = len(pool)
-    num_demos = args.num_demos
-    if num_demos is None:  # the official 3, or every episode there is
-        num_demos = min(3, n)
-        if num_demos < 3:
-            print(f"NOTE: {what} has {n} episode(s): all are optimization demos (--num-demos {num_demos}; "
-                  "the default is 3).")
-    elif not 1 <= num_demos <= n:
-        raise ValueError(f"--num-demos {num_demos}: {what} has {n} episode(s); pass --num-demos between 1 and {n}"
-                         + (" or lower --first-demo." if first else "."))
-    rest = n - num_demos
-    num_test = args.num_test
-    if num_test is None:  # the task's official held-out split; 5 (MetaWorld's and the real robot's) otherwise
-        default = get_task_info(side["task"]).num_test_demos if "task" in side else 5
-        num_test = min(default, rest)
-        if num_test < default:
-            print(f"NOTE: held-out test split of {num_test} demo(s) (--num-test {num_test}; the default is {default}): "
-                  f"{what} has {rest} episode(s) after the {num_demos} optimization demos.")
-    elif not 0 <= num_test <= rest:
-        raise ValueError(f"--num-test {num_test}: {what} has {n} episode(s), {rest} after the {num_demos} "
-                         f"optimization demos (--num-demos); pass --num-test {rest} or fewer.")
-    labels = dict(success_key=args.success_key, success_last_k=args.success_last_k,
-                  success_reward_above=args.success_reward_above)
-    demos = read_demo_episodes(args.demos, cameras=[camera], episodes=pool[:num_demos + num_test],
-                               frame_size=args.frame_size, frame_stride=args.frame_stride, **labels)
-    d_sub = PrefixClipDataset(demos, camera=camera, num_demos=num_demos, num_test=num_test,
-                              success_once_is_enough=not args.raw_labels, alignment=args.label_alignment)
-    print(f"demos: camera {camera!r}, episodes {[d.episode_index for d in demos]} (lengths {[len(d) for d in demos]}), "
-          f"labels from {success_rule_description(**labels)}, {args.label_alignment} alignment"
-          + (f", every {args.frame_stride}-th frame" if args.frame_stride > 1 else ""))
-    task = args.task_description or side.get("instruction") or demos[0].task
-    if not task:
-        raise ValueError(f"{args.demos}: the dataset names no task; pass --task-description TEXT.")
-    task = task.strip().rstrip(".")  # the generic instruction adds its own period
-    args._demo_task = side.get("task")
-    used = [d.episode_index for d in demos]
+    sel = load_d_sub(args.demos, camera=args.camera, episodes=args.episodes, first_demo=args.first_demo,
+                     num_demos=args.num_demos, num_test=args.num_test, task_description=args.task_description,
+                     success_key=args.success_key, success_last_k=args.success_last_k,
+                     success_reward_above=args.success_reward_above, frame_size=args.frame_size,
+                     frame_stride=args.frame_stride, success_once_is_enough=not args.raw_labels,
+                     alignment=args.label_alignment)
+    for note in sel.notes:
+        print(note)
+    print(sel.summary)
+    args._demo_task = sel.dataset_task
     args._run_data = {  # what `d2r optimize` writes to RUN/data.json (_RUN_DATA), and `evaluate --run` reuses
-        "demos": _resolved_demos(args.demos), "camera": camera, "episodes": used,
-        "optimize_episodes": used[:num_demos], "test_episodes": used[num_demos:],
-        "num_demos": num_demos, "num_test": num_test, "task_description": task,
+        "demos": _resolved_demos(args.demos), "camera": sel.camera, "episodes": sel.episodes,
+        "optimize_episodes": sel.optimize_episodes, "test_episodes": sel.test_episodes,
+        "num_demos": sel.num_demos, "num_test": sel.num_test, "task_description": sel.task,
         **{key: getattr(args, key) for key in _RUN_DATA_FLAGS},
     }
-    return d_sub, task
+    return sel.d_sub, sel.task
 
 
 # ---- the run's D_sub and decision settings (RUN/data.json): written by optimize, reused by evaluate --run ----
@@ -506,11 +456,8 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     """``d2r evaluate --reward-model A --reward-model B ...``: every model on the same D_sub, one table."""
     import json
 
-    import numpy as np
-
-    from torchrl_d2r.critics.registry import make_reward_model
     from torchrl_d2r.optim import read_best_instruction
-    from torchrl_d2r.optim.evaluate import evaluate_reward_model
+    from torchrl_d2r.optim.evaluate import compare_reward_models, format_reward_model_table
 
     d_sub, task = _load_d_sub(args)
     instruction = args.instruction
@@ -519,28 +466,11 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     instruction = _instruction(instruction or "generic", task, args)
     critic = _critic(args)  # the backend (and its thread/prefix settings)
     _random_weights_notice(critic.backend)
-    rng = np.random.default_rng(args.seed)
-    opt_demos = sorted({c.demo for c in d_sub.split("optimize")})
-    demo = d_sub.demos[int(rng.choice(opt_demos))].images[d_sub.camera]
     s3d = (args.s3d_weights, args.s3d_dict) if args.s3d_weights else None
-    demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]  # RoboCLIP's normalization
-    rows = []
-    for name in args.reward_model:
-        # VLM-SD variants read the (optimized) instruction; the baselines read the task description
-        text = instruction if name.startswith("vlm-sd") else task
-        model = make_reward_model(name, critic.backend, instruction=text, demo=demo, real_robot=args.real_robot,
-                                  seed=args.seed, s3d_files=s3d, calibration_demos=demos)
-        model.answer_rule = critic.answer_rule  # one rule for every model in the table
-        for split in ("optimize", "test"):
-            if d_sub.split(split):
-                rows.append(evaluate_reward_model(model, d_sub, split, lam=args.lam, stride=args.clip_stride,
-                                                  progress=True))
-    print(f"{'reward model':<44}{'split':<14}{'TP':>5}{'FP':>5}{'TN':>5}{'FN':>5}{'TPR':>7}{'TNR':>7}{'FPR':>7}"
-          f"{'AUC':>7}{'malformed':>10}")
-    for r in rows:
-        c = r.confusion
-        print(f"{r.name[:43]:<44}{r.split:<14}{c.tp:>5}{c.fp:>5}{c.tn:>5}{c.fn:>5}{c.tpr:>7.3f}{c.tnr:>7.3f}"
-              f"{c.fpr:>7.3f}{r.auc:>7.3f}{r.malformed:>10}")
+    rows = compare_reward_models(args.reward_model, critic.backend, d_sub, instruction=instruction, task=task,
+                                 answer_rule=critic.answer_rule, real_robot=args.real_robot, seed=args.seed,
+                                 lam=args.lam, stride=args.clip_stride, s3d_files=s3d)
+    print(format_reward_model_table(rows))
     print(f"malformed answers count by the {args.answer_rule} rule (--answer-rule)")
     backend = _print_backend(critic.backend)
     if args.json:
@@ -729,8 +659,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ValueError, FileExistsError, FileNotFoundError, RuntimeError) as err:
-        print(f"d2r {args.command}: error: {err}", file=sys.stderr)
+        _report_error(args.command, err)
         return 2
+
+
+def _report_error(command: str, err: BaseException) -> None:
+    """An error as one line on stderr, with the messages of the errors it was raised from (which the line would
+    otherwise drop). The errors this library raises are written to be read, so they come alone; one raised inside
+    another library (a torch ``RuntimeError``, say) or with ``D2R_TRACEBACK=1`` set also gets its traceback."""
+    import os
+    import traceback
+
+    frames = traceback.extract_tb(err.__traceback__)
+    ours = bool(frames) and Path(frames[-1].filename).resolve().is_relative_to(Path(__file__).resolve().parent)
+    if not ours or os.environ.get("D2R_TRACEBACK", "") not in ("", "0"):
+        traceback.print_exception(err, file=sys.stderr)
+    print(f"d2r {command}: error: {_error_text(err)}", file=sys.stderr)
+
+
+def _error_text(err: BaseException) -> str:
+    """``err``'s message (its type where it has none), then each error it was raised from, unless the message above
+    already quotes it."""
+    text = str(err) or type(err).__name__
+    seen, cause = {id(err)}, err.__cause__ or (None if err.__suppress_context__ else err.__context__)
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        message = str(cause)
+        if not message or message not in text:
+            text += f"\n  caused by {type(cause).__name__}" + (f": {message}" if message else "")
+        cause = cause.__cause__ or (None if cause.__suppress_context__ else cause.__context__)
+    return text
 
 
 if __name__ == "__main__":

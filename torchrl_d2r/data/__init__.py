@@ -1,7 +1,8 @@
-"""Demonstrations: LeRobot v3 datasets, TorchRL demo buffers, and the prefix-clip dataset D_sub."""
+"""Demonstrations: LeRobot v3 datasets, TorchRL demo buffers, and the prefix-clip dataset D_sub (and its loader)."""
 from __future__ import annotations
 
 from torchrl_d2r.data.collect import CollectResult, collect_scripted_demos, policy_image_key
+from torchrl_d2r.data.d_sub import DSubSelection, load_d_sub
 from torchrl_d2r.data.demos import DemoEpisode, load_demo_buffer, read_demo_episodes
 from torchrl_d2r.data.lerobot_io import demo_features, open_lerobot_dataset, write_lerobot_dataset
 from torchrl_d2r.data.prefix_clips import (PrefixClip, PrefixClipDataset, clip_frame_indices, frame_labels,
@@ -9,6 +10,7 @@ from torchrl_d2r.data.prefix_clips import (PrefixClip, PrefixClipDataset, clip_f
 
 __all__ = [
     "CollectResult",
+    "DSubSelection",
     "DemoEpisode",
     "PrefixClip",
     "PrefixClipDataset",
@@ -16,6 +18,7 @@ __all__ = [
     "collect_scripted_demos",
     "demo_features",
     "frame_labels",
+    "load_d_sub",
     "load_demo_buffer",
     "open_lerobot_dataset",
     "policy_image_key",

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import abc
 import atexit
+import sys
 import weakref
 from dataclasses import dataclass
 from typing import Literal
@@ -26,8 +27,9 @@ def _close_live_renderers() -> None:
     for env in list(_LIVE_RENDERING_ENVS):
         try:
             env._close_renderers()
-        except Exception:  # noqa: BLE001 - best effort at interpreter exit
-            pass
+        except Exception as err:  # noqa: BLE001 - best effort at interpreter exit: say what failed, go on
+            print(f"torchrl_d2r: closing {type(env).__name__}'s renderers at exit failed: {type(err).__name__}: {err}",
+                  file=sys.stderr)
 
 
 def _track_renderers(env: FixedLengthSimEnv) -> None:

@@ -1,6 +1,7 @@
 """Scoring an instruction on D_sub: decisions, confusion matrix, and the clips it got wrong."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Union
 
@@ -11,10 +12,10 @@ from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClip, PrefixClipDataset, Split
 from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import FailureCase
-from torchrl_d2r.vlm.base import AnswerRule, VLMError
+from torchrl_d2r.vlm.base import AnswerRule, VLMBackend, VLMError
 
 __all__ = ["Evaluation", "RaceRejection", "RewardModelReport", "evaluate_instruction", "evaluate_reward_model",
-           "race_instruction", "roc_auc", "refuse_unanswered"]
+           "race_instruction", "roc_auc", "refuse_unanswered", "compare_reward_models", "format_reward_model_table"]
 
 #: Failures quoted in the error when clips could not be scored.
 _QUOTED = 3
@@ -388,3 +389,82 @@ def evaluate_reward_model(model, d_sub: PrefixClipDataset, split: Split = "optim
     where = split if stride == 1 else f"{split}[::{stride}]"
     return RewardModelReport(name, where, confusion, roc_auc(np.nan_to_num(p, nan=-1.0), labels), int(bad.sum()),
                              objective(confusion, lam), rule.mode)
+
+
+def compare_reward_models(
+    names: Sequence[str],
+    backend: VLMBackend | None,
+    d_sub: PrefixClipDataset,
+    *,
+    instruction: str,
+    task: str,
+    answer_rule: AnswerRule | str | None = None,
+    real_robot: bool = False,
+    seed: int = 0,
+    lam: float = 0.01,
+    stride: int = 1,
+    s3d_files: tuple[str, str] | None = None,
+    progress: bool = True,
+) -> list[RewardModelReport]:
+    """Reward models of :data:`~torchrl_d2r.critics.REWARD_MODELS` by name, on the same D_sub clips, under one answer
+    rule (``d2r evaluate --reward-model A --reward-model B ...``).
+
+    The VLM-SD variants read ``instruction``, the baselines the task description ``task``. ICL and GVL show one
+    optimization demo in context, drawn with ``seed`` (RoboCLIP's target video), and RoboCLIP normalizes its
+    similarity on all of them.
+
+    Args:
+        names: the reward models, in table order.
+        backend: the VLM they run on (``None`` only for ``roboclip``).
+        d_sub: the clips; each model is evaluated on every non-empty split.
+
+    Keyword Args:
+        instruction: the VLM-SD instruction.
+        task: the task in words.
+        answer_rule: how every model's malformed answers count (default ``official``).
+        real_robot: the VLM-SD prompts' robot wording.
+        seed: which demo is in context, and GVL's shuffles.
+        lam: λ of the objective.
+        stride: every ``stride``-th clip only (a quick look).
+        s3d_files: RoboCLIP's ``(s3d_howto100m.pth, s3d_dict.npy)``.
+        progress: a progress bar per model and split.
+
+    Returns:
+        one :class:`RewardModelReport` per model and split, in that order (:func:`format_reward_model_table`
+        prints them).
+
+    Examples:
+        >>> reports = compare_reward_models(["vlm-sd", "gvl"], vlm, d_sub, instruction=prompt,  # doctest: +SKIP
+        ...                                 task="close the box")
+        >>> print(format_reward_model_table(reports))  # doctest: +SKIP
+    """
+    from torchrl_d2r.critics.registry import make_reward_model
+
+    rule = AnswerRule.of(answer_rule)
+    rng = np.random.default_rng(seed)
+    opt_demos = sorted({c.demo for c in d_sub.split("optimize")})
+    demo = d_sub.demos[int(rng.choice(opt_demos))].images[d_sub.camera]
+    demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]  # RoboCLIP's normalization
+    rows = []
+    for name in names:
+        # VLM-SD variants read the (optimized) instruction; the baselines read the task description
+        text = instruction if name.startswith("vlm-sd") else task
+        model = make_reward_model(name, backend, instruction=text, demo=demo, real_robot=real_robot, seed=seed,
+                                  s3d_files=s3d_files, calibration_demos=demos)
+        model.answer_rule = rule  # one rule for every model in the table
+        for split in ("optimize", "test"):
+            if d_sub.split(split):
+                rows.append(evaluate_reward_model(model, d_sub, split, lam=lam, stride=stride, progress=progress))
+    return rows
+
+
+def format_reward_model_table(reports: Sequence[RewardModelReport]) -> str:
+    """The reports of :func:`compare_reward_models` as a text table: confusion counts, TPR, TNR, FPR, AUC and
+    malformed answers, one row per model and split."""
+    lines = [f"{'reward model':<44}{'split':<14}{'TP':>5}{'FP':>5}{'TN':>5}{'FN':>5}{'TPR':>7}{'TNR':>7}{'FPR':>7}"
+             f"{'AUC':>7}{'malformed':>10}"]
+    for r in reports:
+        c = r.confusion
+        lines.append(f"{r.name[:43]:<44}{r.split:<14}{c.tp:>5}{c.fp:>5}{c.tn:>5}{c.fn:>5}{c.tpr:>7.3f}{c.tnr:>7.3f}"
+                     f"{c.fpr:>7.3f}{r.auc:>7.3f}{r.malformed:>10}")
+    return "\n".join(lines)

@@ -252,7 +252,8 @@ class OpenAIVLM(VLMBackend):
             ) from err
         except httpx.HTTPError as err:
             raise ValueError(
-                f"OpenAIVLM: cannot reach an OpenAI-compatible server at {self.base_url} ({type(err).__name__}). "
+                f"OpenAIVLM: cannot reach an OpenAI-compatible server at {self.base_url} "
+                f"({type(err).__name__}: {err}). "
                 "Start one (e.g. `vllm serve Qwen/Qwen3-VL-8B-Instruct --limit-mm-per-prompt '{\"image\": 5}'`) "
                 "or fix the URL (it should end in /v1)."
             ) from err
@@ -264,7 +265,8 @@ class OpenAIVLM(VLMBackend):
         try:
             return [m["id"] for m in resp.json().get("data", [])]
         except (ValueError, KeyError, TypeError) as err:
-            raise ValueError(f"OpenAIVLM: {self.base_url}/models did not answer an OpenAI model list.") from err
+            raise ValueError(f"OpenAIVLM: {self.base_url}/models did not answer an OpenAI model list "
+                             f"({type(err).__name__}: {err}).") from err
 
     def _post_once(self, payload: dict, timeout: float | None = None) -> dict:
         import httpx
@@ -276,7 +278,7 @@ class OpenAIVLM(VLMBackend):
             raise _TimedOut(f"no answer within {self.timeout if timeout is None else timeout:g} s from "
                             f"{self.base_url} ({type(err).__name__})") from err
         except httpx.TransportError as err:
-            raise TransientError(f"{type(err).__name__} talking to {self.base_url}") from err
+            raise TransientError(f"{type(err).__name__} talking to {self.base_url}: {err}") from err
         if resp.status_code == 429 or resp.status_code >= 500:
             raise TransientError(f"HTTP {resp.status_code} from {self.base_url}")
         if resp.status_code in (401, 403):
