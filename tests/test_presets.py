@@ -140,14 +140,19 @@ def test_evaluate_and_optimize_take_presets(demo_dataset, tiny_vlm_path, tmp_pat
     assert "unknown instruction preset" in capsys.readouterr().err
 
 
-def test_recipe_reward_config_takes_a_preset(tiny_vlm_path):
-    """``reward.instruction=preset:NAME`` in a recipe: its reward factory hands the string to make_reward_model."""
+def test_recipe_reward_config_takes_a_preset(tiny_vlm_path, tmp_path):
+    """``reward.instruction=preset:NAME`` in a recipe: its reward factory hands the string to make_reward_model;
+    ``reward.best_json`` (a run directory or its best.json) is read by ``read_best_instruction``."""
     import warnings
 
     from torchrl_d2r.training import _vlm_transform
 
+    (tmp_path / "best.json").write_text(json.dumps({"instruction": "Is the mug under the machine?"}))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tiny model's random-weights warning
         t = _vlm_transform({"task": "metaworld/coffee-push", "critic": str(tiny_vlm_path),
                             "instruction": "preset:metaworld/coffee-push#2"})
+        from_run = _vlm_transform({"task": "metaworld/coffee-push", "critic": str(tiny_vlm_path),
+                                   "best_json": str(tmp_path)})
     assert t.instruction == preset("metaworld/coffee-push#2")
+    assert from_run.instruction == "Is the mug under the machine?"
