@@ -98,7 +98,8 @@ def test_prose_instruction_is_rejected_under_official_and_wins_under_renormalize
     step = _steps(official)[1]
     assert step["accepted"] is False and step["malformed"] > 0
     if racing:  # a malformed negative is a false positive: against VAGUE's 0.4386 the race ends once 25 negatives
-        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): after the second chunk of 16, all of them negatives
+        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): at the check after 32 clips (1, 2, 4, 8, 16, 32), all
+        # of them negatives
         assert step["race"]["clips_scored"] == 32 and step["race"]["malformed_so_far"] == 32
     else:
         assert step["objective"] == 0.0 and step["malformed"] == 60
@@ -135,9 +136,14 @@ def test_a_malformed_negative_ends_a_race_like_a_false_positive():
             assert full.objective() <= out.bound + 1e-12 and out.bound <= incumbent.objective()
         else:
             assert out.confusion == full.confusion
-    # official: the first 16 negatives are malformed, 16 false positives: stopped at once
-    assert isinstance(results["official"], RaceRejection) and results["official"].clips_scored == 16
-    assert results["official"].confusion_so_far.fp == 16 and results["official"].malformed_so_far == 16
+    # official: the first negative is malformed, a false positive (bound 1 - 1/42 + 0.01 < 1.0033): stopped at
+    # the first check, after one clip; checking every 16 clips instead stops it after 16
+    assert isinstance(results["official"], RaceRejection) and results["official"].clips_scored == 1
+    assert results["official"].confusion_so_far.fp == 1 and results["official"].malformed_so_far == 1
+    critic = _critic("official")
+    incumbent = evaluate_instruction(critic, d_sub, STRICT)
+    late = race_instruction(critic, d_sub, PROSE, incumbent, chunk=16, first=16)
+    assert isinstance(late, RaceRejection) and late.clips_scored == 16 and late.malformed_so_far == 16
     # renormalize: every negative is a clean 0, so it runs through all 42 negatives into the positives
     out = results["renormalize"]
     assert not isinstance(out, RaceRejection) or out.clips_scored > 42

@@ -53,6 +53,11 @@ _POSITIVE = _int_at_least(1)
 _NON_NEGATIVE = _int_at_least(0)
 
 
+def _cache_size(text: str) -> int | str:
+    """An argparse ``type``: ``auto`` or an integer >= 0 (a cache size)."""
+    return "auto" if text.strip().lower() == "auto" else _NON_NEGATIVE(text)
+
+
 def _port(text: str) -> int:
     value = _NON_NEGATIVE(text)
     if value > 65535:
@@ -373,7 +378,8 @@ def _critic(args: argparse.Namespace):
 
     torch.set_num_threads(args.threads)
     backend = _backend(args, args.critic, shared_prefix=not args.no_shared_prefix,
-                       prefix_cache_size=args.prefix_cache, vision_cache_size=args.vision_cache)
+                       prefix_cache_size=args.prefix_cache, vision_cache_size=args.vision_cache,
+                       cache_memory_gib=args.cache_memory)
     return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold,
                               answer_rule=_answer_rule(args))
 
@@ -603,11 +609,15 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=_POSITIVE, default=1, help="torch threads for in-process models")
     p.add_argument("--no-shared-prefix", action="store_true",
                    help="score every prompt in full (in-process critic; default: shared image prefix)")
-    p.add_argument("--prefix-cache", type=_NON_NEGATIVE, default=256,
-                   help="clip prefixes (KV caches) the in-process critic keeps across instructions (default 256; "
-                        "~56 MB each for an 8B model in bf16)")
-    p.add_argument("--vision-cache", type=_NON_NEGATIVE, default=4096,
-                   help="frames whose vision-encoder outputs the in-process critic keeps (default 4096)")
+    p.add_argument("--prefix-cache", type=_cache_size, default="auto",
+                   help="clip prefixes (KV caches) the in-process critic keeps across instructions (default auto: "
+                        "every D_sub clip, within --cache-memory; ~56 MB each for an 8B model in bf16)")
+    p.add_argument("--vision-cache", type=_cache_size, default="auto",
+                   help="frames whose vision-encoder outputs the in-process critic keeps (default auto: every "
+                        "distinct D_sub frame, within --cache-memory)")
+    p.add_argument("--cache-memory", type=_number(0.0), default=None, metavar="GIB",
+                   help="GiB the auto-sized caches may take together, frames first (default 20: a 300-clip D_sub "
+                        "of an 8B model in bf16 needs ~16)")
     g = p.add_argument_group("server backends (--critic/--meta given as http(s)://.../v1 URLs)")
     g.add_argument("--timeout", type=_number(0.0, low_open=True), default=None, metavar="SECONDS",
                    help="seconds one try of a request may wait for the server (default 20, or $D2R_TIMEOUT); "

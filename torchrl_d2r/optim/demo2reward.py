@@ -14,7 +14,8 @@ from tqdm.auto import tqdm
 
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset
-from torchrl_d2r.optim.evaluate import Evaluation, RaceRejection, evaluate_instruction, race_instruction
+from torchrl_d2r.optim.evaluate import (Evaluation, RaceRejection, evaluate_instruction, fit_critic_caches,
+                                        race_instruction)
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
 
@@ -181,10 +182,17 @@ class Demo2RewardOptimizer:
             (:func:`~torchrl_d2r.optim.evaluate.race_instruction`); accepted prompts, the final prompt and the
             incumbent's statistics are those of full evaluation. Rejected candidates are logged with their
             bound and how many clips were scored.
-        race_chunk: clips scored between two bound checks.
+        race_chunk: the most clips scored between two bound checks.
+        race_first: clips scored before a race's first bound check; the checks then double up to ``race_chunk``
+            (:func:`~torchrl_d2r.optim.evaluate.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …), so a hopeless
+            candidate stops after a clip or two. ``race_first=race_chunk`` checks every ``race_chunk`` clips.
+            Accepted prompts do not depend on it.
         score_cache: keep every (model, clip, instruction) score in ``run_dir/score_cache.sqlite``
             (:class:`~torchrl_d2r.vlm.CachedVLM`), so a resumed run, a repeated candidate or ``d2r evaluate
             --run`` scores nothing twice.
+
+    The critic backend's ``"auto"`` caches (the in-process default) are sized for D_sub here
+    (:func:`~torchrl_d2r.optim.evaluate.fit_critic_caches`; ``cache_sizes`` keeps what was chosen).
     """
 
     def __init__(
@@ -199,6 +207,7 @@ class Demo2RewardOptimizer:
         progress: bool = True,
         racing: bool = True,
         race_chunk: int = 16,
+        race_first: int = 1,
         score_cache: bool = True,
     ) -> None:
         if not meta_critics:
@@ -212,6 +221,7 @@ class Demo2RewardOptimizer:
         self.critic = critic
         self.racing = racing
         self.race_chunk = race_chunk
+        self.race_first = race_first
         self.meta_critics = list(meta_critics)
         self.d_sub = d_sub
         self.initial_instruction = initial_instruction
@@ -224,6 +234,9 @@ class Demo2RewardOptimizer:
         self._cache: dict[tuple[str, str], Evaluation] = {}
         self.clips_scored = 0  # clips sent to the critic (optimization and test splits), for cost accounting
         self._best_so_far = -np.inf
+        self.cache_sizes = fit_critic_caches(self.critic, d_sub)
+        if self.cache_sizes is not None and progress:
+            tqdm.write(f"critic caches: {self.cache_sizes}")
 
     # ---- evaluation ---------------------------------------------------------------------------
     def evaluate(self, instruction: str, split: str = "optimize") -> Evaluation:
@@ -242,7 +255,7 @@ class Demo2RewardOptimizer:
         if not self.racing or key in self._cache:
             return self.evaluate(instruction, incumbent.split)
         out = race_instruction(self.critic, self.d_sub, instruction, incumbent, lam=self.settings.lam,
-                               chunk=self.race_chunk)
+                               chunk=self.race_chunk, first=self.race_first)
         self.clips_scored += out.clips_scored if isinstance(out, RaceRejection) else len(out.clips)
         if isinstance(out, Evaluation):
             self._cache[key] = out

@@ -14,7 +14,7 @@ from torchrl_d2r.optim.prompts import FailureCase
 from torchrl_d2r.vlm.base import AnswerRule, VLMError
 
 __all__ = ["Evaluation", "RaceRejection", "RewardModelReport", "evaluate_instruction", "evaluate_reward_model",
-           "race_instruction", "roc_auc", "refuse_unanswered"]
+           "fit_critic_caches", "race_checkpoints", "race_instruction", "roc_auc", "refuse_unanswered"]
 
 #: Failures quoted in the error when clips could not be scored.
 _QUOTED = 3
@@ -129,6 +129,38 @@ def refuse_unanswered(out, who: str, what: str = "clips") -> None:
         )
 
 
+def fit_critic_caches(critic, d_sub: PrefixClipDataset):
+    """Sizes the critic backend's ``"auto"`` prefix and vision stores for every clip of D_sub (both splits), within
+    the backend's memory budget (:meth:`~torchrl_d2r.vlm.TransformersVLM.fit_caches`), once per D_sub. The
+    optimizer and the evaluation functions call it, so the defaults keep every clip's prefix and every distinct
+    frame's vision outputs; a backend without such stores (a server, a double) is left alone.
+
+    Args:
+        critic: the critic (any object with ``backend`` and ``clip_query``; wrappers such as
+            :class:`~torchrl_d2r.vlm.CachedVLM` are looked through).
+        d_sub: the prefix clips.
+
+    Returns:
+        The backend's :class:`~torchrl_d2r.vlm.prefix_scoring.CacheSizes`, or ``None`` (nothing to size, or
+        already sized for this D_sub).
+
+    Examples:
+        >>> print(fit_critic_caches(critic, d_sub))  # doctest: +SKIP
+        300/300 clip prefixes (0.07 MiB each), 286/286 frames' vision outputs (0.06 MiB each): 0.04 GiB of a 20.0 ...
+    """
+    backend, seen = getattr(critic, "backend", None), set()
+    while backend is not None and not hasattr(backend, "fit_caches") and id(backend) not in seen:
+        seen.add(id(backend))
+        backend = getattr(backend, "backend", None)
+    if backend is None or not hasattr(backend, "fit_caches") or not hasattr(critic, "clip_query"):
+        return None
+    mark = (id(d_sub), len(d_sub))
+    if getattr(backend, "_fitted_for", None) == mark:
+        return None
+    backend._fitted_for = mark
+    return backend.fit_caches([critic.clip_query(d_sub.frames(c), subsample=False) for c in d_sub])
+
+
 def _score_cut_clips(critic: VLMSuccessDetector, d_sub: PrefixClipDataset, clips: list[PrefixClip],
                      instruction: str, who: str):
     """The critic on D_sub clips as cut (not subsampled again); clips the backend could not answer are a VLMError
@@ -178,6 +210,7 @@ def evaluate_instruction(
     if not clips:
         raise ValueError(f"evaluate_instruction: the {split!r} split of D_sub is empty.")
     rule = _rule(critic)
+    fit_critic_caches(critic, d_sub)
     p, d, answers, bad, mass = [], [], [], [], []
     # the bar counts clips, not chunks, so it moves as soon as the first clips are scored
     with tqdm(total=len(clips), desc=f"scoring {split} clips", unit="clip", disable=not progress,
@@ -236,6 +269,35 @@ def _race_order(incumbent: Evaluation) -> list[int]:
     return [*neg[np.argsort(-p[neg], kind="stable")].tolist(), *pos[np.argsort(p[pos], kind="stable")].tolist()]
 
 
+def race_checkpoints(n: int, *, first: int = 1, chunk: int = 16) -> list[int]:
+    """How many clips a race has scored at each of its bound checks: ``first``, then doubling while that is below
+    ``chunk``, then every ``chunk`` clips, and ``n`` last. ``first=1, chunk=16``: 1, 2, 4, 8, 16, 32, 48, …
+    (a hopeless candidate is stopped after its first clips); ``first=chunk``: every ``chunk`` clips. The checks
+    only decide when to stop, never what is accepted (the bound is exact), so every schedule accepts the same
+    candidates.
+
+    Args:
+        n: clips in the split.
+
+    Keyword Args:
+        first: clips scored before the first check (>= 1).
+        chunk: the largest number of clips scored between two checks (>= 1).
+
+    Examples:
+        >>> race_checkpoints(40)
+        [1, 2, 4, 8, 16, 32, 40]
+        >>> race_checkpoints(40, first=16)
+        [16, 32, 40]
+    """
+    if first < 1 or chunk < 1:
+        raise ValueError(f"race_checkpoints: first and chunk must be >= 1, got first={first}, chunk={chunk}.")
+    out, done = [], int(first)
+    while done < n:
+        out.append(done)
+        done += min(done, chunk)  # doubling while below chunk, then chunk at a time
+    return [*out, n] if n > 0 else []
+
+
 def race_instruction(
     critic: VLMSuccessDetector,
     d_sub: PrefixClipDataset,
@@ -244,12 +306,15 @@ def race_instruction(
     *,
     lam: float = 0.01,
     chunk: int = 16,
+    first: int = 1,
 ) -> Union[Evaluation, RaceRejection]:
     """Scores ``instruction`` only as far as needed to know whether it strictly beats ``incumbent``.
 
-    Clips are scored in :func:`_race_order`, ``chunk`` at a time. After each chunk the best objective the
-    candidate can still reach is ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every clip not yet scored
-    decided right); once that is ≤ the incumbent's objective the candidate is rejected. FP and FN follow the
+    Clips are scored in :func:`_race_order` and the bound is checked after each of :func:`race_checkpoints`
+    (1, 2, 4, 8, 16 clips, then every ``chunk``): the best objective the candidate can still reach is
+    ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every clip not yet scored decided right); once that is ≤ the
+    incumbent's objective the candidate is rejected. The bound never rises as clips are scored, and after the
+    last clip it is the objective, so checking it more often only stops a loser sooner. FP and FN follow the
     critic's answer rule, as in :func:`evaluate_instruction`: under ``official`` a malformed answer on a negative
     clip is a false positive (it can end a race), on a positive one a false negative. A candidate that is
     never stopped is scored on every clip and returned as the same :class:`Evaluation` that
@@ -264,7 +329,9 @@ def race_instruction(
 
     Keyword Args:
         lam: λ of the objective.
-        chunk: clips scored between two bound checks.
+        chunk: the most clips scored between two bound checks (one critic call).
+        first: clips scored before the first check (``first=chunk``: a check every ``chunk`` clips, the schedule
+            before the doubling one). Any schedule accepts exactly the same candidates.
 
     Examples:
         >>> out = race_instruction(critic, d_sub, "Is the lid on?", incumbent)  # doctest: +SKIP
@@ -283,8 +350,8 @@ def race_instruction(
     bad = np.zeros(len(clips), bool)
     answers: list[str | None] = [None] * len(clips)
     fp = fn = done = 0
-    for start in range(0, len(order), chunk):
-        idx = order[start:start + chunk]
+    for stop in race_checkpoints(len(order), first=first, chunk=chunk):
+        idx = order[done:stop]
         out = _score_cut_clips(critic, d_sub, [clips[i] for i in idx], instruction, "race_instruction")
         for j, i in enumerate(idx):
             p[i], d[i], answers[i] = float(out.p_success[j]), bool(out.decision[j]), out.results[j].answer
@@ -371,6 +438,7 @@ def evaluate_reward_model(model, d_sub: PrefixClipDataset, split: Split = "optim
         raise ValueError(f"evaluate_reward_model: the {split!r} split of D_sub is empty.")
     name = getattr(model, "name", type(model).__name__)
     rule = _rule(model)
+    fit_critic_caches(model, d_sub)
     p, d, bad = [], [], []
     with tqdm(total=len(clips), desc=f"{name} on {split}", unit="clip", disable=not progress, leave=False) as bar:
         for start in range(0, len(clips), chunk):

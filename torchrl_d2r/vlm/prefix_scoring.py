@@ -22,13 +22,19 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, BackendStats
 
-__all__ = ["PrefixScorer", "SplitPrompt", "frame_key"]
+__all__ = ["CacheSizes", "DEFAULT_CACHE_MEMORY_GIB", "PrefixScorer", "SplitPrompt", "frame_key", "kv_bytes_per_token",
+           "vision_bytes_per_token"]
+
+#: Memory the caches sized from D_sub may take by default (GiB): a 300-clip D_sub of an 8B Qwen3-VL in bf16
+#: needs ~16 GiB (300 prefixes of ~380 tokens at 144 KiB per token, and 286 frames at 2 MiB).
+DEFAULT_CACHE_MEMORY_GIB = 20.0
 
 
 def frame_key(image: np.ndarray) -> bytes:
@@ -71,6 +77,78 @@ class _Prefix:
         return self.keys[0].shape[-2]
 
 
+def _text_config(config):
+    return getattr(config, "text_config", None) or config
+
+
+def kv_bytes_per_token(config, dtype: torch.dtype) -> int:
+    """Bytes one prompt token takes in the language model's key/value cache: keys and values of every layer,
+    ``2 × layers × kv heads × head dim × dtype size`` (147,456 for Qwen3-VL-8B in bf16).
+
+    Args:
+        config: the model's config (``model.config``; its ``text_config`` when it has one).
+        dtype: the cache's dtype (the model's).
+    """
+    text = _text_config(config)
+    heads = int(text.num_attention_heads)
+    kv_heads = int(getattr(text, "num_key_value_heads", None) or heads)
+    head_dim = int(getattr(text, "head_dim", None) or text.hidden_size // heads)
+    return 2 * int(text.num_hidden_layers) * kv_heads * head_dim * torch.empty((), dtype=dtype).element_size()
+
+
+def vision_bytes_per_token(config, dtype: torch.dtype) -> int:
+    """Bytes one image token's cached vision-encoder outputs take: the pooled features and one deepstack feature
+    per deepstack layer, each ``out_hidden_size`` wide (32 KiB for Qwen3-VL-8B in bf16; 64 tokens per 224 px frame).
+
+    Args:
+        config: the model's config (its ``vision_config``).
+        dtype: the features' dtype (the model's).
+    """
+    vision = getattr(config, "vision_config", None)
+    width = int(getattr(vision, "out_hidden_size", None) or _text_config(config).hidden_size)
+    deep = len(getattr(vision, "deepstack_visual_indexes", None) or ())
+    return (1 + deep) * width * torch.empty((), dtype=dtype).element_size()
+
+
+@dataclass(frozen=True)
+class CacheSizes:
+    """How :meth:`PrefixScorer.fit` sized the caches for a set of clips.
+
+    Args:
+        prefixes: clip prefixes the store keeps.
+        frames: frames whose vision outputs the store keeps.
+        prefixes_needed: distinct clip prefixes among the clips.
+        frames_needed: distinct frames among the clips.
+        prefix_bytes: estimated bytes of one cached prefix (the longest clip's).
+        frame_bytes: estimated bytes of one cached frame (the largest frame's).
+        budget_bytes: the memory budget the sizes were bounded by.
+    """
+
+    prefixes: int
+    frames: int
+    prefixes_needed: int
+    frames_needed: int
+    prefix_bytes: int
+    frame_bytes: int
+    budget_bytes: int
+
+    @property
+    def bytes(self) -> int:
+        """Estimated memory of the two stores once full."""
+        return self.prefixes * self.prefix_bytes + self.frames * self.frame_bytes
+
+    @property
+    def complete(self) -> bool:
+        """Every distinct prefix and frame of the clips fits."""
+        return self.prefixes >= self.prefixes_needed and self.frames >= self.frames_needed
+
+    def __str__(self) -> str:
+        gib = 2.0**30
+        return (f"{self.prefixes}/{self.prefixes_needed} clip prefixes ({self.prefix_bytes / 2**20:.2f} MiB each), "
+                f"{self.frames}/{self.frames_needed} frames' vision outputs ({self.frame_bytes / 2**20:.2f} MiB each):"
+                f" {self.bytes / gib:.2f} GiB of a {self.budget_bytes / gib:.1f} GiB budget")
+
+
 class _KeepFirst(dict):
     """A bounded store that keeps the first ``capacity`` entries. Passes over D_sub are cyclic, where an LRU
     cache smaller than the data would evict every entry just before its reuse; keeping the first ones
@@ -95,21 +173,28 @@ class PrefixScorer:
         stats: the backend's counters (prefill tokens, vision images, prefix hits are added here).
 
     Keyword Args:
-        prefix_cache_size: clip prefixes kept across calls (0: a prefix lives for one call only).
-        vision_cache_size: frames whose vision-encoder outputs are kept across calls.
+        prefix_cache_size: clip prefixes kept across calls (0: a prefix lives for one call only); ``"auto"``: none
+            until :meth:`fit` sizes the store for the clips about to be scored.
+        vision_cache_size: frames whose vision-encoder outputs are kept across calls (``"auto"``: as above).
         batch_size: suffix rows per forward pass.
     """
 
     def __init__(self, model, processor, answer_ids: Sequence[int], stats: BackendStats, *,
-                 prefix_cache_size: int = 0, vision_cache_size: int = 0, batch_size: int = 8) -> None:
+                 prefix_cache_size: int | Literal["auto"] = 0, vision_cache_size: int | Literal["auto"] = 0,
+                 batch_size: int = 8) -> None:
         self.model = model
         self.processor = processor
         self.tokenizer = processor.tokenizer
         self.answer_ids = list(answer_ids)
         self.stats = stats
         self.batch_size = max(1, int(batch_size))
-        self.prefixes = _KeepFirst(prefix_cache_size)
-        self.vision = _KeepFirst(vision_cache_size)
+        for name, size in (("prefix_cache_size", prefix_cache_size), ("vision_cache_size", vision_cache_size)):
+            if size != "auto" and not (isinstance(size, (int, np.integer)) and size >= 0):
+                raise ValueError(f"PrefixScorer: {name} must be an integer >= 0 or 'auto', got {size!r}.")
+        self.auto_prefixes = prefix_cache_size == "auto"
+        self.auto_frames = vision_cache_size == "auto"
+        self.prefixes = _KeepFirst(0 if self.auto_prefixes else int(prefix_cache_size))
+        self.vision = _KeepFirst(0 if self.auto_frames else int(vision_cache_size))
         self._boundary_ok: dict[tuple[str, str], bool] = {}
         self._tokens: dict[str, list[int]] = {}
 
@@ -136,9 +221,58 @@ class PrefixScorer:
             self._boundary_ok[key] = ok
         return ok
 
+    # ---- sizing the stores ---------------------------------------------------------------------------
+    def fit(self, prompts: Sequence[tuple[SplitPrompt, list]], *, budget_bytes: int) -> CacheSizes:
+        """Sizes the ``"auto"`` stores for these clip prompts: one prefix per distinct clip prefix and one entry per
+        distinct frame, within ``budget_bytes``. Frames come first (a frame is ~25× smaller than a prefix, and every
+        prompt scored without a cached prefix still reuses them), prefixes get the rest. Bytes are estimated from
+        the model config (:func:`kv_bytes_per_token`, :func:`vision_bytes_per_token`) and the token counts of the
+        prompt with the most images; the estimate of a store given an explicit size counts against the budget
+        first. A store is never made smaller than what it holds.
+
+        Args:
+            prompts: ``(split prompt, images)`` of every clip that will be scored.
+
+        Keyword Args:
+            budget_bytes: memory the two stores may take together.
+        """
+        from PIL import Image
+
+        dtype = next(self.model.parameters()).dtype
+        keys = {self.prefix_key(split, images) for split, images in prompts}
+        frames = {frame_key(im) for _, images in prompts for im in images}
+        prefix_bytes = frame_bytes = 0
+        if prompts:
+            split, images = max(prompts, key=lambda p: (len(p[1]), len(p[0].prefix)))
+            arrays = [np.asarray(im) for im in images]
+            inputs = self.processor(text=[split.prefix], images=[[Image.fromarray(a) for a in arrays]] if arrays
+                                    else None, return_tensors="pt")
+            prefix_bytes = int(inputs["input_ids"].shape[-1]) * kv_bytes_per_token(self.model.config, dtype)
+            if arrays:
+                merge = int(getattr(getattr(self.model.config, "vision_config", None), "spatial_merge_size", 1) or 1)
+                tokens = int(inputs["image_grid_thw"].prod(-1).max()) // merge**2
+                frame_bytes = tokens * vision_bytes_per_token(self.model.config, dtype)
+        left = int(budget_bytes)
+        if not self.auto_frames:
+            left -= min(self.vision.capacity, len(frames)) * frame_bytes
+        if not self.auto_prefixes:
+            left -= min(self.prefixes.capacity, len(keys)) * prefix_bytes
+        left = max(left, 0)
+        if self.auto_frames:
+            fit = len(frames) if frame_bytes == 0 else min(len(frames), left // frame_bytes)
+            self.vision.capacity = max(fit, len(self.vision))
+            left = max(left - self.vision.capacity * frame_bytes, 0)
+        if self.auto_prefixes:
+            fit = len(keys) if prefix_bytes == 0 else min(len(keys), left // prefix_bytes)
+            self.prefixes.capacity = max(fit, len(self.prefixes))
+        return CacheSizes(prefixes=self.prefixes.capacity, frames=self.vision.capacity, prefixes_needed=len(keys),
+                          frames_needed=len(frames), prefix_bytes=prefix_bytes, frame_bytes=frame_bytes,
+                          budget_bytes=int(budget_bytes))
+
     # ---- the prefix ----------------------------------------------------------------------------------
-    def _vision_outputs(self, images: list[np.ndarray], pixel_values: torch.Tensor, grid: torch.Tensor):
-        """Per-image vision features for one prompt, each distinct frame encoded once."""
+    def vision_outputs(self, images: list[np.ndarray], pixel_values: torch.Tensor, grid: torch.Tensor):
+        """Per-image vision features for the images of one prompt or of a batch of prompts (``pixel_values`` and
+        ``grid`` in the processor's order), each distinct frame encoded once and kept while the store has room."""
         from transformers.models.qwen3_vl.modeling_qwen3_vl import BaseModelOutputWithDeepstackFeatures
 
         rows = grid.prod(-1).tolist()
@@ -190,7 +324,7 @@ class PrefixScorer:
         body = self.model.model
         kwargs = {}
         if arrays:
-            kwargs = dict(mm_encoder_outputs={"image": self._vision_outputs(arrays, inputs["pixel_values"],
+            kwargs = dict(mm_encoder_outputs={"image": self.vision_outputs(arrays, inputs["pixel_values"],
                                                                              inputs["image_grid_thw"])},
                           image_grid_thw=inputs["image_grid_thw"])
         token_types = inputs.get("mm_token_type_ids")

@@ -5,12 +5,16 @@ import warnings
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend
 from torchrl_d2r.vlm.tiny import is_random_weight_model
+
+if TYPE_CHECKING:
+    from torchrl_d2r.vlm.prefix_scoring import CacheSizes
 
 __all__ = ["TransformersVLM", "query_messages"]
 
@@ -59,9 +63,16 @@ class TransformersVLM(VLMBackend):
             whose tokens would change at the cut are scored on the plain path.
         prefix_cache_size: clip prefixes kept across calls, so the next candidate instruction only runs its
             suffix (memory per clip ≈ prefix tokens × 2 × layers × kv heads × head dim × dtype size, ~56 MB
-            for an 8B model in bf16 at 5 frames of 224 px). 0 keeps a prefix for one call only.
+            for an 8B model in bf16 at 5 frames of 224 px). 0 keeps a prefix for one call only. ``"auto"``
+            (default): none until :meth:`fit_caches` sizes the store for the clips about to be scored (the
+            optimizer and :func:`~torchrl_d2r.optim.evaluate_instruction` do it for D_sub; the reward transform
+            scores each clip once and keeps none).
         vision_cache_size: frames whose vision-encoder outputs are kept across calls (D_sub clips share most
-            of their frames).
+            of their frames); ``"auto"`` (default) as above. Prompts scored without a cached prefix reuse them
+            too.
+        cache_memory_gib: the memory (GiB) :meth:`fit_caches` may give the two ``"auto"`` stores together
+            (default :data:`~torchrl_d2r.vlm.prefix_scoring.DEFAULT_CACHE_MEMORY_GIB`, 20: a 300-clip D_sub of an
+            8B model in bf16 needs ~16).
 
     Raises:
         ValueError: the model cannot be found or loaded (named, with the fix).
@@ -80,8 +91,9 @@ class TransformersVLM(VLMBackend):
         batch_size: int = 8,
         attn_implementation: str | None = None,
         shared_prefix: bool = True,
-        prefix_cache_size: int = 0,
-        vision_cache_size: int = 0,
+        prefix_cache_size: int | Literal["auto"] = "auto",
+        vision_cache_size: int | Literal["auto"] = "auto",
+        cache_memory_gib: float | None = None,
     ) -> None:
         super().__init__()
         from transformers import AutoModelForImageTextToText, AutoProcessor
@@ -114,6 +126,11 @@ class TransformersVLM(VLMBackend):
                 raise ValueError(f"TransformersVLM: {digit!r} is not a single token for {self._name}; cannot score.")
             self._answer_ids.append(ids[0])
         self.shared_prefix = bool(shared_prefix)
+        from torchrl_d2r.vlm.prefix_scoring import DEFAULT_CACHE_MEMORY_GIB
+
+        self.cache_memory_gib = DEFAULT_CACHE_MEMORY_GIB if cache_memory_gib is None else float(cache_memory_gib)
+        if not self.cache_memory_gib >= 0:
+            raise ValueError(f"TransformersVLM: cache_memory_gib must be >= 0, got {cache_memory_gib!r}.")
         self._prefix = None
         if self.shared_prefix:
             from torchrl_d2r.vlm.prefix_scoring import PrefixScorer
@@ -163,6 +180,12 @@ class TransformersVLM(VLMBackend):
                            p1_raw=float(probs[self._answer_ids[1]]), answer=self.tokenizer.decode([top]),
                            answer_p_raw=float(probs[top]))
 
+    def _reuses_frames(self, queries: Sequence[Query]) -> bool:
+        """Whether a plain-path batch takes its frames' vision outputs from the vision store (separate images only:
+        a video's frames are merged in time, so they are not per-frame features)."""
+        return (self._prefix is not None and self._prefix.vision.capacity > 0 and not any(q.videos for q in queries)
+                and any(q.images for q in queries))
+
     @torch.inference_mode()
     def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
         out: list[ScoreResult] = []
@@ -170,10 +193,36 @@ class TransformersVLM(VLMBackend):
             batch = queries[start:start + self.batch_size]
             inputs = self._inputs(batch)
             self.stats.prefill_tokens += int(inputs["attention_mask"].sum())
-            self.stats.vision_images += sum(len(q.images) + sum(len(v.frames) for v in q.videos) for q in batch)
-            logits = self.model(**inputs, logits_to_keep=1).logits[:, -1, :].float()
+            extra = {}
+            if self._reuses_frames(batch):
+                # a prompt scored in full (its prefix not kept) still takes its frames from the vision store
+                images = [np.asarray(im) for q in batch for im in q.images]
+                extra["mm_encoder_outputs"] = {"image": self._prefix.vision_outputs(  # counts what it encodes
+                    images, inputs.pop("pixel_values"), inputs["image_grid_thw"])}
+            else:
+                self.stats.vision_images += sum(len(q.images) + sum(len(v.frames) for v in q.videos) for q in batch)
+            logits = self.model(**inputs, **extra, logits_to_keep=1).logits[:, -1, :].float()
             out.extend(self._result(row) for row in logits)
         return out
+
+    def fit_caches(self, queries: Sequence[Query]) -> CacheSizes | None:
+        """Sizes the ``"auto"`` prefix and vision stores for these clip queries (their slot queries, as
+        :meth:`score_clips` gets them): every distinct clip prefix and frame, within ``cache_memory_gib``
+        (:meth:`~torchrl_d2r.vlm.prefix_scoring.PrefixScorer.fit`). ``None`` without the shared-prefix path.
+
+        Examples:
+            >>> queries = [critic.clip_query(d_sub.frames(c), subsample=False) for c in d_sub]  # doctest: +SKIP
+            >>> print(vlm.fit_caches(queries))  # doctest: +SKIP
+            300/300 clip prefixes (0.07 MiB each), 286/286 frames' vision outputs (0.06 MiB each): 0.04 GiB of ...
+        """
+        if self._prefix is None:
+            return None
+        prompts = []
+        for q in queries:
+            split = None if q.videos else self._split(q)
+            if split is not None:
+                prompts.append((split, q.images))
+        return self._prefix.fit(prompts, budget_bytes=int(self.cache_memory_gib * 2**30))
 
     def _split(self, query: Query):
         from torchrl_d2r.vlm.prefix_scoring import SplitPrompt
