@@ -208,3 +208,30 @@ def test_empty_proposals_are_skipped_and_counted_and_all_unparsed_is_flagged(tmp
     assert result.all_proposals_unparsed
     ok, _ = _optimizer(tmp_path, "official", [GOOD], steps=2, run="ok")
     assert not ok.run().all_proposals_unparsed
+
+
+def test_the_doubling_race_stops_hopeless_candidates_after_a_clip_and_accepts_the_same_prompts(tmp_path):
+    """Against GOOD (TNR 1, TPR 1) a prose candidate errs on its first clip: the default race (checks after 1, 2,
+    4, 8, 16, then every 16 clips) stops it there, the fixed one after 16; the accepted prompts, the incumbents and
+    the result are those of the unraced evaluation under all three."""
+    proposals = [PROSE, STRICT, "Describe the lid, then answer.", VAGUE, "Check the lid.", PROSE]
+    runs = {}
+    for name, racing, first in (("full", False, 1), ("doubling", True, 1), ("fixed", True, 16)):
+        opt = Demo2RewardOptimizer(_critic("official"), [ListMetaCritic(proposals)], _d_sub(),
+                                   GOOD, tmp_path / name, progress=False, racing=racing, race_first=first,
+                                   score_cache=False, settings=OptimizerSettings(steps=len(proposals), restarts=1))
+        runs[name] = (opt.run(), _steps(opt))
+    (want, full), (_, doubling), (_, fixed) = runs["full"], runs["doubling"], runs["fixed"]
+    for result, steps in (runs["doubling"], runs["fixed"]):
+        assert result.instruction == want.instruction and result.confusion == want.confusion
+        assert [r.accepted_steps for r in result.runs] == [r.accepted_steps for r in want.runs]
+        assert [s["accepted"] for s in steps] == [s["accepted"] for s in full]
+        assert [s.get("incumbent_objective") for s in steps] == [s.get("incumbent_objective") for s in full]
+    prose = [i for i, s in enumerate(full) if s["step"] > 0 and "Describe" in s["candidate"]]
+    assert len(prose) == 3
+    for i in prose:
+        assert doubling[i]["race"]["clips_scored"] == 1 and fixed[i]["race"]["clips_scored"] == 16
+        assert full[i]["objective"] <= doubling[i]["race"]["bound"] + 1e-12
+    # every raced candidate scored no more clips than under the fixed schedule, and fewer in all
+    scored = lambda steps: [s["clips_scored"] for s in steps[1:]]  # noqa: E731
+    assert all(a <= b for a, b in zip(scored(doubling), scored(fixed))) and sum(scored(doubling)) < sum(scored(fixed))

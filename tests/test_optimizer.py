@@ -287,3 +287,14 @@ def test_settings_out_of_range_are_refused(field, value):
     """Issue 16 §4: ``steps=-1`` used to 'succeed' with no steps, ``restarts=0`` died in max() of no runs."""
     with pytest.raises(ValueError, match=f"OptimizerSettings: {field} must be"):
         OptimizerSettings(**{field: value})
+
+
+def test_race_checkpoints_double_up_to_the_chunk_and_end_at_the_split():
+    from torchrl_d2r.optim.evaluate import race_checkpoints
+
+    assert race_checkpoints(60) == [1, 2, 4, 8, 16, 32, 48, 60]
+    assert race_checkpoints(60, first=16) == [16, 32, 48, 60]  # the fixed schedule
+    assert race_checkpoints(3) == [1, 2, 3] and race_checkpoints(1) == [1] and race_checkpoints(0) == []
+    assert race_checkpoints(100, first=3, chunk=10) == [3, 6, 12, 22, 32, 42, 52, 62, 72, 82, 92, 100]
+    with pytest.raises(ValueError, match="first and chunk must be >= 1"):
+        race_checkpoints(10, first=0)
