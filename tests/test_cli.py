@@ -67,6 +67,8 @@ def test_collect_end_to_end_prints_what_it_did(tmp_path):
     (["optimize", "--steps", "ten"], "--steps", "must be an integer, got 'ten'"),
     (["evaluate", "--clip-stride", "0"], "--clip-stride", "must be >= 1"),
     (["evaluate", "--prefix-cache", "-1"], "--prefix-cache", "must be >= 0"),
+    (["evaluate", "--vision-cache", "lots"], "--vision-cache", "must be an integer, got 'lots'"),
+    (["optimize", "--cache-memory", "-1"], "--cache-memory", "must be >= 0"),
     (["collect", "--episodes", "0"], "--episodes", "must be >= 1"),
     (["collect", "--max-steps", "-1"], "--max-steps", "must be >= 1"),
     (["collect", "--critic-size", "0"], "--critic-size", "must be >= 8"),

@@ -224,11 +224,11 @@ class PrefixScorer:
     # ---- sizing the stores ---------------------------------------------------------------------------
     def fit(self, prompts: Sequence[tuple[SplitPrompt, list]], *, budget_bytes: int) -> CacheSizes:
         """Sizes the ``"auto"`` stores for these clip prompts: one prefix per distinct clip prefix and one entry per
-        distinct frame, within ``budget_bytes``. Frames come first (a frame is ~25× smaller than a prefix, and every
-        prompt scored without a cached prefix still reuses them), prefixes get the rest. Bytes are estimated from
-        the model config (:func:`kv_bytes_per_token`, :func:`vision_bytes_per_token`) and the token counts of the
-        prompt with the most images; the estimate of a store given an explicit size counts against the budget
-        first. A store is never made smaller than what it holds.
+        distinct frame, within ``budget_bytes``. Frames come first (for an 8B model a frame is ~27× smaller than a
+        prefix, and every prompt scored without a cached prefix still reuses them), prefixes get the rest. Bytes
+        are estimated from the model config (:func:`kv_bytes_per_token`, :func:`vision_bytes_per_token`) and the
+        token counts of the prompt with the most images; the estimate of a store given an explicit size counts
+        against the budget first. A store is never made smaller than what it holds.
 
         Args:
             prompts: ``(split prompt, images)`` of every clip that will be scored.
