@@ -146,7 +146,7 @@ def fit_critic_caches(critic, d_sub: PrefixClipDataset):
 
     Examples:
         >>> print(fit_critic_caches(critic, d_sub))  # doctest: +SKIP
-        300/300 clip prefixes (0.07 MiB each), 286/286 frames' vision outputs (0.06 MiB each): 0.04 GiB of a 20.0 ...
+        299/299 clip prefixes (0.22 MiB each), 286/286 frames' vision outputs (0.05 MiB each): 0.08 GiB of ...
     """
     backend, seen = getattr(critic, "backend", None), set()
     while backend is not None and not hasattr(backend, "fit_caches") and id(backend) not in seen:

@@ -213,7 +213,7 @@ class TransformersVLM(VLMBackend):
         Examples:
             >>> queries = [critic.clip_query(d_sub.frames(c), subsample=False) for c in d_sub]  # doctest: +SKIP
             >>> print(vlm.fit_caches(queries))  # doctest: +SKIP
-            300/300 clip prefixes (0.07 MiB each), 286/286 frames' vision outputs (0.06 MiB each): 0.04 GiB of ...
+            299/299 clip prefixes (0.22 MiB each), 286/286 frames' vision outputs (0.05 MiB each): 0.08 GiB of ...
         """
         if self._prefix is None:
             return None
