@@ -98,7 +98,8 @@ def test_prose_instruction_is_rejected_under_official_and_wins_under_renormalize
     step = _steps(official)[1]
     assert step["accepted"] is False and step["malformed"] > 0
     if racing:  # a malformed negative is a false positive: against VAGUE's 0.4386 the race ends once 25 negatives
-        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): after the second chunk of 16, all of them negatives
+        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): at the check after 32 clips (1, 2, 4, 8, 16, 32), all
+        # of them negatives
         assert step["race"]["clips_scored"] == 32 and step["race"]["malformed_so_far"] == 32
     else:
         assert step["objective"] == 0.0 and step["malformed"] == 60
@@ -135,9 +136,14 @@ def test_a_malformed_negative_ends_a_race_like_a_false_positive():
             assert full.objective() <= out.bound + 1e-12 and out.bound <= incumbent.objective()
         else:
             assert out.confusion == full.confusion
-    # official: the first 16 negatives are malformed, 16 false positives: stopped at once
-    assert isinstance(results["official"], RaceRejection) and results["official"].clips_scored == 16
-    assert results["official"].confusion_so_far.fp == 16 and results["official"].malformed_so_far == 16
+    # official: the first negative is malformed, a false positive (bound 1 - 1/42 + 0.01 < 1.0033): stopped at
+    # the first check, after one clip; checking every 16 clips instead stops it after 16
+    assert isinstance(results["official"], RaceRejection) and results["official"].clips_scored == 1
+    assert results["official"].confusion_so_far.fp == 1 and results["official"].malformed_so_far == 1
+    critic = _critic("official")
+    incumbent = evaluate_instruction(critic, d_sub, STRICT)
+    late = race_instruction(critic, d_sub, PROSE, incumbent, chunk=16, first=16)
+    assert isinstance(late, RaceRejection) and late.clips_scored == 16 and late.malformed_so_far == 16
     # renormalize: every negative is a clean 0, so it runs through all 42 negatives into the positives
     out = results["renormalize"]
     assert not isinstance(out, RaceRejection) or out.clips_scored > 42
@@ -202,3 +208,30 @@ def test_empty_proposals_are_skipped_and_counted_and_all_unparsed_is_flagged(tmp
     assert result.all_proposals_unparsed
     ok, _ = _optimizer(tmp_path, "official", [GOOD], steps=2, run="ok")
     assert not ok.run().all_proposals_unparsed
+
+
+def test_the_doubling_race_stops_hopeless_candidates_after_a_clip_and_accepts_the_same_prompts(tmp_path):
+    """Against GOOD (TNR 1, TPR 1) a prose candidate errs on its first clip: the default race (checks after 1, 2,
+    4, 8, 16, then every 16 clips) stops it there, the fixed one after 16; the accepted prompts, the incumbents and
+    the result are those of the unraced evaluation under all three."""
+    proposals = [PROSE, STRICT, "Describe the lid, then answer.", VAGUE, "Check the lid.", PROSE]
+    runs = {}
+    for name, racing, first in (("full", False, 1), ("doubling", True, 1), ("fixed", True, 16)):
+        opt = Demo2RewardOptimizer(_critic("official"), [ListMetaCritic(proposals)], _d_sub(),
+                                   GOOD, tmp_path / name, progress=False, racing=racing, race_first=first,
+                                   score_cache=False, settings=OptimizerSettings(steps=len(proposals), restarts=1))
+        runs[name] = (opt.run(), _steps(opt))
+    (want, full), (_, doubling), (_, fixed) = runs["full"], runs["doubling"], runs["fixed"]
+    for result, steps in (runs["doubling"], runs["fixed"]):
+        assert result.instruction == want.instruction and result.confusion == want.confusion
+        assert [r.accepted_steps for r in result.runs] == [r.accepted_steps for r in want.runs]
+        assert [s["accepted"] for s in steps] == [s["accepted"] for s in full]
+        assert [s.get("incumbent_objective") for s in steps] == [s.get("incumbent_objective") for s in full]
+    prose = [i for i, s in enumerate(full) if s["step"] > 0 and "Describe" in s["candidate"]]
+    assert len(prose) == 3
+    for i in prose:
+        assert doubling[i]["race"]["clips_scored"] == 1 and fixed[i]["race"]["clips_scored"] == 16
+        assert full[i]["objective"] <= doubling[i]["race"]["bound"] + 1e-12
+    # every raced candidate scored no more clips than under the fixed schedule, and fewer in all
+    scored = lambda steps: [s["clips_scored"] for s in steps[1:]]  # noqa: E731
+    assert all(a <= b for a, b in zip(scored(doubling), scored(fixed))) and sum(scored(doubling)) < sum(scored(fixed))
