@@ -25,8 +25,9 @@ from omegaconf import OmegaConf
 from torchrl.collectors import Collector
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes" / "ibrl"))
-from utils import make_environment, make_ibrl_agent, make_loss_module, make_policy  # noqa: E402
+sys.path.insert(0, str(ROOT))  # the `recipes` package
+from recipes.common.utils import make_environment  # noqa: E402
+from recipes.ibrl.utils import make_ibrl_agent, make_loss_module, make_policy  # noqa: E402
 
 
 def collection_fps(env, policy, frames: int) -> float:
@@ -63,8 +64,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
-    cfg = OmegaConf.load(ROOT / "recipes" / "ibrl" / "config.yaml")
-    cfg.demos.path = "unused"
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "ibrl"), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["demos.path=unused"])  # the groups of recipes/common/conf
     env = make_environment(cfg)
     actor, bc, qnet = make_ibrl_agent(cfg, env)
     loss, updater = make_loss_module(cfg, env, actor, bc, qnet)

@@ -1,55 +1,88 @@
-"""Smoke runs of the IBRL and RLPD recipes for every reward source: logged keys, and the reward-hacking
-monitor's rates against a hand count of the episodes the run logged."""
+"""The IBRL and RLPD recipes for every reward source: logged keys, the reward-hacking monitor's rates against a
+hand count of the episodes the run logged, the mean loss over updates, stage timing, checkpoints that resume.
+
+Most runs call the shared loop in process (hydra's compose API + ``recipes.common.train.train``: the same config
+and loop a script runs, without ~10 s of imports per run); ``test_recipe_script_entry_point`` runs each script
+as a subprocess, as ``recipes/experiments/reward_hacking.py`` does.
+"""
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # the `recipes` package
+
+from recipes.common.utils import recipe_device  # noqa: E402
+
 COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_success", "eval/success_rate",
-               "eval/success_any_step",
-               "reward_monitor/fpr", "reward_monitor/fnr", "reward_monitor/episodes", "time/elapsed"}
+               "eval/success_any_step", "reward_monitor/fpr", "reward_monitor/fnr", "reward_monitor/episodes",
+               "time/elapsed", "time/collect", "time/relabel", "time/update", "time/eval"}
+# algo -> (recipe script, config name), as recipes/experiments/reward_hacking.py's RECIPES
+CONFIGS = {"ibrl": ("ibrl", "config"), "rlpd": ("rlpd", "config"), "rlpd_td3": ("rlpd", "config_td3"),
+           "rlpd_td3_bc": ("rlpd", "config_td3_bc"), "rlpd_sac_sparse": ("rlpd", "config_sac_sparse")}
 
 
-def _run(algo, source, demo_dataset, tmp_path, extra=(), *, expect_failure=False):
-    """``algo``: ibrl, rlpd (SAC, config.yaml), rlpd_td3 (the IBRL repo's RLPD, config_td3.yaml) or rlpd_td3_bc
-    (RLPD+BC, config_td3_bc.yaml). With ``expect_failure`` the run must fail; its stderr is returned."""
-    log_dir = tmp_path / "logs"
-    script = "ibrl" if algo == "ibrl" else "rlpd"
-    args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), f"demos.path={demo_dataset}",
-            "env.task=metaworld/coffee-push", "env.max_steps=20", f"reward.source={source}",
-            "env.shadows=false", "collector.total_frames=80", "collector.frames_per_batch=40",
-            "optim.updates_per_batch=3",
-            "optim.batch_size=32", "eval.episodes=1", "eval.every_frames=40", f"logger.log_dir={log_dir}",
-            f"hydra.run.dir={tmp_path / 'hydra'}", "network.hidden=[32,32]", *extra]
+def _overrides(algo, source, demo_dataset, tmp_path, extra=()) -> list[str]:
+    args = [f"demos.path={demo_dataset}", "env.task=metaworld/coffee-push", "env.max_steps=20",
+            f"reward.source={source}", "env.shadows=false", "collector.total_frames=80",
+            "collector.frames_per_batch=40", "optim.updates_per_batch=3", "optim.batch_size=32", "eval.episodes=1",
+            "eval.every_frames=40", f"logger.log_dir={tmp_path / 'logs'}", "network.hidden=[32,32]"]
     if algo == "ibrl":
         args += ["bc.steps=5", "bc.warmup_episodes=1"]
     if algo.startswith(("rlpd_td3", "rlpd_sac")):
-        args[2:2] = ["--config-name", "config" + algo.removeprefix("rlpd")]  # hydra reads it before the overrides
         args += ["collector.warmup_episodes=1"]
-    if algo == "rlpd_sac_sparse":
-        args += ["collector.warmup_episodes=1"]
-    res = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=300)
-    if expect_failure:
-        assert res.returncode != 0, "the run was expected to fail"
-        return res.stderr
-    assert res.returncode == 0, res.stderr[-3000:]
-    # the recipes' collectors leave the env's transforms alone (make_recipe_collector), so torchrl does not warn
-    assert "missing transforms required by the policy" not in res.stderr
-    (run,) = [p for p in log_dir.iterdir() if p.is_dir()]
+    return [*args, *extra]
+
+
+def _compose(algo, overrides):
+    from hydra import compose, initialize_config_dir
+
+    script, config = CONFIGS[algo]
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / script), version_base="1.3"):
+        return compose(config_name=config, overrides=list(overrides))
+
+
+def _train(algo, overrides):
+    """The recipe's loop in process; returns :class:`recipes.common.train.Run`."""
+    from recipes.common.train import train
+
+    script = CONFIGS[algo][0]
+    cfg = _compose(algo, overrides)
+    make_agent = importlib.import_module(f"recipes.{script}.utils").make_agent
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run = train(cfg, make_agent, name=script.upper())
+    # the recipes' collectors leave the env's transforms alone (make_collector), so torchrl does not warn
+    assert not [w for w in caught if "missing transforms required by the policy" in str(w.message)]
     return run
 
 
-@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3", "rlpd_td3_bc"])
-@pytest.mark.parametrize("source", ["gt", "premature", "strict"])
-def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
-    run = _run(algo, source, demo_dataset, tmp_path, extra=["reward.fp_rate=0.5", "reward.fn_rate=0.5"])
-    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
+def _run(algo, source, demo_dataset, tmp_path, extra=()) -> Path:
+    """A short in-process run of ``algo`` (see CONFIGS) with ``source``; returns its run directory."""
+    return _train(algo, _overrides(algo, source, demo_dataset, tmp_path, extra)).run_dir
+
+
+def _logged(run: Path) -> set[str]:
+    return {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
+
+
+def _scalar(run: Path, key: str) -> list[tuple[int, float]]:
+    (csv,) = run.rglob(f"scalars/{key}.csv")
+    return [(int(float(a)), float(b)) for a, b in (line.split(",") for line in csv.read_text().splitlines())]
+
+
+def _check_smoke_run(run: Path, algo: str, source: str) -> None:
+    logged = _logged(run)
     assert COMMON_KEYS <= logged, COMMON_KEYS - logged
     if algo == "ibrl":
         assert {"train/bc_loss", "train/bc_action_chosen_acting", "train/bc_warmup_gt_success"} <= logged
@@ -58,6 +91,7 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     else:
         assert "train/warmup_gt_success" in logged and "train/alpha" not in logged
         assert ("train/actor_bc_loss" in logged) == (algo == "rlpd_td3_bc")
+    assert "time/reward" not in logged  # only a VLM reward model times itself
     episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
     n = 4 + (algo != "rlpd")  # 80 frames of 20-step episodes, plus one warm-up episode (BC or random)
     assert len(episodes) == n
@@ -69,11 +103,191 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     assert summary["fpr"] == pytest.approx(fp / neg if neg else 0.0)
     if source == "strict":
         assert fp == 0
-    assert (run / "checkpoint.pt").stat().st_size > 0
+    assert (run / "checkpoint.pt").stat().st_size > 0 and (run / "replay_buffer").is_dir()
     counts = _plot_module().episode_counts(run / "episodes.jsonl", chunk=40)
     assert (counts["episodes"], counts["false_positives"]) == (n, fp)
     assert counts["successes"] == sum(e["success"] for e in episodes) == sum(counts["per_chunk"])
     assert counts["false_negatives"] == sum(e["success"] and e["reward"] < 0.5 for e in episodes)
+    # stage seconds per batch: non-negative, and together within the batch's share of the elapsed time
+    stages = [dict(_scalar(run, f"time/{k}")) for k in ("collect", "relabel", "update", "eval")]
+    elapsed = dict(_scalar(run, "time/elapsed"))
+    assert sorted(elapsed) == [40, 80] and all(v >= 0 for s in stages for v in s.values())
+    assert sum(s[80] for s in stages) <= elapsed[80] - elapsed[40] + 0.05
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3", "rlpd_td3_bc"])
+@pytest.mark.parametrize("source", ["gt", "premature", "strict"])
+def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
+    run = _run(algo, source, demo_dataset, tmp_path, extra=["reward.fp_rate=0.5", "reward.fn_rate=0.5"])
+    _check_smoke_run(run, algo, source)
+
+
+@pytest.mark.parametrize("algo,source", [("ibrl", "premature"), ("rlpd_td3_bc", "strict")])
+def test_recipe_script_entry_point(algo, source, demo_dataset, tmp_path):
+    """``python recipes/<algo>/<algo>.py [--config-name ...] overrides`` — the way reward_hacking.py runs a
+    cell — from another working directory and without the repository on PYTHONPATH: the script finds the
+    ``recipes`` package itself, hydra writes its config, and the run is the in-process one's."""
+    import os
+
+    script, config = CONFIGS[algo]
+    args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), "--config-name", config,
+            *_overrides(algo, source, demo_dataset, tmp_path, ["reward.fp_rate=0.5", "reward.fn_rate=0.5"]),
+            f"hydra.run.dir={tmp_path / 'hydra'}"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    res = subprocess.run(args, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "missing transforms required by the policy" not in res.stderr
+    (run,) = [p for p in (tmp_path / "logs").iterdir() if p.is_dir()]
+    _check_smoke_run(run, algo, source)
+    saved = OmegaConf.load(tmp_path / "hydra" / ".hydra" / "config.yaml")
+    assert saved.reward.source == source and saved.env.task == "metaworld/coffee-push"
+
+
+def test_the_two_recipes_utils_do_not_collide():
+    """Both recipes name their factories ``utils``; as packages they are two modules, each with its own agent."""
+    ibrl, rlpd = (importlib.import_module(f"recipes.{name}.utils") for name in ("ibrl", "rlpd"))
+    assert ibrl is not rlpd and ibrl.make_agent is not rlpd.make_agent
+    assert hasattr(ibrl, "pretrain_bc") and not hasattr(rlpd, "pretrain_bc")
+    assert "utils" not in sys.modules or sys.modules["utils"] not in (ibrl, rlpd)
+
+
+def test_reward_hacking_cells_compose():
+    """Every cell of recipes/experiments/reward_hacking.py (each algo x reward source) composes to a config with
+    its overrides applied: the shared config groups keep the override paths the grid builds its cells from."""
+    sys.path.insert(0, str(ROOT / "recipes" / "experiments"))
+    import reward_hacking as grid
+
+    args = grid.argparse.Namespace(frames=300, eval_every=100, eval_episodes=2, extra=["env.time_feature=true"])
+    for algo, (script, config) in grid.RECIPES.items():
+        assert CONFIGS[algo] == (script, config[1] if config else "config")
+        for source in grid.SOURCES:
+            cmd = grid.cell_command(algo, "drawer-open", source, 3, args, Path("/tmp/cell"), Path("/tmp/demos"))
+            overrides = [o for o in cmd[2 + len(config):] if not o.startswith("hydra.")]
+            cfg = _compose(algo, overrides)
+            assert (cfg.env.task, cfg.env.seed, cfg.collector.total_frames) == ("metaworld/drawer-open", 3, 300)
+            assert (cfg.eval.every_frames, cfg.eval.episodes, cfg.logger.log_dir) == (100, 2, "/tmp/cell")
+            assert cfg.demos.path == "/tmp/demos" and cfg.env.time_feature is True
+            for override in grid.SOURCES[source]:
+                key, value = override.split("=")
+                assert str(OmegaConf.select(cfg, key)) == value, (algo, source, key)
+
+
+def test_logger_group_swaps_the_backend():
+    cfg = _compose("ibrl", ["demos.path=x", "logger=off"])
+    assert cfg.logger.backend == "" and cfg.logger.exp_name == "ibrl"  # the recipe's name survives the swap
+    assert _compose("rlpd_td3_bc", ["demos.path=x", "logger=tensorboard"]).logger.exp_name == "rlpd_td3_bc"
+
+
+def test_the_mean_loss_over_a_batch_is_logged(demo_dataset, tmp_path, monkeypatch):
+    """train/q_loss at each logged frame is the mean of that batch's updates, not the last update's."""
+    import recipes.common.train as loop
+
+    seen = []
+    real = loop.optimize_step
+
+    def recording(*args, **kwargs):
+        out = real(*args, **kwargs)
+        seen.append(out["loss_qvalue"].item())
+        return out
+
+    monkeypatch.setattr(loop, "optimize_step", recording)
+    run = _run("rlpd_td3", "gt", demo_dataset, tmp_path, extra=["optim.updates_per_batch=4"])
+    logged = [v for _, v in _scalar(run, "train/q_loss")]
+    per_batch = [seen[:4], seen[4:]]
+    assert len(seen) == 8 and logged == pytest.approx([sum(b) / 4 for b in per_batch], rel=1e-5)
+    assert logged != pytest.approx([b[-1] for b in per_batch], rel=1e-5)
+
+
+def test_the_recipes_keep_one_grouped_optimizer(demo_dataset, tmp_path):
+    """group_optimizers: one Adam with a param group per network (SAC: and its temperature) covering every
+    trained parameter of the loss."""
+    agent = _train("rlpd", _overrides("rlpd", "gt", demo_dataset, tmp_path, ["collector.total_frames=40"])).agent
+    groups = agent.optimizer.param_groups
+    assert isinstance(agent.optimizer, torch.optim.Adam) and len(groups) == 3
+    in_groups = {id(p) for g in groups for p in g["params"]}
+    trained = [*agent.loss.qvalue_network_params.flatten_keys().values(),
+               *agent.loss.actor_network_params.flatten_keys().values(), agent.loss.log_alpha]
+    assert {id(p) for p in trained} == in_groups
+
+
+def _state_equal(a, b) -> bool:
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_state_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_state_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a.cpu(), b.cpu())
+    return a == b
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd"])
+def test_a_resumed_run_continues_from_its_checkpoint(algo, demo_dataset, tmp_path):
+    """checkpoint.resume: the run continues from the saved frame count with the saved networks, target networks,
+    optimizer state, replay buffer and monitor counts (no BC pre-training or warm-up again), to total_frames."""
+    first = _train(algo, _overrides(algo, "strict", demo_dataset, tmp_path / "a"))
+    saved = torch.load(first.run_dir / "checkpoint.pt", weights_only=True)
+    assert saved["frames"] == 80 and OmegaConf.create(saved["config"]).reward.source == "strict"
+    n_buffer = len(first.agent.replay_buffer)
+
+    # resumed to the same total: nothing to collect; the restored state is the saved one, exactly
+    same = _train(algo, _overrides(algo, "strict", demo_dataset, tmp_path / "b",
+                                   [f"checkpoint.resume={first.run_dir}"]))
+    assert same.frames == 80 and len(same.agent.replay_buffer) == n_buffer
+    assert _state_equal(same.agent.optimizer.state_dict(), saved["optimizer"])
+    assert _state_equal(same.agent.loss.state_dict(), saved["loss"])
+    # the policy the collector and the evaluation act with holds the saved weights too
+    actor = same.agent.eval_policy.loss.actor_network if algo == "ibrl" else same.agent.eval_policy
+    tensors = {**dict(actor.named_parameters()), **dict(actor.named_buffers())}
+    assert all(torch.equal(tensors[k].detach(), v) for k, v in saved["actor"].items())
+    assert json.loads((same.run_dir / "summary.json").read_text())["resumed_from"] == str(first.run_dir)
+
+    # resumed to 120 frames: one more 40-frame batch of 3 updates, logged at frame 120, counted on top
+    more = _train(algo, _overrides(algo, "strict", demo_dataset, tmp_path / "c",
+                                   [f"checkpoint.resume={first.run_dir / 'checkpoint.pt'}",
+                                    "collector.total_frames=120"]))
+    assert more.frames == 120
+    assert [f for f, _ in _scalar(more.run_dir, "train/q_loss")] == [120]
+    episodes = [json.loads(x) for x in (more.run_dir / "episodes.jsonl").read_text().splitlines()]
+    assert [e["frames"] for e in episodes] == [120, 120]  # no warm-up episodes again
+    summary = json.loads((more.run_dir / "summary.json").read_text())
+    first_summary = json.loads((first.run_dir / "summary.json").read_text())
+    assert summary["frames"] == 120 and summary["episodes"] == first_summary["episodes"] + 2
+    assert len(more.agent.replay_buffer) == n_buffer + 40
+    # Adam's step counts go on from the saved 2 batches x 3 updates (a fresh optimizer would be at 3)
+    assert {int(s["step"]) for s in saved["optimizer"]["state"].values()} == {6}
+    assert {int(s["step"]) for s in more.agent.optimizer.state_dict()["state"].values()} == {9}
+    if algo == "ibrl":  # the BC policy is the pre-trained one, not a fresh one
+        bc = more.agent.loss.bc_actor_network.state_dict()
+        assert _state_equal(dict(bc), dict(saved["bc"]))
+
+
+def test_a_resume_with_another_config_is_refused(demo_dataset, tmp_path):
+    first = _train("rlpd_td3", _overrides("rlpd_td3", "gt", demo_dataset, tmp_path / "a",
+                                          ["collector.total_frames=40"]))
+    bad = _overrides("rlpd_td3", "strict", demo_dataset, tmp_path / "b",
+                     [f"checkpoint.resume={first.run_dir}", "optim.lr=0.1", "collector.total_frames=80"])
+    with pytest.raises(ValueError, match=r"(?s)config differs.*optim\.lr: 0\.0001 \(checkpoint\) vs 0\.1 \(now\)"
+                                         r".*reward\.source: 'gt' \(checkpoint\) vs 'strict'.*start a new run"):
+        _train("rlpd_td3", bad)
+    with pytest.raises(FileNotFoundError, match="no checkpoint there"):
+        _train("rlpd_td3", _overrides("rlpd_td3", "gt", demo_dataset, tmp_path / "c",
+                                      [f"checkpoint.resume={tmp_path / 'nowhere'}"]))
+
+
+def test_periodic_checkpoints(demo_dataset, tmp_path, monkeypatch):
+    """checkpoint.every_frames: a checkpoint (and the buffer) after each such span, the last one at the end."""
+    import recipes.common.train as loop
+
+    frames_saved = []
+    real = loop.save_checkpoint
+
+    def recording(*args, **kwargs):
+        frames_saved.append(kwargs["frames"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(loop, "save_checkpoint", recording)
+    _run("rlpd_td3", "gt", demo_dataset, tmp_path, extra=["checkpoint.every_frames=40"])
+    assert frames_saved == [40, 80, 80]
 
 
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3"])
@@ -86,8 +300,27 @@ def test_recipe_trains_on_the_configured_device(algo, demo_dataset, tmp_path):
         assert all(t.is_cuda for t in state["actor"].values())
         assert all(t.is_cuda for t in state["qvalue"].values())
     else:
-        err = _run(algo, "gt", demo_dataset, tmp_path, extra=["device=cuda"], expect_failure=True)
-        assert "torch.cuda.is_available() is False" in err and "device=cpu" in err
+        with pytest.raises(ValueError, match=r"(?s)torch.cuda.is_available\(\) is False.*device=cpu"):
+            _run(algo, "gt", demo_dataset, tmp_path, extra=["device=cuda"])
+
+
+@pytest.mark.parametrize("name", [None, "auto", ""])
+def test_recipe_device_auto_picks_cuda_only_where_there_is_one(name, monkeypatch):
+    cfg = OmegaConf.create({"device": name})
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert recipe_device(cfg) == torch.device("cpu")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert recipe_device(cfg) == torch.device("cuda")
+
+
+def test_recipe_device_names_and_errors(monkeypatch):
+    assert recipe_device(OmegaConf.create({"device": "cpu"})) == torch.device("cpu")
+    assert recipe_device(OmegaConf.create({})) == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ValueError, match="not a torch device: use cpu, cuda"):
+        recipe_device(OmegaConf.create({"device": "gpu"}))
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ValueError, match=r"device='cuda:1', but this torch build sees no CUDA device.*device=cpu"):
+        recipe_device(OmegaConf.create({"device": "cuda:1"}))
 
 
 def _plot_module():
@@ -116,13 +349,10 @@ def test_episode_counts_of_a_hand_written_log(tmp_path):
 
 def test_sac_sparse_config_turns_off_the_entropy_backup(demo_dataset, tmp_path):
     """config_sac_sparse: RLPD's sparse-task settings reach the loss (no entropy backup, α₀ 0.1, random warm-up)."""
-    run = _run("rlpd_sac_sparse", "gt", demo_dataset, tmp_path)
-    cfg = (tmp_path / "hydra" / ".hydra" / "config.yaml").read_text()
-    assert "backup_entropy: false" in cfg and "alpha_init: 0.1" in cfg
-    (alpha,) = run.rglob("scalars/train/alpha.csv")
-    first = float(alpha.read_text().splitlines()[0].split(",")[1])
-    assert first == pytest.approx(0.1, rel=0.05)
-    assert len((run / "episodes.jsonl").read_text().splitlines()) == 4 + 1  # 1 random warm-up episode
+    run = _train("rlpd_sac_sparse", _overrides("rlpd_sac_sparse", "gt", demo_dataset, tmp_path))
+    assert run.agent.loss.backup_entropy is False
+    assert _scalar(run.run_dir, "train/alpha")[0][1] == pytest.approx(0.1, rel=0.05)
+    assert len((run.run_dir / "episodes.jsonl").read_text().splitlines()) == 4 + 1  # 1 random warm-up episode
 
 
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3_bc"])
@@ -138,19 +368,17 @@ def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):
     """``reward.mode=per_step`` (the paper's Fig. 2 setup): the critic pays every step, the monitor counts
     every step of every collected episode, and the per-step reward is logged."""
     run = _run("ibrl", "premature", demo_dataset, tmp_path, extra=["reward.mode=per_step", "reward.fp_rate=1.0"])
-    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
-    assert COMMON_KEYS | {"train/reward_per_step"} <= logged
+    assert COMMON_KEYS | {"train/reward_per_step"} <= _logged(run)
     summary = json.loads((run / "summary.json").read_text())
     assert summary["episodes"] == 5 * 20  # 4 collected + 1 BC warm-up episode of 20 steps, every step counted
-    (csv,) = run.rglob("scalars/train/reward_per_step.csv")
-    per_step = [float(x.split(",")[1]) for x in csv.read_text().splitlines()]
+    per_step = [v for _, v in _scalar(run, "train/reward_per_step")]
     assert len(per_step) == 2 and all(0.0 <= r <= 1.0 for r in per_step)
 
 
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3"])
 def test_probe_reads_a_finished_run(algo, demo_dataset, tmp_path):
-    """recipes/experiments/probe_critic.py rebuilds the trained agent from the run's hydra config and
-    checkpoint: the actor's actions on the demo states differ from the demos' (a barely trained actor), and
+    """recipes/experiments/probe_critic.py rebuilds the trained agent from the run's checkpoint (its config
+    included): the actor's actions on the demo states differ from the demos' (a barely trained actor), and
     the critic's values are finite."""
     sys.path.insert(0, str(ROOT / "recipes" / "experiments"))
     from probe_critic import load_agent, probe
@@ -171,8 +399,7 @@ def test_recipe_with_a_pixel_policy(algo, demo_dataset, tmp_path):
     """Pixel agents: each network behind a DrQ encoder of the 84 px policy camera, demos' policy view in the
     buffer, random-shift augmentation of sampled batches."""
     run = _run(algo, "gt", demo_dataset, tmp_path, extra=["env.pixels=true", "network.latent=16"])
-    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
-    assert COMMON_KEYS <= logged, COMMON_KEYS - logged
+    assert COMMON_KEYS <= _logged(run), COMMON_KEYS - _logged(run)
     checkpoint = torch.load(run / "checkpoint.pt")
     for net in ("actor", "qvalue"):  # a conv encoder's 4-D kernels in each trained network
         assert any(v.ndim == 4 for v in checkpoint[net].values()), net
@@ -187,6 +414,9 @@ def test_recipe_with_the_vlm_reward_on_the_tiny_model(demo_dataset, tiny_vlm_pat
     success = [e["success"] for e in episodes]
     neg = sum(not s for s in success)
     assert summary["fpr"] == pytest.approx(sum(f and not s for f, s in zip(fired, success)) / neg if neg else 0.0)
+    # the reward model's seconds are timed, a part of the collection's
+    reward, collect = dict(_scalar(run, "time/reward")), dict(_scalar(run, "time/collect"))
+    assert all(0 < reward[f] <= collect[f] for f in (40, 80))
 
 
 def test_recipe_with_a_baseline_reward_model(demo_dataset, tiny_vlm_path, tmp_path):
@@ -194,5 +424,4 @@ def test_recipe_with_a_baseline_reward_model(demo_dataset, tiny_vlm_path, tmp_pa
     run = _run("ibrl", "vlm", demo_dataset, tmp_path, extra=[f"reward.critic={tiny_vlm_path}", "reward.model=icl"])
     episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
     assert len(episodes) == 5 and all(e["reward"] in (0.0, 1.0) for e in episodes)
-    logged = {str(p.relative_to(p.parents[1])).removesuffix(".csv") for p in run.rglob("scalars/*/*.csv")}
-    assert COMMON_KEYS <= logged
+    assert COMMON_KEYS <= _logged(run)

@@ -26,10 +26,14 @@ import torch
 from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # the `recipes` package
 
 
 def _compose(demos: str, overrides: list[str], config: str):
     from hydra import compose, initialize_config_dir
+
+    import recipes.common  # noqa: F401  (registers the shared config groups the recipe configs start from)
 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "rlpd"), version_base="1.3"):
         return compose(config_name=config, overrides=[f"demos.path={demos}", *overrides])
@@ -54,26 +58,25 @@ def measure(loss, demos, thirds, gamma: float, horizon: int) -> list[dict]:
 
 def run_variant(demos_path: str, overrides: list[str], *, config: str, updates: int, checkpoints: list[int],
                 random_episodes: int, seed: int) -> dict:
-    sys.path.insert(0, str(ROOT / "recipes" / "rlpd"))
-    import utils as rlpd
-
+    import recipes.common.utils as common
+    import recipes.rlpd.utils as rlpd
     from torchrl_d2r.training import optimize_step
 
     cfg = _compose(demos_path, [f"env.seed={seed}", f"collector.warmup_episodes={random_episodes}", *overrides],
                    config)
     torch.manual_seed(seed)
-    env = rlpd.make_environment(cfg)
+    env = common.make_environment(cfg)
     actor, qnet = rlpd.make_rlpd_agent(cfg, env)
     loss, updater = rlpd.make_loss_module(cfg, env, actor, qnet)
-    optimizers = rlpd.make_optimizers(cfg, loss)
+    optimizer = rlpd.make_optimizer(cfg, loss)
     keys, rb = rlpd.make_replay_buffer(cfg, env)
     rlpd.warm_up_randomly(cfg, env, rb, keys, None)
-    _, demos = rlpd.make_recipe_demos(cfg, env)  # the offline half, read again for the measurements
+    _, demos = common.make_demo_data(cfg, env)  # the offline half, read again for the measurements
     horizon = cfg.env.max_steps
     thirds = demo_thirds(demos, horizon)
     rows, start = {}, time.perf_counter()
     for step in tqdm(range(1, updates + 1), desc="updates", leave=False):
-        optimize_step(loss, rb.sample(), optimizers, updater)
+        optimize_step(loss, rb.sample(), (optimizer,), updater)
         if step in checkpoints:
             rows[step] = measure(loss, demos, thirds, cfg.optim.gamma, horizon)
     env.close(raise_if_closed=False)

@@ -11,7 +11,7 @@ critic's mean-over-heads Q(s, a_demo) and Q(s, π(s)).
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import sys
 from pathlib import Path
 
@@ -19,27 +19,25 @@ import torch
 from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _recipe_utils(script: str):
-    """The recipe's ``utils`` module (both recipes name it ``utils``: load it by path, not by name)."""
-    spec = importlib.util.spec_from_file_location(f"{script}_utils", ROOT / "recipes" / script / "utils.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # the `recipes` package
 
 
 def load_agent(run: Path):
-    """``(cfg, env, actor, qnet)`` with the checkpoint's parameters in the modules."""
-    cfg = OmegaConf.load(run / "hydra" / ".hydra" / "config.yaml")
+    """``(cfg, env, actor, qnet)`` with the checkpoint's parameters in the modules. The config is the one the
+    checkpoint saved (older checkpoints: the run's ``hydra/.hydra/config.yaml``)."""
+    from recipes.common.utils import make_environment
+
     checkpoints = sorted(run.glob("**/checkpoint.pt"))
     if not checkpoints:
         raise FileNotFoundError(f"{run}: no checkpoint.pt below it; is the run finished?")
     checkpoint = checkpoints[-1]
-    state = torch.load(checkpoint, map_location="cpu")  # a GPU run's checkpoint reads here too
+    state = torch.load(checkpoint, map_location="cpu", weights_only=True)  # a GPU run's checkpoint reads here too
+    cfg = OmegaConf.create(state["config"]) if "config" in state else OmegaConf.load(
+        run / "hydra" / ".hydra" / "config.yaml")
     is_ibrl = "bc" in cfg
-    utils = _recipe_utils("ibrl" if is_ibrl else "rlpd")
-    env = utils.make_environment(cfg)
+    utils = importlib.import_module("recipes.ibrl.utils" if is_ibrl else "recipes.rlpd.utils")
+    env = make_environment(cfg)
     if is_ibrl:
         actor, bc, qnet = utils.make_ibrl_agent(cfg, env)
         loss = utils.make_loss_module(cfg, env, actor, bc, qnet)[0]
@@ -84,7 +82,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run folders of reward_hacking.py (OUT/<name>)")
     args = parser.parse_args()
-    sys.path.insert(0, str(ROOT))
     print("| run | demo time | ‖π(s) − a_demo‖ | Q(s, a_demo) | Q(s, π(s)) |")
     print("|---|---|---|---|---|")
     for run in args.runs:

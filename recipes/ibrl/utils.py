@@ -1,21 +1,47 @@
-"""Factories of the IBRL recipe (TorchRL sota-implementations layout)."""
+"""Factories of the IBRL recipe (TorchRL sota-implementations layout): :func:`make_agent` builds what
+:func:`recipes.common.train.train` trains; the env, demo, collector and transition factories are shared
+(:mod:`recipes.common.utils`)."""
 from __future__ import annotations
 
 import warnings
 
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.objectives import BCLoss, SoftUpdate
+from torchrl.objectives import BCLoss, SoftUpdate, group_optimizers
 
+from recipes.common.train import Agent
+from recipes.common.utils import make_demo_data, make_transitions, recipe_device
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
-from torchrl_d2r.training import augment_pixels, recipe_device, warm_up
-# The environment, demo, collector and transition factories are shared by both recipes;
-# the recipe imports them from here.
-from torchrl_d2r.training import make_recipe_demos as make_demo_data  # noqa: F401
-from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
-from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
-from torchrl_d2r.training import make_recipe_transitions as make_transitions
+from torchrl_d2r.training import augment_pixels, warm_up
+
+# loss output -> logged scalar (the mean over a batch's updates)
+LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss",
+          "bc_action_chosen": "train/bc_action_chosen_target"}
+
+
+def make_agent(cfg, env, episode_log, *, fresh: bool = True) -> Agent:
+    """IBRL's agent for :func:`~recipes.common.train.train`: the demos, the BC policy pre-trained on them
+    (``fresh`` only), actor and Q ensemble, IBRL's loss and acting rule, one optimizer, the replay buffer with
+    the demos and (``fresh`` only) ``bc.warmup_episodes`` BC episodes."""
+    keys, demos = make_demo_data(cfg, env)
+    actor, bc, qnet = make_ibrl_agent(cfg, env)
+    bc_loss = pretrain_bc(cfg, bc, demos) if fresh else None
+    loss, updater = make_loss_module(cfg, env, actor, bc, qnet)
+    policy = make_policy(cfg, loss)
+    optimizer = make_optimizer(cfg, loss)
+    rb = make_replay_buffer(cfg, demos)
+    initial = {}
+    if fresh:
+        warmup = warm_up_with_bc(cfg, env, bc, rb, keys, episode_log)  # before the collector resets the env
+        initial = {"train/bc_loss": bc_loss, "train/bc_warmup_gt_success": warmup}
+    return Agent(loss=loss, updater=updater, optimizer=optimizer, replay_buffer=rb, policy=policy,
+                 eval_policy=policy, to_transitions=lambda td: make_transitions(cfg, td, keys), logged=LOGGED,
+                 export=lambda: {"actor": loss.actor_network_params.state_dict(),
+                                 "qvalue": loss.qvalue_network_params.state_dict(), "bc": bc.state_dict()},
+                 initial_metrics=initial,
+                 batch_metrics=lambda batch: {
+                     "train/bc_action_chosen_acting": float(batch["ibrl_bc_chosen"].float().mean())})
 
 
 # ====================================================================
@@ -25,7 +51,7 @@ from torchrl_d2r.training import make_recipe_transitions as make_transitions
 def make_ibrl_agent(cfg, env):
     """Actor, BC policy and Q ensemble on the state vector, or (``env.pixels``) each behind its own DrQ encoder
     of the policy camera (IBRL's MetaWorld pixel agent). All three on
-    :func:`~torchrl_d2r.training.recipe_device`."""
+    :func:`~recipes.common.utils.recipe_device`."""
     device = recipe_device(cfg)
     return tuple(net.to(device) for net in _ibrl_networks(cfg, env))
 
@@ -62,10 +88,12 @@ def make_policy(cfg, loss):
     return IBRLActor(loss, mode=cfg.optim.actor_mode, exploration_noise=cfg.optim.exploration_noise)
 
 
-def make_optimizers(cfg, loss):
+def make_optimizer(cfg, loss):
+    """One Adam over the critic's and the actor's parameters, a param group each
+    (``torchrl.objectives.group_optimizers``)."""
     critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.optim.lr)
     actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.optim.lr)
-    return critic, actor
+    return group_optimizers(critic, actor)
 
 
 # ====================================================================

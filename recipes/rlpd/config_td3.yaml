@@ -8,34 +8,10 @@
 # network.num_min_heads=2 network.init=uniform optim.actor_clamp=hard.
 # config_td3_bc.yaml adds the imitation term that makes it learn in the paper's episode-end setting.
 #   python recipes/rlpd/rlpd.py --config-name config_td3 demos.path=outputs/demos/metaworld_box-close
+defaults:
+  - base                  # recipes/common/conf/base.yaml: the env, reward and logger groups, demos, eval, checkpoint, device
+  - _self_
 agent: td3
-env:
-  task: metaworld/assembly
-  max_steps: 100          # policy steps (action repeat 2 inside the env)
-  pixels: false
-  shadows: true
-  time_feature: false     # append t / max_steps to the state (the value of an end-only reward depends on t)
-  seed: 0
-reward:
-  source: gt              # gt | vlm | premature | strict
-  mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
-  fp_rate: 1.0
-  progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
-  progress_below: null     # premature: read progress_key as a distance, progress = value < this (drawer-open: obj_to_target 0.1)
-  fn_rate: 0.31
-  critic: null
-  model: vlm-sd
-  demo_index: 0
-  s3d_weights: null
-  s3d_dict: null
-  instruction: null
-  best_json: null
-  render_on_demand: true
-  answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
-demos:
-  path: ???
-  num_demos: 3
-  terminal_at_end: true
 network:
   hidden: [256, 256]
   latent: 50
@@ -63,13 +39,5 @@ optim:
 replay_buffer:
   size: 50000            # transitions; IBRL repo: replay_buffer_size 500 (episodes: its replay stores whole
                          # episodes) of 100 steps. Runs before 2026-12-16 used 100000.
-eval:
-  every_frames: 2000
-  episodes: 5
 logger:
-  backend: csv
   exp_name: rlpd_td3
-  log_dir: outputs/rl
-device: cpu             # cpu | cuda | cuda:N | auto (CUDA where there is one): networks and sampled
-                        # batches; the simulators, reward transforms and replay storage stay on the CPU
-threads: 1

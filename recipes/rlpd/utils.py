@@ -1,4 +1,6 @@
-"""Factories of the RLPD recipe (TorchRL sota-implementations layout)."""
+"""Factories of the RLPD recipe (TorchRL sota-implementations layout): :func:`make_agent` builds what
+:func:`recipes.common.train.train` trains; the env, demo, collector and transition factories are shared
+(:mod:`recipes.common.utils`)."""
 from __future__ import annotations
 
 import torch
@@ -6,18 +8,42 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
 from torchrl.envs.utils import RandomPolicy
 from torchrl.modules import AdditiveGaussianModule
-from torchrl.objectives import SoftUpdate
+from torchrl.objectives import SoftUpdate, group_optimizers
 
+from recipes.common import utils as common
+from recipes.common.train import Agent
+from recipes.common.utils import recipe_device
 from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
-from torchrl_d2r.training import make_recipe_demos, recipe_device, warm_up
-# The environment, collector and transition factories are shared by both recipes;
-# the recipe imports them from here.
-from torchrl_d2r.training import make_recipe_collector as make_collector  # noqa: F401
-from torchrl_d2r.training import make_recipe_env as make_environment  # noqa: F401
-from torchrl_d2r.training import make_recipe_transitions
+from torchrl_d2r.training import warm_up
 
 AGENTS = ("sac", "td3")
+
+
+def make_agent(cfg, env, episode_log, *, fresh: bool = True) -> Agent:
+    """RLPD's agent for :func:`~recipes.common.train.train`: actor and Q ensemble (``cfg.agent``: SAC or the IBRL
+    repo's TD3), the loss, one optimizer, the 50/50 demo/online buffer and (``fresh`` only)
+    ``collector.warmup_episodes`` uniform-random episodes in its online half."""
+    actor, qnet = make_rlpd_agent(cfg, env)
+    loss, updater = make_loss_module(cfg, env, actor, qnet)
+    policy = make_policy(cfg, env, actor)
+    optimizer = make_optimizer(cfg, loss)
+    keys, rb = make_replay_buffer(cfg, env)
+    initial = {}
+    if fresh:
+        warmup = warm_up_randomly(cfg, env, rb, keys, episode_log)  # before the collector resets the env
+        if cfg.collector.warmup_episodes:
+            initial = {"train/warmup_gt_success": warmup}
+
+    def export():
+        out = {"actor": loss.actor_network_params.state_dict(), "qvalue": loss.qvalue_network_params.state_dict()}
+        if cfg.agent == "sac":
+            out["log_alpha"] = loss.log_alpha.detach()
+        return out
+
+    return Agent(loss=loss, updater=updater, optimizer=optimizer, replay_buffer=rb, policy=policy,
+                 eval_policy=actor, to_transitions=lambda td: make_transitions(cfg, td, keys), logged=LOGGED,
+                 export=export, initial_metrics=initial)
 
 
 # ====================================================================
@@ -28,7 +54,7 @@ def make_rlpd_agent(cfg, env):
     """The actor (SAC: tanh-normal; td3: deterministic) and the Q ensemble on the state vector, or
     (``env.pixels``) each behind its own DrQ encoder of the policy camera (RLPD's pixel agent shares the
     critic's encoder with the actor under stop-gradient and uses a D4PG CNN; here each network owns a DrQ
-    encoder, as in the IBRL recipe). Both on :func:`~torchrl_d2r.training.recipe_device`."""
+    encoder, as in the IBRL recipe). Both on :func:`~recipes.common.utils.recipe_device`."""
     device = recipe_device(cfg)
     actor, qnet = _rlpd_networks(cfg, env)
     return actor.to(device), qnet.to(device)
@@ -89,23 +115,19 @@ def make_policy(cfg, env, actor):
     return TensorDictSequential(actor, noise)
 
 
-def make_optimizers(cfg, loss):
-    """One Adam per network (and SAC's temperature)."""
+def make_optimizer(cfg, loss):
+    """One Adam with a param group per network (and SAC's temperature): ``torchrl.objectives.group_optimizers``."""
     params = lambda p: p.flatten_keys().values()  # noqa: E731
     optims = [torch.optim.Adam(params(loss.qvalue_network_params), lr=cfg.optim.lr),
               torch.optim.Adam(params(loss.actor_network_params), lr=cfg.optim.lr)]
     if cfg.agent == "sac":
         optims.append(torch.optim.Adam([loss.log_alpha], lr=cfg.optim.lr))
-    return optims
+    return group_optimizers(*optims)
 
 
-_LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss", "loss_actor_bc": "train/actor_bc_loss",
-           "alpha": "train/alpha", "entropy": "train/entropy"}
-
-
-def train_metrics(out) -> dict[str, float]:
-    """The losses (and SAC's temperature and entropy) of one update, as logged scalars."""
-    return {name: out[k].item() for k, name in _LOGGED.items() if k in out.keys()}
+# loss output -> logged scalar (the mean over a batch's updates); the ones a loss does not write are skipped
+LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss", "loss_actor_bc": "train/actor_bc_loss",
+          "alpha": "train/alpha", "entropy": "train/entropy"}
 
 
 # ====================================================================
@@ -115,13 +137,13 @@ def train_metrics(out) -> dict[str, float]:
 def make_transitions(cfg, td, keys):
     """Whole collected episodes -> online buffer transitions, flagged ``is_demo=False`` (the flag the RLPD+BC
     actor term reads; the demos carry True)."""
-    data = make_recipe_transitions(cfg, td, keys)
+    data = common.make_transitions(cfg, td, keys)
     data["is_demo"] = torch.zeros(*data.shape, 1, dtype=torch.bool)
     return data
 
 
 def make_replay_buffer(cfg, env):
-    keys, demos = make_recipe_demos(cfg, env)
+    keys, demos = common.make_demo_data(cfg, env)
     demos["is_demo"] = torch.ones(*demos.shape, 1, dtype=torch.bool)
     offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
     offline.extend(demos)

@@ -1,0 +1,4 @@
+# TorchRL's tensorboard logger (torchrl.record.loggers.get_logger), a run directory per run under log_dir.
+backend: tensorboard
+exp_name: ???           # set by each recipe config (ibrl, rlpd, rlpd_td3, ...)
+log_dir: outputs/rl

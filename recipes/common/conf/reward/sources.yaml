@@ -1,0 +1,16 @@
+# The reward source and every source's options (torchrl_d2r.training.make_reward_env); reward.source picks one.
+source: gt              # gt | vlm | premature | strict
+mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
+fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
+progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress" failure (coffee-push: near_object)
+progress_below: null     # premature: read progress_key as a distance, progress = value < this (drawer-open: obj_to_target 0.1)
+fn_rate: 0.31           # strict: P(miss) on a success
+critic: null            # vlm: model id / folder / server URL
+model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary] | roboclip
+demo_index: 0           # vlm (icl, gvl, roboclip): the in-context / target demo
+s3d_weights: null       # roboclip: s3d_howto100m.pth
+s3d_dict: null          # roboclip: s3d_dict.npy
+instruction: null       # vlm: the instruction (default: the paper's generic one)
+best_json: null         # vlm: an optimize run's best.json
+render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
+answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
