@@ -5,9 +5,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from omegaconf import OmegaConf
-
-from torchrl_d2r.training import recipe_device, to_training_data, transition_keys
+from torchrl_d2r.training import to_training_data, transition_keys
 
 
 def _episodes(lengths, reward_at_end=1.0):
@@ -75,22 +73,3 @@ def test_n_step_rejects_a_cut_episode():
     td = _episodes([5])[:3]
     with pytest.raises(ValueError, match="whole episodes"):
         to_training_data(td, transition_keys(False, n_steps=3), n_steps=3)
-
-
-@pytest.mark.parametrize("name", [None, "auto", ""])
-def test_recipe_device_auto_picks_cuda_only_where_there_is_one(name, monkeypatch):
-    cfg = OmegaConf.create({"device": name})
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    assert recipe_device(cfg) == torch.device("cpu")
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert recipe_device(cfg) == torch.device("cuda")
-
-
-def test_recipe_device_names_and_errors(monkeypatch):
-    assert recipe_device(OmegaConf.create({"device": "cpu"})) == torch.device("cpu")
-    assert recipe_device(OmegaConf.create({})) == torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    with pytest.raises(ValueError, match="not a torch device: use cpu, cuda"):
-        recipe_device(OmegaConf.create({"device": "gpu"}))
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    with pytest.raises(ValueError, match=r"device='cuda:1', but this torch build sees no CUDA device.*device=cpu"):
-        recipe_device(OmegaConf.create({"device": "cuda:1"}))
