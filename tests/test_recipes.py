@@ -275,7 +275,8 @@ def test_a_resume_with_another_config_is_refused(demo_dataset, tmp_path):
 
 
 def test_periodic_checkpoints(demo_dataset, tmp_path, monkeypatch):
-    """checkpoint.every_frames: a checkpoint (and the buffer) after each such span, the last one at the end."""
+    """checkpoint.every_frames: a checkpoint (and the buffer) after each such span, the last one at the end;
+    with the logger group's ``off`` option."""
     import recipes.common.train as loop
 
     frames_saved = []
@@ -286,8 +287,10 @@ def test_periodic_checkpoints(demo_dataset, tmp_path, monkeypatch):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(loop, "save_checkpoint", recording)
-    _run("rlpd_td3", "gt", demo_dataset, tmp_path, extra=["checkpoint.every_frames=40"])
+    run = _run("rlpd_td3", "gt", demo_dataset, tmp_path, extra=["checkpoint.every_frames=40", "logger=off"])
     assert frames_saved == [40, 80, 80]
+    # logger=off: no scalar logs, the run's files still there
+    assert not _logged(run) and (run / "checkpoint.pt").is_file() and (run / "summary.json").is_file()
 
 
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3"])
