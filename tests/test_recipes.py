@@ -125,15 +125,17 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
 @pytest.mark.parametrize("algo,source", [("ibrl", "premature"), ("rlpd_td3_bc", "strict")])
 def test_recipe_script_entry_point(algo, source, demo_dataset, tmp_path):
     """``python recipes/<algo>/<algo>.py [--config-name ...] overrides`` — the way reward_hacking.py runs a
-    cell — from another working directory and without the repository on PYTHONPATH: the script finds the
-    ``recipes`` package itself, hydra writes its config, and the run is the in-process one's."""
+    cell — from another working directory and without the repository root on PYTHONPATH: the script finds the
+    ``recipes`` package itself, hydra writes its config, and the run passes the in-process run's checks."""
     import os
 
     script, config = CONFIGS[algo]
     args = [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), "--config-name", config,
             *_overrides(algo, source, demo_dataset, tmp_path, ["reward.fp_rate=0.5", "reward.fn_rate=0.5"]),
             f"hydra.run.dir={tmp_path / 'hydra'}"]
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    # the repository root off PYTHONPATH: the script itself must make `recipes` importable
+    path = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != ROOT]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
     res = subprocess.run(args, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "missing transforms required by the policy" not in res.stderr
