@@ -232,7 +232,7 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
     """
     if reward_mode not in REWARD_TIMINGS:
         raise ValueError(f"demo_transitions: reward_mode must be one of {REWARD_TIMINGS}, got {reward_mode!r}.")
-    from torchrl_d2r.data import load_demo_buffer
+    from torchrl_d2r.data import read_demo_transitions
     from torchrl_d2r.data.lerobot_io import read_sidecar
 
     side = read_sidecar(path)
@@ -244,8 +244,7 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
         if policy_cam is None:
             raise ValueError(f"{path}: no policy view recorded (features: {_image_features(path)}); "
                              "collect with `d2r collect --policy-pixels`.")
-    buffer = load_demo_buffer(path, policy_camera=policy_cam, episodes=episodes, progress=False)
-    data = buffer[:]
+    data = read_demo_transitions(path, policy_camera=policy_cam, episodes=episodes, progress=False)
     if action_spec is not None:
         check_demo_actions(data["action"], action_spec, path)
     if time_feature_steps:

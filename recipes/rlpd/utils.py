@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 from tensordict.nn import TensorDictSequential
-from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
+from torchrl.data import OfflineToOnlineReplayBuffer, ReplayBuffer, TensorStorage
 from torchrl.envs.utils import RandomPolicy
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
@@ -123,8 +123,7 @@ def make_transitions(cfg, td, keys):
 def make_replay_buffer(cfg, env):
     keys, demos = make_recipe_demos(cfg, env)
     demos["is_demo"] = torch.ones(*demos.shape, 1, dtype=torch.bool)
-    offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
-    offline.extend(demos)
+    offline = ReplayBuffer(storage=TensorStorage(demos))  # the demo transitions are the storage (no copy)
     rb = OfflineToOnlineReplayBuffer(offline, online_capacity=cfg.replay_buffer.size,
                                      offline_fraction=cfg.optim.offline_fraction, batch_size=cfg.optim.batch_size)
     return keys, rb

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from torchrl_d2r.data.collect import CollectResult, collect_scripted_demos, policy_image_key
-from torchrl_d2r.data.demos import DemoEpisode, load_demo_buffer, read_demo_episodes
+from torchrl_d2r.data.demos import DemoEpisode, load_demo_buffer, read_demo_episodes, read_demo_transitions
 from torchrl_d2r.data.lerobot_io import demo_features, open_lerobot_dataset, write_lerobot_dataset
 from torchrl_d2r.data.prefix_clips import (PrefixClip, PrefixClipDataset, clip_frame_indices, frame_labels,
                                            sticky_labels)
@@ -20,6 +20,7 @@ __all__ = [
     "open_lerobot_dataset",
     "policy_image_key",
     "read_demo_episodes",
+    "read_demo_transitions",
     "sticky_labels",
     "write_lerobot_dataset",
 ]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from torchrl_d2r.data.lerobot_io import (
@@ -21,7 +22,7 @@ from torchrl_d2r.data.lerobot_io import (
 
 # DemoReplayBuffer is defined lazily by the module's __getattr__ (importing torchrl.data.datasets is slow)
 __all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer",  # noqa: F822
-           "DEFAULT_BUFFER_KEY_MAP",
+           "read_demo_transitions", "DEFAULT_BUFFER_KEY_MAP",
            "camera_name", "resolve_camera", "parse_episodes", "success_rule_description"]
 
 
@@ -217,27 +218,28 @@ def read_demo_episodes(
                 f"{source}: image feature {available[cam]!r} has shape {shape}, expected {want}. "
                 f"Record the critic camera at {image_size or 'the critic'} px (`d2r collect --critic-size`)."
             )
-    hf = ds.hf_dataset.with_format("numpy")
-    # whole columns once (not per episode): datasets from real robots hold many long episodes
-    columns = {k: np.asarray(hf[k]) for k in ("episode_index", "frame_index", "task_index")}
-    for key in (success_key, REWARD_KEY, STATE_KEY, "action"):
-        if key in feats and key not in columns:
-            columns[key] = np.asarray(hf[key])
+    # the columns this needs, each read once as a whole array (datasets' batch formatting: iterating a column
+    # formats it row by row, which costs more than decoding the videos); images stay in their files
+    hf = ds.hf_dataset
+    wanted_columns = [k for k in ("episode_index", "frame_index", "task_index", "timestamp", success_key, REWARD_KEY,
+                                  STATE_KEY, "action") if k in hf.column_names]
+    columns = hf.select_columns(list(dict.fromkeys(wanted_columns))).with_format("numpy")[:]
     ep_col = columns["episode_index"]
-    present = np.unique(ep_col)
+    # every episode's rows in frame_index order (time, not storage order), from one sort of the columns
+    order = np.lexsort((columns["frame_index"], ep_col))
+    present, starts = np.unique(ep_col[order], return_index=True)
+    episode_rows = dict(zip(present.tolist(), np.split(order, starts[1:])))
     wanted = [int(e) for e in present] if episodes is None else [int(e) for e in episodes]
-    missing = [e for e in wanted if e not in set(present.tolist())]
+    missing = [e for e in wanted if e not in episode_rows]
     if missing:
         raise ValueError(f"{source}: episode(s) {missing} do not exist; the dataset has episodes "
                          f"{_ranges(present.tolist())} (--episodes).")
     instruction = read_sidecar(ds.root).get("instruction")
     out: list[DemoEpisode] = []
-    total = sum(-(-int((ep_col == e).sum()) // frame_stride) for e in wanted) if cams else 0
+    total = sum(-(-len(episode_rows[e]) // frame_stride) for e in wanted) if cams else 0
     bar = tqdm(total=total, desc="decoding demo frames", disable=not progress or not cams, leave=False)
     for e in wanted:
-        rows = np.flatnonzero(ep_col == e)
-        # frame_index order, not storage order, defines time
-        rows = rows[np.argsort(columns["frame_index"][rows])]
+        rows = episode_rows[e]
         T = len(rows)
         col = lambda key: columns[key][rows] if key in columns else None  # noqa: E731
         reward = col(REWARD_KEY)
@@ -259,31 +261,23 @@ def read_demo_episodes(
             success = success[np.minimum(kept + frame_stride - 1, T - 1)]
             rows, state, action, reward = rows[kept], None if state is None else state[kept], None, None
         images: dict[str, list[np.ndarray]] = {c: [] for c in cams}
-        task = instruction or ""
-        for i in rows if cams else ():
-            try:
-                item = ds[int(i)]
-            except Exception as err:  # torchcodec/PyAV raise their own types for a damaged video
-                videos = sorted({str(Path(ds.root) / ds.meta.get_video_file_path(int(e), IMAGE_PREFIX + c))
-                                 for c in cams if feats[IMAGE_PREFIX + c]["dtype"] == "video"})
-                where = ", ".join(videos) if videos else f"{source} (frame {int(i)})"
-                raise ValueError(
-                    f"{where}: could not decode frame {int(np.asarray(hf['frame_index'])[i])} of episode {e} "
-                    f"({type(err).__name__}: {str(err)[:200]}). The video file is damaged or truncated; re-record "
-                    "the dataset (`d2r collect`) or copy it again."
-                ) from err
-            task = task or item["task"]
+        # in chunks of consecutive frames: one decoder call per chunk and camera (lerobot's batch decoding)
+        # instead of one lerobot item (every camera of the dataset, and the row's columns) per frame
+        for start in range(0, len(rows) if cams else 0, _DECODE_CHUNK):
+            chunk = rows[start:start + _DECODE_CHUNK]
             for c in cams:
-                frame = item[available[c]].permute(1, 2, 0).numpy()  # lerobot returns CHW
-                images[c].append(frame if frame_size is None else _resize_square(frame, frame_size))
-            bar.update(1)
-        if not task:
-            task = ds.meta.tasks.index[int(columns["task_index"][rows[0]])]
+                frames = _decode_frames(ds, source, int(e), available[c], chunk, columns)
+                frames = frames.permute(0, 2, 3, 1).contiguous().numpy()  # lerobot returns NCHW
+                images[c].append(frames if frame_size is None else np.stack([_resize_square(f, frame_size)
+                                                                              for f in frames]))
+            bar.update(len(chunk))
+        # the episode's first kept row names its task, as lerobot's item does
+        task = instruction or ds.meta.tasks.index[int(columns["task_index"][rows[0]])]
         out.append(
             DemoEpisode(
                 episode_index=int(e),
                 success=success,
-                images={c: np.stack(v) for c, v in images.items()},
+                images={c: np.concatenate(v) for c, v in images.items()},
                 state=state,
                 action=action,
                 reward=reward,
@@ -292,6 +286,36 @@ def read_demo_episodes(
         )
     bar.close()
     return out
+
+
+# frames per decoder call: long enough that the per-call cost vanishes, short enough that a chunk of
+# high-resolution frames stays small in memory (256 x 480 x 640 x 3 bytes = 236 MB) before any resize
+_DECODE_CHUNK = 256
+
+
+def _decode_frames(ds, source, episode: int, feature: str, rows: np.ndarray, columns: dict) -> torch.Tensor:
+    """The frames of ``feature`` at the dataset rows ``rows`` (all of ``episode``), ``[n, C, H, W]``, as
+    ``ds[row][feature]`` gives them one at a time: video through lerobot's ``decode_video_frames`` at the rows'
+    timestamps (one batched call), image features from the rows of lerobot's table."""
+    if ds.meta.features[feature]["dtype"] != "video":
+        table = ds.hf_dataset.select_columns([feature])  # lerobot's torch transform: CHW float in [0, 1]
+        return torch.stack(table[rows.tolist()][feature])
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    # lerobot's reader: the episode's offset in its video file plus each frame's timestamp (Python floats, as
+    # the reader's ``item["timestamp"].item()``: float32 arithmetic would move the query)
+    start = ds.meta.episodes[episode][f"videos/{feature}/from_timestamp"]
+    query = [start + t for t in columns["timestamp"][rows].tolist()]
+    video = Path(ds.root) / ds.meta.get_video_file_path(episode, feature)
+    try:
+        return decode_video_frames(video, query, ds.tolerance_s, return_uint8=True)
+    except Exception as err:  # torchcodec/PyAV raise their own types for a damaged video
+        frames = columns["frame_index"][rows]
+        raise ValueError(
+            f"{video}: could not decode frame {int(frames[0])} of episode {episode} (frames {int(frames[0])}-"
+            f"{int(frames[-1])} were read together; {type(err).__name__}: {str(err)[:200]}). The video file is "
+            "damaged or truncated; re-record the dataset (`d2r collect`) or copy it again."
+        ) from err
 
 
 def _ranges(values: Sequence[int]) -> str:
@@ -420,6 +444,59 @@ def load_demo_buffer(
     Returns:
         a :class:`DemoReplayBuffer`.
     """
+    columns, key_map = _demo_columns(
+        source, critic_camera=critic_camera, policy_camera=policy_camera, episodes=episodes, progress=progress,
+        frame_size=frame_size, success_key=success_key, success_last_k=success_last_k,
+        success_reward_above=success_reward_above)
+    return _demo_buffer_class().from_columns(
+        columns, repo_id=str(source), key_map=key_map, batch_size=batch_size, slice_len=slice_len, transform=transform
+    )
+
+
+def read_demo_transitions(
+    source: str | Path,
+    *,
+    critic_camera: str | None = None,
+    policy_camera: str | None = None,
+    episodes: Sequence[int] | None = None,
+    progress: bool = True,
+    frame_size: int | None = None,
+    success_key: str = SUCCESS_KEY,
+    success_last_k: int | None = None,
+    success_reward_above: float | None = None,
+) -> TensorDictBase:
+    """The TED transitions of :func:`load_demo_buffer` as one flat ``[N]`` TensorDict, without a replay buffer.
+
+    The same entries, in the same (episode, frame) order, as ``load_demo_buffer(source, ...)[:]``, built by
+    torchrl's :func:`~torchrl.data.datasets.lerobot.lerobot_columns_to_tensordict` (what the buffer's
+    ``from_columns`` stores). For code that post-processes the demos and stores them in a buffer of its own
+    (the recipes: n-step returns, then the offline half of their 50/50 buffer), so that the demos are not
+    stored in a buffer, read back and copied again.
+
+    Args:
+        source: a LeRobot dataset folder or hub repo id.
+
+    Keyword Args:
+        critic_camera, policy_camera, episodes, progress, frame_size, success_key, success_last_k,
+        success_reward_above: as in :func:`load_demo_buffer`.
+
+    Examples:
+        >>> from torchrl.data import ReplayBuffer, TensorStorage
+        >>> demos = read_demo_transitions("outputs/demos/box-close", policy_camera="corner2_84")  # doctest: +SKIP
+        >>> rb = ReplayBuffer(storage=TensorStorage(demos), batch_size=256)  # doctest: +SKIP
+    """
+    from torchrl.data.datasets.lerobot import lerobot_columns_to_tensordict
+
+    columns, key_map = _demo_columns(
+        source, critic_camera=critic_camera, policy_camera=policy_camera, episodes=episodes, progress=progress,
+        frame_size=frame_size, success_key=success_key, success_last_k=success_last_k,
+        success_reward_above=success_reward_above)
+    return lerobot_columns_to_tensordict(columns, key_map=key_map)
+
+
+def _demo_columns(source, *, critic_camera, policy_camera, episodes, progress, frame_size, success_key,
+                  success_last_k, success_reward_above) -> tuple[dict, dict]:
+    """The LeRobot-style columns of the demo transitions and their TorchRL keys (see :func:`load_demo_buffer`)."""
     cams = {k: camera_name(v) for k, v in (("critic", critic_camera), ("policy", policy_camera)) if v is not None}
     demos = read_demo_episodes(source, cameras=list(dict.fromkeys(cams.values())), episodes=episodes,
                                progress=progress, frame_size=frame_size, success_key=success_key,
@@ -483,6 +560,4 @@ def load_demo_buffer(
         columns[name] = arr
     key_map = {name: tuple(name.split(".")) if name.startswith("next.") else name for name in columns}
     key_map.update({"episode_index": "episode", "frame_index": "frame", "task": "language_instruction"})
-    return _demo_buffer_class().from_columns(
-        columns, repo_id=str(source), key_map=key_map, batch_size=batch_size, slice_len=slice_len, transform=transform
-    )
+    return columns, key_map
