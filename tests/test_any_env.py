@@ -108,11 +108,11 @@ def test_rlpd_on_a_gym_env_with_demos_recorded_elsewhere(tmp_path):
     """docs/real-robot.md's "RLPD on your own env": demos from a LeRobot recording (a label rule, no next.reward)
     as the offline half, the gym env with the critic's episode-end reward as the online half, RLPDLoss updates."""
     from torchrl.collectors import Collector
-    from torchrl.data import LazyTensorStorage, OfflineToOnlineReplayBuffer, ReplayBuffer
+    from torchrl.data import OfflineToOnlineReplayBuffer, ReplayBuffer, TensorStorage
     from torchrl.envs import DoubleToFloat
     from torchrl.objectives import SoftUpdate
 
-    from torchrl_d2r.data import load_demo_buffer
+    from torchrl_d2r.data import read_demo_transitions
     from torchrl_d2r.objectives import RLPDLoss, make_ensemble_qvalue, make_tanh_normal_actor
 
     torch.manual_seed(0)
@@ -123,10 +123,9 @@ def test_rlpd_on_a_gym_env_with_demos_recorded_elsewhere(tmp_path):
     env = TransformedEnv(GymEnv("Pusher-v5", from_pixels=True, pixels_only=False, width=SIZE, height=SIZE),
                          Compose(DoubleToFloat(), StepCounter(max_steps=T),
                                  VLMRewardTransform(critic, in_keys=["pixels"], instruction=INSTRUCTION)))
-    demos = load_demo_buffer(path, success_last_k=2, progress=False)[:]
+    demos = read_demo_transitions(path, success_last_k=2, progress=False)
     assert demos["next", "reward"].sum() == 2  # 1 at each demo's last step
-    offline = ReplayBuffer(storage=LazyTensorStorage(demos.shape[0]))
-    offline.extend(demos.select(*keys))
+    offline = ReplayBuffer(storage=TensorStorage(demos.select(*keys)))   # the demos are the storage
     rb = OfflineToOnlineReplayBuffer(offline, online_capacity=1000, offline_fraction=0.5, batch_size=16)
     obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     actor = make_tanh_normal_actor(obs_dim, env.action_spec, hidden=(32, 32))

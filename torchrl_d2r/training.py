@@ -244,7 +244,7 @@ def demo_transitions(path: str | Path, keys: list, *, pixels: bool, num_demos: i
         if policy_cam is None:
             raise ValueError(f"{path}: no policy view recorded (features: {_image_features(path)}); "
                              "collect with `d2r collect --policy-pixels`.")
-    data = read_demo_transitions(path, policy_camera=policy_cam, episodes=episodes, progress=False)
+    data = read_demo_transitions(path, policy_camera=policy_cam, episodes=episodes, progress=True)
     if action_spec is not None:
         check_demo_actions(data["action"], action_spec, path)
     if time_feature_steps:
