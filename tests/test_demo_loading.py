@@ -10,7 +10,8 @@ import torch
 
 from torchrl_d2r.data import demos as demos_module
 from torchrl_d2r.data import load_demo_buffer, read_demo_episodes, read_demo_transitions
-from torchrl_d2r.data.lerobot_io import IMAGE_PREFIX, REWARD_KEY, STATE_KEY, SUCCESS_KEY
+from torchrl_d2r.data.lerobot_io import (IMAGE_PREFIX, REWARD_KEY, STATE_KEY, SUCCESS_KEY, dataset_features,
+                                         open_lerobot_dataset)
 
 
 def _per_frame_reference(path, cameras, *, episodes=None, frame_stride=1, frame_size=None):
@@ -122,3 +123,9 @@ def test_demo_transitions_are_the_demo_buffers_storage(demo_dataset):
     torch.manual_seed(1)
     b = wrapped.sample(64)
     assert (a == b).all()
+
+
+def test_dataset_features_without_opening_the_dataset(demo_dataset, tmp_path):
+    assert dataset_features(demo_dataset) == open_lerobot_dataset(demo_dataset).meta.features
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        dataset_features(tmp_path / "nope")

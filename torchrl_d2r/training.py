@@ -270,10 +270,9 @@ def check_demo_actions(actions: torch.Tensor, action_spec, path="the demos") -> 
 
 
 def _image_features(path) -> list[str]:
-    from torchrl_d2r.data import open_lerobot_dataset
-    from torchrl_d2r.data.lerobot_io import IMAGE_PREFIX
+    from torchrl_d2r.data.lerobot_io import IMAGE_PREFIX, dataset_features
 
-    feats = open_lerobot_dataset(path).meta.features
+    feats = dataset_features(path)
     return [k[len(IMAGE_PREFIX):] for k in feats if k.startswith(IMAGE_PREFIX)]
 
 

@@ -16,6 +16,7 @@ from torchrl_d2r.data.lerobot_io import (
     REWARD_KEY,
     STATE_KEY,
     SUCCESS_KEY,
+    dataset_features,
     open_lerobot_dataset,
     read_sidecar,
 )
@@ -81,8 +82,7 @@ def resolve_camera(source: str | Path, camera: str | None, *, flag: str = "--cam
     Raises:
         ValueError: an unknown camera, or ``None`` with several (or no) image features; the message lists them.
     """
-    ds = open_lerobot_dataset(source)
-    return _resolve_camera(source, _image_features(ds.meta.features), camera, flag)
+    return _resolve_camera(source, _image_features(dataset_features(source)), camera, flag)
 
 
 def _resolve_camera(source, available: dict[str, str], camera: str | None, flag: str = "--camera") -> str:

@@ -33,6 +33,7 @@ __all__ = [
     "demo_features",
     "write_lerobot_dataset",
     "open_lerobot_dataset",
+    "dataset_features",
     "check_lerobot_files",
     "check_demos_source",
     "read_sidecar",
@@ -262,6 +263,28 @@ def open_lerobot_dataset(source: str | Path):
             raise ValueError(f"{path}: lerobot could not read the dataset ({type(err).__name__}: "
                              f"{str(err)[:300]}). {_FIX_CORRUPT}") from err
     return _open_hub_dataset(str(source))
+
+
+def dataset_features(source: str | Path) -> dict[str, dict]:
+    """The lerobot ``features`` of a dataset (``ds.meta.features``) without opening it: a local folder's
+    ``meta/info.json`` (checked by :func:`check_lerobot_files`, read by lerobot's ``load_info``), or a hub
+    dataset's metadata through lerobot.
+
+    Opening a dataset (:func:`open_lerobot_dataset`) loads its episode table and data files (about a second for
+    20 episodes), which a question about its cameras does not need.
+
+    Args:
+        source: a dataset folder or a hub repo id ``"<user>/<name>"``.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`open_lerobot_dataset`.
+    """
+    if _is_hub_id(source):
+        return open_lerobot_dataset(source).meta.features
+    from lerobot.datasets.io_utils import load_info
+
+    check_lerobot_files(source)
+    return load_info(Path(source)).features  # lerobot's own parse (shapes as tuples), as ``ds.meta.features``
 
 
 def _open_hub_dataset(repo_id: str):
