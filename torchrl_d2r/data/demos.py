@@ -142,6 +142,10 @@ def read_demo_episodes(
 ) -> list[DemoEpisode]:
     """Reads and decodes demonstrations with lerobot's ``LeRobotDataset``, from any LeRobot v3 dataset.
 
+    The table columns it needs are read once, as whole arrays, and each requested camera's video is decoded in
+    batches of up to 256 consecutive frames of an episode (lerobot's ``decode_video_frames``): the frames are
+    exactly those ``LeRobotDataset[i]`` gives one at a time, at a fraction of the cost.
+
     Datasets written by this project (``d2r collect``, ``d2r convert-robomimic``) carry ``next.success``;
     datasets recorded elsewhere (e.g. with LeRobot on a real robot) may not, and then a label rule must be
     chosen explicitly — labels are never guessed:
