@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import copy
 import json
+import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import FIRST_EXCEPTION, Future, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -155,6 +157,22 @@ class OptimizationResult:
         return steps > 0 and sum(r.parse_failures for r in self.runs) == steps
 
 
+@dataclass
+class _RunView:
+    """What one run has scored itself. A run's log (which candidates it races, the clips each step scored) is
+    computed from this view, never from what other runs happened to score before it, so the runs give the same
+    logs one after another, in any order, or all at once. (The scores themselves are shared: an evaluation
+    another run made is reused, and with the score cache a race of a candidate another run scored reads its
+    clips from the file.)"""
+
+    seen: set = field(default_factory=set)  # (instruction, split) this run has scored on every clip
+    clips: int = 0  # clips this run's evaluations and races needed
+
+
+class _RunStopped(Exception):
+    """Another parallel run failed: this one stops at its next step (its log stays resumable)."""
+
+
 class Demo2RewardOptimizer:
     """Optimizes the critic's instruction on demonstrations (Demo2Reward, Method §3.3).
 
@@ -185,6 +203,21 @@ class Demo2RewardOptimizer:
         score_cache: keep every (model, clip, instruction) score in ``run_dir/score_cache.sqlite``
             (:class:`~torchrl_d2r.vlm.CachedVLM`), so a resumed run, a repeated candidate or ``d2r evaluate
             --run`` scores nothing twice.
+        parallel_runs: how many (meta model, restart) runs go at once, in threads sharing the critic and
+            meta-critic backends. The result, every run's ``steps.jsonl`` (all but each step's wall time,
+            ``seconds``) and ``best.json`` are those of the runs one after another, and a parallel run resumes
+            like a sequential one (with any ``parallel_runs``). It pays off with server backends
+            (:class:`~torchrl_d2r.vlm.OpenAIVLM`): all runs' requests are in flight together, at most the
+            client's ``concurrency``, so a batching server (vLLM) fills its batch. In-process backends
+            (:class:`~torchrl_d2r.vlm.TransformersVLM`) run one forward at a time and are refused with
+            ``parallel_runs > 1``: serve the model instead (``d2r serve`` or vLLM). Identical results need a
+            deterministic critic: a server whose scores depend on what else is in its batch (floating-point
+            batch effects) can change a decision near the threshold in any run, sequential or parallel.
+
+    Examples:
+        >>> opt = Demo2RewardOptimizer(critic, [meta], d_sub, generic_instruction("close the box"),  # doctest: +SKIP
+        ...                            "runs/box", parallel_runs=5)
+        >>> opt.run().instruction  # doctest: +SKIP
     """
 
     def __init__(
@@ -200,9 +233,24 @@ class Demo2RewardOptimizer:
         racing: bool = True,
         race_chunk: int = 16,
         score_cache: bool = True,
+        parallel_runs: int = 1,
     ) -> None:
         if not meta_critics:
             raise ValueError("Demo2RewardOptimizer: give at least one meta-critic backend.")
+        if not isinstance(parallel_runs, (int, np.integer)) or parallel_runs < 1:
+            raise ValueError(f"Demo2RewardOptimizer: parallel_runs must be an integer >= 1, got {parallel_runs!r}.")
+        if parallel_runs > 1:
+            for role, backend in (("critic", critic.backend), *(("meta-critic", m) for m in meta_critics)):
+                if not getattr(backend, "concurrent_calls", False):
+                    raise ValueError(
+                        f"Demo2RewardOptimizer: parallel_runs={parallel_runs} needs backends that serve several "
+                        f"callers at once, but the {role} {backend.name!r} ({type(backend).__name__}) is an "
+                        "in-process model: it runs one forward at a time, so parallel runs would only queue for it "
+                        "(and its prefix and vision caches are not thread-safe). Serve the model and pass its URL "
+                        "(`d2r serve --model MODEL`, or vLLM: docs/optimizer.md, \"Parallel runs\"), or use "
+                        "parallel_runs=1 (--parallel-runs 1)."
+                    )
+        self.parallel_runs = int(parallel_runs)
         self.run_dir = Path(run_dir)
         if score_cache:
             from torchrl_d2r.vlm.score_cache import CachedVLM
@@ -222,30 +270,67 @@ class Demo2RewardOptimizer:
             raise ValueError("Demo2RewardOptimizer: select_by='test' needs a held-out test split (num_test > 0).")
         self.answer_rule = AnswerRule.of(getattr(critic, "answer_rule", None))
         self._cache: dict[tuple[str, str], Evaluation] = {}
-        self.clips_scored = 0  # clips sent to the critic (optimization and test splits), for cost accounting
+        self._pending: dict[tuple[str, str], Future] = {}  # evaluations some run is computing now
+        self._lock = threading.Lock()
+        # clips this optimizer sent to the critic (optimization and test splits, after its in-memory cache), for
+        # cost accounting; with parallel runs it depends on which run got to a shared evaluation first
+        self.clips_scored = 0
         self._best_so_far = -np.inf
 
     # ---- evaluation ---------------------------------------------------------------------------
-    def evaluate(self, instruction: str, split: str = "optimize") -> Evaluation:
-        """The instruction's evaluation (each (instruction, split) is scored once per optimizer)."""
+    def evaluate(self, instruction: str, split: str = "optimize", *, view: _RunView | None = None) -> Evaluation:
+        """The instruction's evaluation (each (instruction, split) is scored once per optimizer, also when several
+        runs ask for it at once). ``view``: the run asking, which counts the clips as its own cost the first time."""
         key = (instruction, split)
-        if key not in self._cache:
-            self.clips_scored += len(self.d_sub.split(split))  # type: ignore[arg-type]
-            # a full evaluation is hundreds of clips: its own bar (counting clips) shows that scoring moves
-            self._cache[key] = evaluate_instruction(self.critic, self.d_sub, instruction, split,  # type: ignore[arg-type]
-                                                    progress=self.progress)
-        return self._cache[key]
+        with self._lock:
+            ev = self._cache.get(key)
+            pending = self._pending.get(key) if ev is None else None
+            owner = ev is None and pending is None
+            if owner:
+                pending = self._pending[key] = Future()
+        if ev is None and not owner:
+            ev = pending.result()  # another run is scoring it: wait for that evaluation
+        elif owner:
+            try:
+                # a full evaluation is hundreds of clips: its own bar (counting clips) shows that scoring moves
+                # (not with parallel runs: several bars from several threads would garble the output)
+                ev = evaluate_instruction(self.critic, self.d_sub, instruction, split,  # type: ignore[arg-type]
+                                          progress=self.progress and self.parallel_runs == 1)
+            except BaseException as err:
+                with self._lock:
+                    self._pending.pop(key)
+                pending.set_exception(err)
+                raise
+            with self._lock:
+                self._cache[key] = ev
+                self._pending.pop(key)
+                self.clips_scored += len(ev.clips)
+            pending.set_result(ev)
+        if view is not None and key not in view.seen:
+            view.seen.add(key)
+            view.clips += len(ev.clips)
+        return ev
 
-    def challenge(self, instruction: str, incumbent: Evaluation) -> Evaluation | RaceRejection:
-        """The candidate's full evaluation, or (racing) its rejection as soon as it cannot win."""
+    def challenge(self, instruction: str, incumbent: Evaluation, *, view: _RunView | None = None
+                  ) -> Evaluation | RaceRejection:
+        """The candidate's full evaluation, or (racing) its rejection as soon as it cannot win. ``view``: the run
+        asking; a candidate it has not fully scored itself is raced (whatever other runs scored)."""
         key = (instruction, incumbent.split)
-        if not self.racing or key in self._cache:
-            return self.evaluate(instruction, incumbent.split)
+        with self._lock:
+            known = key in view.seen if view is not None else key in self._cache
+        if not self.racing or known:
+            return self.evaluate(instruction, incumbent.split, view=view)
         out = race_instruction(self.critic, self.d_sub, instruction, incumbent, lam=self.settings.lam,
                                chunk=self.race_chunk)
-        self.clips_scored += out.clips_scored if isinstance(out, RaceRejection) else len(out.clips)
-        if isinstance(out, Evaluation):
-            self._cache[key] = out
+        n = out.clips_scored if isinstance(out, RaceRejection) else len(out.clips)
+        with self._lock:
+            self.clips_scored += n
+            if isinstance(out, Evaluation):
+                self._cache.setdefault(key, out)  # the same numbers as a full evaluation's
+        if view is not None:
+            view.clips += n
+            if isinstance(out, Evaluation):
+                view.seen.add(key)
         return out
 
     # ---- one step -----------------------------------------------------------------------------
@@ -266,9 +351,11 @@ class Demo2RewardOptimizer:
         query = build_meta_query(instruction=best.instruction, confusion=best.confusion, reference_frames=frames,
                                  reference_labels=labels, failures=failures, real_robot=self.settings.real_robot)
         sampling = SamplingParams(**{**asdict(self.settings.sampling), "seed": int(rng.integers(2**31 - 1))})
-        text = meta.generate([query], sampling)[0]
+        # this reply's own token count (the backend's counter also moves with other runs' replies)
+        (text,), tokens = meta.generate_counted([query], sampling)
         shown = [self._clip_id(best, i) for i in fails[:len(failures)]]
-        return text, parse_meta_answer(text), {"reference_demo": demo, "offset": offset, "failures_shown": shown}
+        return text, parse_meta_answer(text), {"reference_demo": demo, "offset": offset, "failures_shown": shown,
+                                               "meta_tokens": tokens}
 
     @staticmethod
     def _clip_id(ev: Evaluation, i: int) -> list[int]:
@@ -291,26 +378,34 @@ class Demo2RewardOptimizer:
         path.write_text("".join(json.dumps(x) + "\n" for x in lines))
         return lines
 
-    def _test_entry(self, instruction: str) -> dict:
-        ev = self.evaluate(instruction, "test")
+    def _test_entry(self, instruction: str, view: _RunView | None = None) -> dict:
+        ev = self.evaluate(instruction, "test", view=view)
         return {"test_objective": ev.objective(self.settings.lam), "test_confusion": ev.confusion.as_dict(),
                 "test_malformed": ev.n_malformed}
 
-    def run_one(self, m: int, r: int, bar=None) -> RunResult:
-        """Runs (or resumes) restart ``r`` of meta-critic ``m``."""
+    def run_one(self, m: int, r: int, bar=None, *, stop: threading.Event | None = None) -> RunResult:
+        """Runs (or resumes) restart ``r`` of meta-critic ``m``. ``stop``: set by another parallel run that failed;
+        this one then stops before its next step."""
         s = self.settings
         meta = self.meta_critics[m]
         name = self._run_name(m, r)
         log_path = self.run_dir / "runs" / name / "steps.jsonl"
         log_path.parent.mkdir(parents=True, exist_ok=True)
         done = self._load_log(log_path)
-        best = self.evaluate(self.initial_instruction)
+        view = _RunView()
+        best = self.evaluate(self.initial_instruction, view=view)
         accepted, parse_failures, empty, malformed, tested = [], 0, 0, 0, None
         for entry in done:  # replay the log: the incumbent is the last accepted candidate
             if entry.get("accepted"):
-                best = self.evaluate(entry["candidate"])
+                best = self.evaluate(entry["candidate"], view=view)
                 if entry["step"] > 0:  # step 0 is the initial instruction, not an accepted proposal
                     accepted.append(entry["step"])
+            # what the run had scored in full by then (the clips its next steps count depend on it): every
+            # candidate with an objective (not raced out, not empty), and the incumbents scored on the test split
+            if entry.get("candidate") and entry.get("objective") is not None and "race" not in entry:
+                view.seen.add((entry["candidate"], "optimize"))
+            if "tested_instruction" in entry:
+                view.seen.add((entry["tested_instruction"], "test"))
             parse_failures += int(not entry.get("parsed", True))
             empty += int(bool(entry.get("empty_proposal")))
             malformed += int(entry.get("malformed") or 0) if entry["step"] > 0 else 0
@@ -321,7 +416,7 @@ class Demo2RewardOptimizer:
                          "objective": best.objective(s.lam), "confusion": best.confusion.as_dict(),
                          "malformed": best.n_malformed, "seconds": 0.0}
                 if self.has_test:
-                    entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
+                    entry.update(self._test_entry(best.instruction, view), tested_instruction=best.instruction)
                     tested = best.instruction
                 log.write(json.dumps(entry) + "\n")
                 log.flush()
@@ -329,16 +424,18 @@ class Demo2RewardOptimizer:
             if bar is not None:
                 bar.update(start - 1)
             for step in range(start, s.steps + 1):
+                if stop is not None and stop.is_set():
+                    raise _RunStopped(name)
                 t0 = time.perf_counter()
                 rng = np.random.default_rng([s.seed, m, r, step])
-                tokens_before, clips_before = meta.stats.tokens_generated, self.clips_scored
+                clips_before = view.clips
                 text, answer, shown = self._propose(meta, best, rng)
+                tokens = shown.pop("meta_tokens")
                 entry = {"step": step, "candidate": answer.instruction, "reasoning": answer.reasoning,
-                         "parsed": answer.parsed, "raw_answer": text, **shown,
-                         "meta_tokens": meta.stats.tokens_generated - tokens_before}
+                         "parsed": answer.parsed, "raw_answer": text, **shown, "meta_tokens": tokens}
                 parse_failures += int(not answer.parsed)
                 if answer.instruction:
-                    cand = self.challenge(answer.instruction, best)
+                    cand = self.challenge(answer.instruction, best, view=view)
                     if isinstance(cand, RaceRejection):
                         entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict(),
                                      malformed=cand.malformed_so_far)
@@ -357,17 +454,18 @@ class Demo2RewardOptimizer:
                     entry.update(objective=None, confusion=None, accepted=False, empty_proposal=True)
                 entry["incumbent_objective"] = best.objective(s.lam)
                 if self.has_test and (step % s.test_every == 0 or step == s.steps) and tested != best.instruction:
-                    entry.update(self._test_entry(best.instruction), tested_instruction=best.instruction)
+                    entry.update(self._test_entry(best.instruction, view), tested_instruction=best.instruction)
                     tested = best.instruction
-                entry["clips_scored"] = self.clips_scored - clips_before
+                entry["clips_scored"] = view.clips - clips_before  # what this step needed, in this run's view
                 entry["seconds"] = time.perf_counter() - t0
                 log.write(json.dumps(entry) + "\n")
                 log.flush()
-                self._best_so_far = max(self._best_so_far, best.objective(s.lam))
+                with self._lock:
+                    self._best_so_far = best_so_far = max(self._best_so_far, best.objective(s.lam))
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix(best=f"{self._best_so_far:.4f}", run=name)
-        test = self._test_entry(best.instruction) if self.has_test else {}
+                    bar.set_postfix(best=f"{best_so_far:.4f}", run=name)
+        test = self._test_entry(best.instruction, view) if self.has_test else {}
         return RunResult(
             run=name, meta_model=meta.name, restart=r, instruction=best.instruction,
             objective=best.objective(s.lam), confusion=best.confusion.as_dict(),
@@ -375,6 +473,24 @@ class Demo2RewardOptimizer:
             accepted_steps=accepted, parse_failures=parse_failures, degenerate=best.confusion.tpr == 0.0,
             steps=s.steps, empty_proposals=empty, malformed=best.n_malformed, malformed_answers=malformed,
         )
+
+    def _run_parallel(self, jobs: list[tuple[int, int]], bar) -> list[RunResult]:
+        """The runs in ``parallel_runs`` threads; the results in job order. The first failure (a backend error,
+        an interrupt) stops the other runs before their next step and is raised; every log stays resumable."""
+        stop = threading.Event()
+        with ThreadPoolExecutor(max_workers=min(self.parallel_runs, len(jobs)), thread_name_prefix="d2r-run") as pool:
+            futures = [pool.submit(self.run_one, m, r, bar, stop=stop) for m, r in jobs]
+            try:
+                wait(futures, return_when=FIRST_EXCEPTION)
+                failed = next((f for f in futures if f.done() and not f.cancelled() and f.exception()), None)
+                if failed is not None:
+                    raise failed.exception()
+                return [f.result() for f in futures]
+            except BaseException:
+                stop.set()
+                for f in futures:
+                    f.cancel()
+                raise
 
     def run(self) -> OptimizationResult:
         """All runs (resuming any that are partly done), then ``best.json``."""
@@ -393,8 +509,12 @@ class Demo2RewardOptimizer:
         else:
             settings_path.write_text(json.dumps(config, indent=2))
         total = len(self.meta_critics) * s.restarts * s.steps
+        jobs = [(m, r) for m in range(len(self.meta_critics)) for r in range(s.restarts)]
         with tqdm(total=total, desc="Demo2Reward", disable=not self.progress) as bar:
-            runs = [self.run_one(m, r, bar) for m in range(len(self.meta_critics)) for r in range(s.restarts)]
+            if self.parallel_runs == 1:
+                runs = [self.run_one(m, r, bar) for m, r in jobs]
+            else:
+                runs = self._run_parallel(jobs, bar)
         key = (lambda x: x.test_objective) if s.select_by == "test" else (lambda x: x.objective)
         best = max(runs, key=key)  # ties: the first run
         initial = self.evaluate(self.initial_instruction)

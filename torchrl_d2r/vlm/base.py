@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import abc
 import math
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -286,11 +287,35 @@ class BackendStats:
 class VLMBackend(abc.ABC):
     """A VLM that scores binary answers and generates text.
 
-    Subclasses implement :meth:`_score` and :meth:`_generate`; the public methods count calls and time.
+    Subclasses implement :meth:`_score` and :meth:`_generate`; the public methods count calls and time (under a
+    lock, so counts stay exact when several threads call one backend).
+
+    ``concurrent_calls`` says whether calls from several threads at once are safe *and* useful: ``True`` for a
+    server client (the requests of all callers are in flight together and the server batches them) and for
+    stateless doubles; ``False`` (the default) for an in-process model, which runs one forward at a time and
+    keeps caches that are not thread-safe. :class:`~torchrl_d2r.optim.Demo2RewardOptimizer` refuses
+    ``parallel_runs > 1`` on a backend that says ``False``.
     """
+
+    concurrent_calls: bool = False
 
     def __init__(self) -> None:
         self.stats = BackendStats()
+        self._stats_lock = threading.Lock()
+        self._generate_lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        # locks cannot be pickled or deep-copied; a copy makes its own on first use
+        return {k: v for k, v in self.__dict__.items() if k not in ("_stats_lock", "_generate_lock")}
+
+    def _add(self, **counts: float) -> None:
+        """Adds to :attr:`stats` under the backend's lock (``+=`` on an attribute is not atomic across threads)."""
+        lock = self.__dict__.get("_stats_lock")
+        if lock is None:  # a subclass that skipped VLMBackend.__init__
+            lock = self.__dict__.setdefault("_stats_lock", threading.Lock())
+        with lock:
+            for name, n in counts.items():
+                setattr(self.stats, name, getattr(self.stats, name) + n)
 
     @property
     @abc.abstractmethod
@@ -314,25 +339,26 @@ class VLMBackend(abc.ABC):
         return self._score([q.with_instruction(instruction) for q in queries])
 
     def _count(self, results: list[ScoreResult]) -> list[ScoreResult]:
+        scored = malformed = unscored = 0
         for r in results:
             if r.scored:
-                self.stats.queries_scored += 1
-                if not r.well_formed:
-                    self.stats.malformed += 1
+                scored += 1
+                malformed += int(not r.well_formed)
             elif r.answered:  # an answer without the two digits: malformed, not a backend failure
-                self.stats.malformed += 1
+                malformed += 1
             else:
-                self.stats.unscored += 1
+                unscored += 1
+        self._add(queries_scored=scored, malformed=malformed, unscored=unscored)
         return results
 
     def score(self, queries: Sequence[Query]) -> list[ScoreResult]:
         """P("1") for each query (a batch; the answer must be one token, "0" or "1")."""
         start = time.perf_counter()
-        self.stats.calls += 1
+        self._add(calls=1)
         try:
             return self._count(self._score(list(queries)) if queries else [])
         finally:
-            self.stats.seconds += time.perf_counter() - start
+            self._add(seconds=time.perf_counter() - start)
 
     def score_instructions(self, query: Query, instructions: Sequence[str]) -> list[ScoreResult]:
         """P("1") for one clip under many instructions.
@@ -344,11 +370,11 @@ class VLMBackend(abc.ABC):
             instructions: the candidate instructions.
         """
         start = time.perf_counter()
-        self.stats.calls += 1
+        self._add(calls=1)
         try:
             return self._count(self._score_instructions(query, list(instructions)) if instructions else [])
         finally:
-            self.stats.seconds += time.perf_counter() - start
+            self._add(seconds=time.perf_counter() - start)
 
     def score_clips(self, queries: Sequence[Query], instruction: str) -> list[ScoreResult]:
         """P("1") for many clips under one instruction.
@@ -360,22 +386,52 @@ class VLMBackend(abc.ABC):
             instruction: the instruction put into every query.
         """
         start = time.perf_counter()
-        self.stats.calls += 1
+        self._add(calls=1)
         try:
             return self._count(self._score_clips(list(queries), instruction) if queries else [])
         finally:
-            self.stats.seconds += time.perf_counter() - start
+            self._add(seconds=time.perf_counter() - start)
 
     def generate(self, queries: Sequence[Query], sampling: SamplingParams | None = None) -> list[str]:
         """Free text for each query (meta-critic, reasoning ablations)."""
         start = time.perf_counter()
-        self.stats.calls += 1
+        self._add(calls=1)
         try:
             out = self._generate(list(queries), sampling or SamplingParams()) if queries else []
-            self.stats.generated += len(out)
+            self._add(generated=len(out))
             return out
         finally:
-            self.stats.seconds += time.perf_counter() - start
+            self._add(seconds=time.perf_counter() - start)
+
+    def generate_counted(self, queries: Sequence[Query], sampling: SamplingParams | None = None
+                         ) -> tuple[list[str], int]:
+        """:meth:`generate`, and the number of tokens this call generated — exact even while other threads use
+        the same backend (the difference of :attr:`stats` ``.tokens_generated`` around a call is not, then).
+
+        Backends that know each answer's token count (a server's ``usage``) override
+        :meth:`_generate_counted`; the default holds a per-backend lock around the call and reads the difference,
+        so on such a backend counted generations run one at a time.
+
+        Examples:
+            >>> texts, tokens = meta.generate_counted([query], SamplingParams(max_new_tokens=1000))  # doctest: +SKIP
+        """
+        start = time.perf_counter()
+        self._add(calls=1)
+        try:
+            texts, tokens = self._generate_counted(list(queries), sampling or SamplingParams()) if queries else ([], 0)
+            self._add(generated=len(texts))
+            return texts, tokens
+        finally:
+            self._add(seconds=time.perf_counter() - start)
+
+    def _generate_counted(self, queries: Sequence[Query], sampling: SamplingParams) -> tuple[list[str], int]:
+        lock = self.__dict__.get("_generate_lock")
+        if lock is None:
+            lock = self.__dict__.setdefault("_generate_lock", threading.Lock())
+        with lock:
+            before = self.stats.tokens_generated
+            texts = self._generate(queries, sampling)
+            return texts, self.stats.tokens_generated - before
 
     def close(self) -> None:
         """Releases what the backend holds (connections, model)."""

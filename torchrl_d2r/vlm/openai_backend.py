@@ -131,10 +131,12 @@ class OpenAIVLM(VLMBackend):
     in-process backend. The generated token is the greedy answer (``ScoreResult.answer``; an empty content is
     malformed). An answer whose top logprobs hold neither digit is returned as one malformed answer
     (``format_ok=False``, ``p1 = nan``), for the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` to judge.
-    Requests run ``concurrency`` at a time; timeouts, HTTP 429/5xx, connection errors and
-    broken or incomplete answers are retried ``retries`` times with exponential backoff, then the query is
-    returned unscored (``ScoreResult.error`` set, ``p1 = nan``) — never as a silent 0. Errors that a retry
-    cannot fix (HTTP 400/401/403/404) raise :class:`VLMError` at once.
+    Requests run ``concurrency`` at a time per client, whichever threads send them: several callers sharing one
+    client (parallel optimization runs, env workers) keep at most ``concurrency`` requests in flight together, so
+    size it to what the server batches (see ``docs/optimizer.md``, "Parallel runs"). Timeouts, HTTP 429/5xx,
+    connection errors and broken or incomplete answers are retried ``retries`` times with exponential backoff,
+    then the query is returned unscored (``ScoreResult.error`` set, ``p1 = nan``) — never as a silent 0. Errors
+    that a retry cannot fix (HTTP 400/401/403/404) raise :class:`VLMError` at once.
 
     Time is bounded three ways, so a server that accepts connections and never answers fails in about a minute,
     not after every clip has waited: each try waits at most ``timeout`` seconds (with the defaults a clip gets
@@ -172,6 +174,8 @@ class OpenAIVLM(VLMBackend):
         ValueError: the server cannot be reached, or does not serve ``model`` — at construction; a setting
             (or its environment variable) out of range.
     """
+
+    concurrent_calls = True  # callers' requests share the client's slots; the server batches them
 
     def __init__(
         self,
@@ -214,6 +218,10 @@ class OpenAIVLM(VLMBackend):
         self._client = httpx.Client(headers=headers, timeout=self.timeout,
                                     limits=httpx.Limits(max_connections=self.concurrency))
         self._lock = threading.Lock()
+        # the client's request slots, shared by every thread that calls it: ``concurrency`` bounds the requests in
+        # flight for all callers together (each call's own worker pool only feeds them)
+        self._slots = threading.BoundedSemaphore(self.concurrency)
+        self._active_calls = 0  # calls in progress: a new call resets the stall state only when it is alone
         served = self._served_models()
         if model is None:
             if not served:
@@ -266,12 +274,15 @@ class OpenAIVLM(VLMBackend):
         except (ValueError, KeyError, TypeError) as err:
             raise ValueError(f"OpenAIVLM: {self.base_url}/models did not answer an OpenAI model list.") from err
 
-    def _post_once(self, payload: dict, timeout: float | None = None) -> dict:
+    def _post_once(self, payload: dict, timeout: float | None = None) -> tuple[dict, int]:
+        """One request; the answer's first choice and its ``usage.completion_tokens``."""
         import httpx
 
         try:
-            resp = self._client.post(f"{self.base_url}/chat/completions", json=payload,
-                                     timeout=self.timeout if timeout is None else timeout)
+            # waiting for a slot is not part of the request's time: the timeout starts once it is sent
+            with self._slots:
+                resp = self._client.post(f"{self.base_url}/chat/completions", json=payload,
+                                         timeout=self.timeout if timeout is None else timeout)
         except httpx.TimeoutException as err:
             raise _TimedOut(f"no answer within {self.timeout if timeout is None else timeout:g} s from "
                             f"{self.base_url} ({type(err).__name__})") from err
@@ -289,10 +300,9 @@ class OpenAIVLM(VLMBackend):
             choice = body["choices"][0]
         except (ValueError, KeyError, IndexError, TypeError) as err:
             raise TransientError(f"a broken or incomplete answer from {self.base_url}: {resp.text[:120]!r}") from err
-        usage = body.get("usage") or {}
-        with self._lock:
-            self.stats.tokens_generated += int(usage.get("completion_tokens") or 0)
-        return choice
+        tokens = int((body.get("usage") or {}).get("completion_tokens") or 0)
+        self._add(tokens_generated=tokens)
+        return choice, tokens
 
     # ---- time limits ----------------------------------------------------------------------------
     def _time_left(self) -> float | None:
@@ -327,9 +337,9 @@ class OpenAIVLM(VLMBackend):
         if self._abort is not None:
             raise VLMError(self._abort)
 
-    def _post(self, payload: dict, parse, timeout: float | None = None):
+    def _post(self, payload: dict, parse, timeout: float | None = None, *, with_tokens: bool = False):
         """POST with retries (each try waits ``timeout``, default ``self.timeout``); ``parse(choice)`` may raise
-        :class:`TransientError` to retry too.
+        :class:`TransientError` to retry too. ``with_tokens``: return ``(parsed, completion tokens)``.
 
         Raises:
             TransientError: every try failed (``_TimedOut`` if every try timed out).
@@ -340,13 +350,13 @@ class OpenAIVLM(VLMBackend):
         for attempt in range(self.retries + 1):
             left = self._time_left()
             if attempt:
-                with self._lock:
-                    self.stats.retries += 1
+                self._add(retries=1)
                 time.sleep(delay if left is None else min(delay, left))
                 delay *= 2
                 left = self._time_left()
             try:
-                return parse(self._post_once(payload, timeout if left is None else min(timeout, left)))
+                choice, tokens = self._post_once(payload, timeout if left is None else min(timeout, left))
+                return (parse(choice), tokens) if with_tokens else parse(choice)
             except TransientError as err:
                 last = err
                 timeouts += isinstance(err, _TimedOut)
@@ -397,24 +407,35 @@ class OpenAIVLM(VLMBackend):
         return result
 
     def _map(self, fn, items):
-        self._abort, self._stalled_clips = None, 0  # a new call gives a recovered server a new chance
-        if len(items) == 1 or self.concurrency == 1:
-            return [fn(x) for x in items]
-        with ThreadPoolExecutor(max_workers=min(self.concurrency, len(items))) as pool:
-            futures = [pool.submit(fn, x) for x in items]
-            try:
-                return [f.result() for f in futures]
-            except BaseException:
-                for f in futures:  # a stuck server or a passed deadline: send nothing more
-                    f.cancel()
-                raise
+        with self._lock:
+            if self._active_calls == 0:  # a new call gives a recovered server a new chance (not one that
+                self._abort, self._stalled_clips = None, 0  # another caller's requests still find stuck)
+            self._active_calls += 1
+        try:
+            if len(items) == 1 or self.concurrency == 1:
+                return [fn(x) for x in items]
+            with ThreadPoolExecutor(max_workers=min(self.concurrency, len(items))) as pool:
+                futures = [pool.submit(fn, x) for x in items]
+                try:
+                    return [f.result() for f in futures]
+                except BaseException:
+                    for f in futures:  # a stuck server or a passed deadline: send nothing more
+                        f.cancel()
+                    raise
+        finally:
+            with self._lock:
+                self._active_calls -= 1
 
     def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
         return self._map(self._score_one, list(queries))
 
     # ---- generation -----------------------------------------------------------------------------
     def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
-        def one(query: Query) -> str:
+        return self._generate_counted(queries, sampling)[0]
+
+    def _generate_counted(self, queries: Sequence[Query], sampling: SamplingParams) -> tuple[list[str], int]:
+        # each answer's usage.completion_tokens: exact while other threads share the client
+        def one(query: Query) -> tuple[str, int]:
             payload = {"model": self.model, "messages": self._messages(query),
                        "max_tokens": sampling.max_new_tokens, "temperature": sampling.temperature,
                        "top_p": sampling.top_p}
@@ -430,11 +451,12 @@ class OpenAIVLM(VLMBackend):
                 return text
 
             try:
-                return self._post(payload, parse, timeout=self.generate_timeout)
+                return self._post(payload, parse, timeout=self.generate_timeout, with_tokens=True)
             except TransientError as err:
                 raise VLMError(f"{type(self).__name__}: generation failed: {err}") from err
 
-        return self._map(one, list(queries))
+        out = self._map(one, list(queries))
+        return [text for text, _ in out], sum(n for _, n in out)
 
     def close(self) -> None:
         self._client.close()

@@ -4,6 +4,7 @@ from __future__ import annotations
 import hashlib
 import math
 import sqlite3
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -44,8 +45,13 @@ class CachedVLM(VLMBackend):
     judged by the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` exactly as a fresh one. An unscored marker
     (and an answer without the two digits) is asked again next time; what a call scored before a failure is
     stored, so a rerun after a server died pays only for the rest. Generation is passed through
-    uncached (the meta-critic samples). ``stats.cache_hits`` counts the answers read from the cache; the
-    wrapped backend's own counters stay on ``backend.stats``.
+    uncached (the meta-critic samples). ``stats.cache_hits`` counts the answers given without a fresh score (read
+    from the file, or a key asked again in the same call); the wrapped backend's own counters stay on
+    ``backend.stats``.
+
+    Several threads may share one cache (parallel optimization runs): the file is read and written under a lock,
+    and a key that another thread is scoring right now is waited for, not scored again — so the wrapped backend
+    scores each key once and the counters are those of the same calls made one after another.
 
     Args:
         backend: the backend that scores cache misses.
@@ -61,7 +67,10 @@ class CachedVLM(VLMBackend):
         self.backend = backend
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(str(self.path))
+        # one connection for every thread, each use under self._db_lock (sqlite3 objects are not thread-safe)
+        self._db = sqlite3.connect(str(self.path), check_same_thread=False)
+        self._db_lock = threading.Lock()
+        self._inflight: dict[str, threading.Event] = {}  # keys some thread is scoring now
         self._db.execute("CREATE TABLE IF NOT EXISTS scores (key TEXT PRIMARY KEY, p1 REAL, p0_raw REAL, "
                          "p1_raw REAL, answer TEXT, answer_p_raw REAL)")
         self._db.commit()
@@ -70,10 +79,16 @@ class CachedVLM(VLMBackend):
     def name(self) -> str:
         return self.backend.name
 
+    @property
+    def concurrent_calls(self) -> bool:  # type: ignore[override]
+        return bool(getattr(self.backend, "concurrent_calls", False))
+
     def __len__(self) -> int:
-        return int(self._db.execute("SELECT COUNT(*) FROM scores").fetchone()[0])
+        with self._db_lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM scores").fetchone()[0])
 
     def _lookup(self, keys: Sequence[str]) -> dict[str, ScoreResult]:
+        """The stored results of ``keys`` (call under ``_db_lock``)."""
         found: dict[str, ScoreResult] = {}
         unique = list(dict.fromkeys(keys))
         for start in range(0, len(unique), 500):
@@ -85,26 +100,47 @@ class CachedVLM(VLMBackend):
         return found
 
     def _store(self, items: Sequence[tuple[str, ScoreResult]]) -> None:
+        """Stores the scored ones of ``items`` (call under ``_db_lock``)."""
         self._db.executemany("INSERT OR REPLACE INTO scores VALUES (?, ?, ?, ?, ?, ?)",
                              [(k, r.p1, r.p0_raw, r.p1_raw, r.answer, r.answer_p_raw) for k, r in items if r.scored])
         self._db.commit()
 
     def _cached(self, keys: list[str], score_missing) -> list[ScoreResult]:
-        found = self._lookup(keys)
-        missing = [i for i, k in enumerate(keys) if k not in found]
-        first, seen = [], set()
-        for i in missing:  # a key asked twice in one call is scored once
-            if keys[i] not in seen:
-                seen.add(keys[i])
-                first.append(i)
-        self.stats.cache_hits += len(keys) - len(missing)
-        if first:
-            fresh = score_missing(first)
-            self._store([(keys[i], r) for i, r in zip(first, fresh)])
-            found.update({keys[i]: r for i, r in zip(first, fresh) if r.scored})
-            unscored = {keys[i]: r for i, r in zip(first, fresh) if not r.scored}
-            return [found.get(k) or unscored[k] for k in keys]
-        return [found[k] for k in keys]
+        results: dict[str, ScoreResult] = {}
+        scored_here = 0
+        first: dict[str, int] = {}  # the first query holding each key (a key asked twice is scored once)
+        for i, k in enumerate(keys):
+            first.setdefault(k, i)
+        todo = list(first)
+        while todo:
+            mine, theirs = [], []
+            with self._db_lock:
+                results.update(self._lookup(todo))
+                for k in todo:
+                    if k in results:
+                        continue
+                    if k in self._inflight:
+                        theirs.append(self._inflight[k])
+                    else:  # claimed: other threads asking for it now wait for this call
+                        self._inflight[k] = threading.Event()
+                        mine.append(k)
+            if mine:
+                try:
+                    fresh = score_missing([first[k] for k in mine])
+                    scored_here += len(mine)
+                    with self._db_lock:
+                        self._store(list(zip(mine, fresh)))
+                    results.update(zip(mine, fresh))  # unscored markers too: this call returns them
+                finally:
+                    with self._db_lock:
+                        for k in mine:
+                            self._inflight.pop(k).set()
+            for event in theirs:
+                event.wait()
+            # keys another thread was scoring: read now; one it could not score (unscored) is tried here again
+            todo = [k for k in todo if k not in results]
+        self._add(cache_hits=len(keys) - scored_here)
+        return [results[k] for k in keys]
 
     def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
         keys = [score_key(self.name, q) for q in queries]
@@ -125,5 +161,6 @@ class CachedVLM(VLMBackend):
         return self.backend.generate(queries, sampling)
 
     def close(self) -> None:
-        self._db.close()
+        with self._db_lock:
+            self._db.close()
         self.backend.close()

@@ -19,7 +19,7 @@ import numpy as np
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, VLMBackend
 
-__all__ = ["make_server", "decode_image", "payload_query"]
+__all__ = ["make_server", "decode_image", "payload_query", "chat_completion"]
 
 
 def decode_image(url: str) -> np.ndarray:
@@ -53,6 +53,47 @@ def payload_query(messages: list[dict]) -> Query:
         else:
             raise ValueError(f"unsupported message role {message.get('role')!r}")
     return Query(system, tuple(content))
+
+
+def chat_completion(backend: VLMBackend, query: Query, req: dict, *, name: str) -> dict:
+    """The OpenAI ``chat.completion`` answer of ``backend`` to one request: a one-token request with ``logprobs``
+    is scored (the "0"/"1" logprobs and the greedy token), anything else generates text.
+
+    Args:
+        backend: the in-process backend that answers.
+        query: the request's messages (:func:`payload_query`).
+        req: the request body (``max_tokens``, ``logprobs``, sampling fields).
+
+    Keyword Args:
+        name: the model name put in the answer.
+    """
+    max_tokens = int(req.get("max_tokens") or 16)
+    if max_tokens == 1 and req.get("logprobs"):
+        r = backend.score([query])[0]
+        top = [{"token": "0", "logprob": math.log(max(r.p0_raw, 1e-45))},
+               {"token": "1", "logprob": math.log(max(r.p1_raw, 1e-45))}]
+        if r.answer not in ("0", "1"):
+            top.insert(0, {"token": r.answer, "logprob": math.log(max(r.answer_p_raw, 1e-45))})
+        top.sort(key=lambda e: -e["logprob"])
+        text = r.answer
+        logprobs = {"content": [{"token": text, "logprob": top[0]["logprob"], "top_logprobs": top}]}
+        completion_tokens = 1
+    else:
+        sampling = SamplingParams(
+            max_new_tokens=max_tokens, temperature=float(req.get("temperature", 1.0)),
+            top_p=float(req.get("top_p", 1.0)), top_k=int(req.get("top_k", 0)), seed=req.get("seed"),
+        )
+        (text,), completion_tokens = backend.generate_counted([query], sampling)
+        logprobs = None
+    return {
+        "id": f"chatcmpl-{uuid.uuid4().hex[:12]}",
+        "object": "chat.completion",
+        "created": int(time.time()),
+        "model": name,
+        "choices": [{"index": 0, "message": {"role": "assistant", "content": text},
+                     "logprobs": logprobs, "finish_reason": "length"}],
+        "usage": {"completion_tokens": completion_tokens},
+    }
 
 
 def make_server(backend: VLMBackend, *, host: str = "127.0.0.1", port: int = 0, model_name: str | None = None):
@@ -100,35 +141,8 @@ def make_server(backend: VLMBackend, *, host: str = "127.0.0.1", port: int = 0, 
             except (ValueError, KeyError, TypeError) as err:
                 self._send(400, {"error": {"message": f"bad request: {err}"}})
                 return
-            max_tokens = int(req.get("max_tokens") or 16)
             with lock:
-                if max_tokens == 1 and req.get("logprobs"):
-                    r = backend.score([query])[0]
-                    top = [{"token": "0", "logprob": math.log(max(r.p0_raw, 1e-45))},
-                           {"token": "1", "logprob": math.log(max(r.p1_raw, 1e-45))}]
-                    if r.answer not in ("0", "1"):
-                        top.insert(0, {"token": r.answer, "logprob": math.log(max(r.answer_p_raw, 1e-45))})
-                    top.sort(key=lambda e: -e["logprob"])
-                    text = r.answer
-                    logprobs = {"content": [{"token": text, "logprob": top[0]["logprob"], "top_logprobs": top}]}
-                    completion_tokens = 1
-                else:
-                    sampling = SamplingParams(
-                        max_new_tokens=max_tokens, temperature=float(req.get("temperature", 1.0)),
-                        top_p=float(req.get("top_p", 1.0)), top_k=int(req.get("top_k", 0)), seed=req.get("seed"),
-                    )
-                    before = backend.stats.tokens_generated
-                    text = backend.generate([query], sampling)[0]
-                    logprobs = None
-                    completion_tokens = backend.stats.tokens_generated - before
-            self._send(200, {
-                "id": f"chatcmpl-{uuid.uuid4().hex[:12]}",
-                "object": "chat.completion",
-                "created": int(time.time()),
-                "model": name,
-                "choices": [{"index": 0, "message": {"role": "assistant", "content": text},
-                             "logprobs": logprobs, "finish_reason": "length"}],
-                "usage": {"completion_tokens": completion_tokens},
-            })
+                body = chat_completion(backend, query, req, name=name)
+            self._send(200, body)
 
     return ThreadingHTTPServer((host, port), Handler)
