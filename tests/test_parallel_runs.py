@@ -164,3 +164,29 @@ def test_in_process_backends_are_refused_with_parallel_runs(tmp_path):
         _optimizer(tmp_path / "c", ConcurrentKeywordCritic(), _metas(), parallel_runs=0)
     # one at a time is always allowed, on any backend
     _optimizer(tmp_path / "d", KeywordThresholdCritic(), [ListMetaCritic(["x"])], parallel_runs=1, steps=1)
+
+
+def test_cli_parallel_runs_on_the_served_tiny_model_match_sequential(demo_dataset, served_tiny, tiny_vlm_path,
+                                                                     tmp_path, capsys):
+    """`d2r optimize --parallel-runs 2` with the tiny RANDOM-WEIGHT Qwen3-VL behind `d2r serve` as critic and
+    meta-critic (seeded sampling): the same files as `--parallel-runs 1` (the numbers themselves mean nothing)."""
+    from torchrl_d2r.cli import main
+
+    def optimize(out, n):
+        args = ["optimize", "--demos", str(demo_dataset), "--critic", served_tiny, "--meta", served_tiny,
+                "--num-demos", "1", "--steps", "1", "--restarts", "2", "--max-new-tokens", "8",
+                "--reference", "random", "--concurrency", "4", "--out", str(out), "--parallel-runs", str(n)]
+        assert main(args) == 0, capsys.readouterr().err
+
+    optimize(tmp_path / "seq", 1)
+    optimize(tmp_path / "par", 2)
+    for run in ("meta0_restart0", "meta0_restart1"):
+        a, b = (SECONDS.sub("T", (tmp_path / d / "runs" / run / "steps.jsonl").read_text()) for d in ("seq", "par"))
+        assert a == b and len(a.splitlines()) == 2
+    assert (tmp_path / "seq" / "best.json").read_text() == (tmp_path / "par" / "best.json").read_text()
+    # an in-process critic is refused with the reason and what to use instead
+    capsys.readouterr()
+    assert main(["optimize", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--meta", served_tiny,
+                 "--num-demos", "1", "--out", str(tmp_path / "x"), "--parallel-runs", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "parallel_runs=2 needs backends that serve several callers at once" in err and "d2r serve" in err

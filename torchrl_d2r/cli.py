@@ -430,7 +430,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     )
     initial = _instruction(args.initial_instruction or "generic", task, args)
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
-                               racing=not args.no_racing, score_cache=not args.no_score_cache)
+                               racing=not args.no_racing, score_cache=not args.no_score_cache,
+                               parallel_runs=args.parallel_runs)
     result = opt.run()
     _write_run_data(args)  # after run(): settings.json has accepted this directory (a new or a matching run)
     plots = write_run_plots(opt, result)
@@ -677,6 +678,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-racing", action="store_true",
                    help="score every candidate on every clip (default: stop once it cannot beat the incumbent)")
     p.add_argument("--no-score-cache", action="store_true", help="do not keep scores in RUN/score_cache.sqlite")
+    p.add_argument("--parallel-runs", type=_POSITIVE, default=1, metavar="N",
+                   help="(meta model, restart) runs at once, sharing the backends (default 1); the same logs and "
+                        "result as one after another. Needs server backends (URLs): all runs' requests share "
+                        "--concurrency, so size that to the server's batch (docs/optimizer.md, 'Parallel runs')")
     p.set_defaults(func=_cmd_optimize)
 
     from torchrl_d2r.critics.registry import REWARD_MODELS
