@@ -3,8 +3,13 @@
 :class:`LatencySlotServer` answers OpenAI chat completions like a batching engine seen from outside: it has a
 fixed number of slots (sequences it runs at once, vLLM's ``--max-num-seqs``), a request waits for a free slot
 and then holds it for a fixed latency, and what it answers comes from an in-process double. It records every
-slot change, so a benchmark can report how full the batch was. Timings are wall-clock sleeps, so it measures
-how well a client keeps the slots busy, not any model's speed.
+slot change, so a benchmark can report how full the batch was (``GET /stats``; ``POST /reset`` forgets). Timings
+are wall-clock sleeps, so it measures how well a client keeps the slots busy, not any model's speed.
+
+Run as a script it serves the keyword-threshold critic and a seeded meta-critic in its own process (so its Python
+work does not share the client's interpreter lock), and prints ``serving on URL``::
+
+    python tests/latency_server.py --slots 8 --latency 0.02 --generate-latency 0.05
 """
 from __future__ import annotations
 
@@ -20,7 +25,8 @@ from doubles import KeywordThresholdCritic
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
 from torchrl_d2r.vlm.server import chat_completion, payload_query
 
-__all__ = ["ConcurrentKeywordCritic", "LatencySlotServer", "SeededMetaCritic", "distinct_progress_demos"]
+__all__ = ["ConcurrentKeywordCritic", "LatencySlotServer", "SeededMetaCritic", "distinct_progress_demos",
+           "occupancy_of", "reset"]
 
 
 class ConcurrentKeywordCritic(KeywordThresholdCritic):
@@ -145,6 +151,9 @@ class LatencySlotServer:
 
         class Handler(BaseHTTPRequestHandler):
             protocol_version = "HTTP/1.1"  # keep-alive: the client reuses its connections, like with vLLM
+            # the headers and the body go out in two writes: with Nagle's algorithm the body would wait for the
+            # client's delayed ACK (~40 ms on Linux), a latency no real server adds
+            disable_nagle_algorithm = True
 
             def log_message(self, *a):
                 pass
@@ -158,11 +167,20 @@ class LatencySlotServer:
                 self.wfile.write(data)
 
             def do_GET(self):  # noqa: N802
-                self._json(200, {"object": "list", "data": [{"id": outer.model, "object": "model"}]})
+                if self.path.rstrip("/") == "/stats":
+                    self._json(200, outer.occupancy())
+                else:
+                    self._json(200, {"object": "list", "data": [{"id": outer.model, "object": "model"}]})
 
             def do_POST(self):  # noqa: N802
-                req = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))))
-                self._json(200, outer._answer(req))
+                req = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
+                if self.path.rstrip("/") == "/reset":  # optional new latencies in the body
+                    outer.latency = float(req.get("latency", outer.latency))
+                    outer.generate_latency = float(req.get("generate_latency", outer.generate_latency))
+                    outer.reset()
+                    self._json(200, {})
+                else:
+                    self._json(200, outer._answer(req))
 
         self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
         self.server.daemon_threads = True
@@ -226,3 +244,39 @@ class LatencySlotServer:
     def close(self) -> None:
         self.server.shutdown()
         self.server.server_close()
+
+
+def occupancy_of(url: str) -> dict:
+    """:meth:`LatencySlotServer.occupancy` of a server in another process (``url`` ends in ``/v1``)."""
+    import httpx
+
+    return httpx.get(url.rsplit("/v1", 1)[0] + "/stats").json()
+
+
+def reset(url: str, **latencies: float) -> None:
+    """:meth:`LatencySlotServer.reset` of a server in another process; ``latency=`` / ``generate_latency=`` set
+    new latencies."""
+    import httpx
+
+    httpx.post(url.rsplit("/v1", 1)[0] + "/reset", json=latencies)
+
+
+if __name__ == "__main__":
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(description="a loopback batching-server stand-in (see the module docstring)")
+    ap.add_argument("--slots", type=int, default=8)
+    ap.add_argument("--latency", type=float, default=0.02)
+    ap.add_argument("--generate-latency", type=float, default=0.05)
+    ap.add_argument("--proposals", nargs="+", default=["Is the lid closed?"],
+                    help="the seeded meta-critic's instructions")
+    a = ap.parse_args()
+    srv = LatencySlotServer(ConcurrentKeywordCritic(), SeededMetaCritic(a.proposals), slots=a.slots,
+                            latency=a.latency, generate_latency=a.generate_latency)
+    print(f"serving on {srv.url}", flush=True)
+    try:
+        srv.thread.join()
+    except KeyboardInterrupt:
+        srv.close()
+    sys.exit(0)
