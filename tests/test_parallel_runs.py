@@ -173,9 +173,12 @@ def test_cli_parallel_runs_on_the_served_tiny_model_match_sequential(demo_datase
     from torchrl_d2r.cli import main
 
     def optimize(out, n):
+        # a long timeout: `d2r serve` runs one forward at a time, and on a loaded machine a queued request must
+        # not be retried (best.json counts retries, which are timing, not results)
         args = ["optimize", "--demos", str(demo_dataset), "--critic", served_tiny, "--meta", served_tiny,
-                "--num-demos", "1", "--steps", "1", "--restarts", "2", "--max-new-tokens", "8",
-                "--reference", "random", "--concurrency", "4", "--out", str(out), "--parallel-runs", str(n)]
+                "--num-demos", "1", "--num-test", "1", "--steps", "1", "--restarts", "2", "--max-new-tokens", "8",
+                "--reference", "random", "--concurrency", "4", "--timeout", "600", "--out", str(out),
+                "--parallel-runs", str(n)]
         assert main(args) == 0, capsys.readouterr().err
 
     optimize(tmp_path / "seq", 1)
