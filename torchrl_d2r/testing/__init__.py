@@ -8,6 +8,8 @@ it computes in its name and docstring, and none is ever presented as a VLM's jud
   brightness double (:func:`make_brightness_reward_env`, :func:`make_pixel_env`).
 - :mod:`~torchrl_d2r.testing.servers`: loopback OpenAI-compatible servers that fail on purpose
   (:class:`FaultServer`, :class:`NeverAnsweringServer`).
+- :mod:`~torchrl_d2r.testing.latency_server`: :class:`LatencySlotServer`, a stand-in for a batching inference
+  server (fixed slots, fixed latency per request, slot occupancy recorded), and the seeded doubles it serves.
 - :mod:`~torchrl_d2r.testing.episode_env`: :class:`EpisodeEnv`, a fast seeded env with every key the reward
   transforms read.
 - :mod:`~torchrl_d2r.testing.sparse_reach`: :class:`SparseReachEnv`, a sparse-reward reaching task, and its
