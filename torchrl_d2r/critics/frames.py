@@ -1,33 +1,11 @@
-"""Frame selection and resizing for the critic."""
+"""Frame selection and resizing for the reward models (the frame-index rule: :mod:`torchrl_d2r.frame_indices`)."""
 from __future__ import annotations
 
 import numpy as np
 
-from torchrl_d2r.data.prefix_clips import clip_frame_indices
+from torchrl_d2r.frame_indices import subsample_indices  # the rule's one home; re-exported here
 
 __all__ = ["as_clip", "subsample_indices", "subsample_frames", "resize_frames"]
-
-
-def subsample_indices(num_frames: int, k: int = 5) -> tuple[int, ...]:
-    """Uniformly spaced indices of ``k`` frames out of ``num_frames``, the last one always included.
-
-    The same rule that cuts D_sub's clips (the official code's ``past_frames``), so the critic sees
-    episodes exactly as it saw the demos its instruction was optimized on: for 101 frames and k = 5,
-    ``(0, 25, 50, 75, 100)``; shorter episodes repeat frames (1 frame gives ``(0, 0)``).
-
-    Args:
-        num_frames: frames in the episode so far.
-        k: frames to keep (for ``num_frames >= k``).
-
-    Examples:
-        >>> subsample_indices(101)
-        (0, 25, 50, 75, 100)
-    """
-    if num_frames < 1:
-        raise ValueError("subsample_indices: an episode needs at least one frame.")
-    if k < 2:
-        return (num_frames - 1,)
-    return clip_frame_indices(num_frames - 1, past_len=k - 1)
 
 
 def as_clip(clip, who: str, *, min_frames: int = 1, what: str = "a clip") -> np.ndarray:

@@ -2,6 +2,8 @@
 demonstration's frames with known completion."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
 import re
 from collections.abc import Sequence
 
@@ -10,9 +12,10 @@ import torch
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
+from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
 
-__all__ = ["GVLRewardModel", "GVL_SYSTEM_PROMPT", "parse_gvl_answer", "gvl_query"]
+__all__ = ["GVLConfig", "GVLRewardModel", "GVL_SYSTEM_PROMPT", "parse_gvl_answer", "gvl_query"]
 
 # Verbatim from the paper's supplementary ("GVL"); "{}%" is literal text of the format it asks for.
 GVL_SYSTEM_PROMPT = (
@@ -150,3 +153,23 @@ class GVLRewardModel(RewardModel):
         out = self._output(results)
         out.reward = torch.nan_to_num(out.p_success, nan=0.0) * out.scored
         return out
+
+
+@register_reward_model("gvl", description="GVL: completion percentages of shuffled frames in context of a demo; "
+                       "reward = final frame's / 100")
+@dataclass(kw_only=True)
+class GVLConfig(RewardModelConfig):
+    """:class:`GVLRewardModel`'s options; it reads the task description and one demo, on a VLM.
+
+    Keyword Args:
+        threshold: the decision threshold on the reward (default 0.5).
+        seed: the shuffles' seed.
+    """
+
+    demos: ClassVar[str] = "one"
+
+    seed: int = 0
+
+    def build(self, *, backend, instruction, demo=None, demos=None) -> GVLRewardModel:
+        return GVLRewardModel(backend, self._need_demo(demo), instruction=instruction, seed=self.seed,
+                              **self._kw())

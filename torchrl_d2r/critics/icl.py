@@ -1,6 +1,8 @@
 """ICL VLM-SD: the success detector with one demonstration in context (the paper's ICL ablation)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
 from collections.abc import Sequence
 
 import numpy as np
@@ -8,9 +10,10 @@ import numpy as np
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.prompts import robot_description
+from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, Query, VLMBackend
 
-__all__ = ["ICLSuccessDetector", "ICL_SYSTEM_TEMPLATE", "ICL_INTRO", "ICL_TASK_TEMPLATE"]
+__all__ = ["ICLConfig", "ICLSuccessDetector", "ICL_SYSTEM_TEMPLATE", "ICL_INTRO", "ICL_TASK_TEMPLATE"]
 
 # Verbatim from the paper's supplementary ("ICL VLM-SD"), line breaks as typeset.
 ICL_SYSTEM_TEMPLATE = (
@@ -87,3 +90,23 @@ class ICLSuccessDetector(RewardModel):
         instruction = self._instruction(instruction)
         queries = [self.clip_query(c, INSTRUCTION_SLOT, subsample=subsample) for c in clips]
         return self._output(self.backend.score_clips(queries, instruction))
+
+
+@register_reward_model("icl", description="ICL VLM-SD: one demonstration (10 frames) in context, then the clip "
+                       "(5 frames)")
+@dataclass(kw_only=True)
+class ICLConfig(RewardModelConfig):
+    """:class:`ICLSuccessDetector`'s options; it reads the task description and one demo, on a VLM.
+
+    Keyword Args:
+        threshold: the decision threshold on P("1") (default 0.5).
+        real_robot: the prompts' robot wording.
+    """
+
+    demos: ClassVar[str] = "one"
+
+    real_robot: bool = False
+
+    def build(self, *, backend, instruction, demo=None, demos=None) -> ICLSuccessDetector:
+        return ICLSuccessDetector(backend, self._need_demo(demo), instruction=instruction,
+                                  real_robot=self.real_robot, **self._kw())

@@ -2,6 +2,8 @@
 with the paper's per-task percentile normalization."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,9 +13,10 @@ import torch
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames
 from torchrl_d2r.critics.s3d import S3D, load_s3d
+from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
 from torchrl_d2r.vlm.base import ScoreResult
 
-__all__ = ["RoboCLIPRewardModel"]
+__all__ = ["RoboCLIPConfig", "RoboCLIPRewardModel"]
 
 
 class RoboCLIPRewardModel(RewardModel):
@@ -117,3 +120,32 @@ class RoboCLIPRewardModel(RewardModel):
                    for r, s in zip(reward, raw)]
         out = self._output(results, reward.float())
         return out
+
+
+@register_reward_model("roboclip", description="RoboCLIP: S3D (HowTo100M) similarity of the episode to a demo "
+                       "video, percentile-normalized")
+@dataclass(kw_only=True)
+class RoboCLIPConfig(RewardModelConfig):
+    """:class:`RoboCLIPRewardModel`'s options; it reads a target demo and the demos its normalization is
+    calibrated on (no VLM backend: its own S3D network).
+
+    Keyword Args:
+        threshold: the decision threshold on the normalized reward (default 0.5).
+        s3d_weights: ``s3d_howto100m.pth`` (a local path).
+        s3d_dict: ``s3d_dict.npy`` (a local path).
+    """
+
+    demos: ClassVar[str] = "all"
+    needs_backend: ClassVar[bool] = False
+
+    s3d_weights: str | None = None
+    s3d_dict: str | None = None
+
+    def build(self, *, backend, instruction, demo=None, demos=None) -> RoboCLIPRewardModel:
+        if not (self.s3d_weights and self.s3d_dict) or demo is None:
+            raise ValueError("the roboclip reward model needs its S3D files (s3d_files=(s3d_howto100m.pth, "
+                             "s3d_dict.npy); reward.s3d_weights / reward.s3d_dict in a recipe) and a demo (its "
+                             "target video); see docs/baselines/roboclip.md.")
+        model = RoboCLIPRewardModel.from_files(self.s3d_weights, self.s3d_dict, target_video=demo, **self._kw())
+        model.calibrate(list(demos) if demos else [demo])
+        return model

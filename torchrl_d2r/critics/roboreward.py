@@ -1,6 +1,7 @@
 """RoboReward (a Qwen3-VL-8B fine-tuned as a 1–5 progress reward model) behind the critic interface."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 import re
 from collections.abc import Sequence
 from typing import Literal
@@ -10,9 +11,10 @@ import torch
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames
+from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend, Video
 
-__all__ = ["RoboRewardModel", "ROBOREWARD_PROMPT", "ROBOREWARD_MODEL_ID", "parse_roboreward_answer"]
+__all__ = ["RoboRewardConfig", "RoboRewardModel", "ROBOREWARD_PROMPT", "ROBOREWARD_MODEL_ID", "parse_roboreward_answer"]
 
 ROBOREWARD_MODEL_ID = "teetone/RoboReward-8B"
 
@@ -122,3 +124,24 @@ class RoboRewardModel(RewardModel):
             reward = (s >= 4).float()
         out.reward = torch.nan_to_num(reward, nan=0.0) * out.scored
         return out
+
+
+# decorators apply bottom-up: the plain name is registered (and listed) first
+@register_reward_model("roboreward-binary", description="RoboReward, binarized (4 and 5 -> 1)", scale="binary")
+@register_reward_model("roboreward-raw", description="RoboReward, raw 1-5 reward", scale="raw")
+@register_reward_model("roboreward", description="RoboReward: 1-5 progress score on the full video, normalized to "
+                       "[0, 1]")
+@dataclass(kw_only=True)
+class RoboRewardConfig(RewardModelConfig):
+    """:class:`RoboRewardModel`'s options; it reads the task description on a VLM (``teetone/RoboReward-8B``).
+
+    Keyword Args:
+        threshold: the decision threshold on the normalized score (default 0.625).
+        scale: the reward :class:`RoboRewardModel` pays (its ``mode``): ``"normalized"``, ``"raw"`` or
+            ``"binary"`` (not named ``mode``, which a recipe's ``reward`` config uses for the reward timing).
+    """
+
+    scale: Mode = "normalized"
+
+    def build(self, *, backend, instruction, demo=None, demos=None) -> RoboRewardModel:
+        return RoboRewardModel(backend, instruction=instruction, mode=self.scale, **self._kw())

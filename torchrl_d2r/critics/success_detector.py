@@ -2,16 +2,19 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.presets import resolve_instruction
+from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
 from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt, parse_final_binary
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, AnswerRule, Query, SamplingParams, ScoreResult, VLMBackend
 
-__all__ = ["CriticOutput", "VLMSuccessDetector"]
+__all__ = ["CriticOutput", "VLMSuccessDetector", "VLMSDConfig"]
 
 
 class VLMSuccessDetector(RewardModel):
@@ -117,3 +120,37 @@ class VLMSuccessDetector(RewardModel):
         """Scores one clip under many instructions (they share the clip's image prefix)."""
         query = self.clip_query(clip, INSTRUCTION_SLOT, subsample=subsample)
         return self._output(self.backend.score_instructions(query, instructions))
+
+
+# decorators apply bottom-up: the paper's VLM-SD is registered (and listed) first
+@register_reward_model("vlm-sd-descr", description="VLM-SD ablation: a description and reasoning before the answer "
+                       "(Descr.)", reasoning=True)
+@register_reward_model("vlm-sd-final-frame", description="VLM-SD ablation: the final frame only", num_frames=1)
+@register_reward_model("vlm-sd-full-video", description="VLM-SD ablation: every frame of the clip", num_frames=None)
+@register_reward_model("vlm-sd", description="VLM-SD: 5 subsampled frames, binary answer from the logits (the "
+                       "paper's reward model)")
+@dataclass(kw_only=True)
+class VLMSDConfig(RewardModelConfig):
+    """:class:`VLMSuccessDetector`'s options; it reads an instruction (default: the paper's generic one) on a VLM.
+
+    Keyword Args:
+        threshold: the decision threshold on P("1") (default 0.5).
+        num_frames: frames per clip (``None``: every frame).
+        reasoning: the Descr. ablation.
+        real_robot: drop "simulated" from the system prompt.
+    """
+
+    text: ClassVar[str] = "instruction"
+
+    num_frames: int | None = 5
+    reasoning: bool = False
+    real_robot: bool = False
+
+    def default_text(self, task_text: str) -> str:
+        from torchrl_d2r.critics.prompts import generic_instruction
+
+        return generic_instruction(task_text)
+
+    def build(self, *, backend, instruction, demo=None, demos=None) -> VLMSuccessDetector:
+        return VLMSuccessDetector(backend, instruction=instruction, real_robot=self.real_robot,
+                                  num_frames=self.num_frames, reasoning=self.reasoning, **self._kw())

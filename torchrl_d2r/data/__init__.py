@@ -1,4 +1,5 @@
-"""Demonstrations: LeRobot v3 datasets, TorchRL demo buffers, and the prefix-clip dataset D_sub."""
+"""Demonstrations: LeRobot v3 datasets, TorchRL demo buffers, the prefix-clip dataset D_sub, and episodes as
+the learners' (n-step) transitions."""
 from __future__ import annotations
 
 from torchrl_d2r.data.collect import CollectResult, collect_scripted_demos, policy_image_key
@@ -6,9 +7,12 @@ from torchrl_d2r.data.demos import DemoEpisode, load_demo_buffer, read_demo_epis
 from torchrl_d2r.data.lerobot_io import demo_features, open_lerobot_dataset, write_lerobot_dataset
 from torchrl_d2r.data.prefix_clips import (PrefixClip, PrefixClipDataset, clip_frame_indices, frame_labels,
                                            sticky_labels)
+from torchrl_d2r.data.transitions import check_demo_actions, demo_transitions, to_training_data, transition_keys
 
 __all__ = [
     "CollectResult",
+    "check_demo_actions",
+    "demo_transitions",
     "DemoEpisode",
     "PrefixClip",
     "PrefixClipDataset",
@@ -21,5 +25,7 @@ __all__ = [
     "policy_image_key",
     "read_demo_episodes",
     "sticky_labels",
+    "to_training_data",
+    "transition_keys",
     "write_lerobot_dataset",
 ]

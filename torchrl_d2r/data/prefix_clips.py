@@ -24,6 +24,7 @@ from typing import Literal
 import numpy as np
 
 from torchrl_d2r.data.demos import DemoEpisode
+from torchrl_d2r.frame_indices import clip_frame_indices  # the rule's one home; re-exported here
 
 __all__ = ["clip_frame_indices", "sticky_labels", "frame_labels", "PrefixClip", "PrefixClipDataset", "Split",
            "LabelAlignment", "LABEL_ALIGNMENTS"]
@@ -31,24 +32,6 @@ __all__ = ["clip_frame_indices", "sticky_labels", "frame_labels", "PrefixClip", 
 Split = Literal["optimize", "test"]
 LabelAlignment = Literal["frame", "official"]
 LABEL_ALIGNMENTS = ("frame", "official")
-
-
-def clip_frame_indices(t: int, past_len: int = 4) -> tuple[int, ...]:
-    """The demo frame indices of the clip that ends at frame ``t`` (official ``past_frames``).
-
-    Args:
-        t: the clip's last frame.
-        past_len: how many earlier frames are sampled (the official default is 4, so a clip has 5).
-
-    Examples:
-        >>> clip_frame_indices(0), clip_frame_indices(2), clip_frame_indices(10)
-        ((0, 0), (0, 0, 1, 2), (0, 2, 5, 8, 10))
-    """
-    if t < 0:
-        raise ValueError(f"clip_frame_indices: t must be >= 0, got {t}.")
-    n = min(t + 1, past_len)
-    past = [0] if n == 1 else [round(k * (t / past_len)) for k in range(n)]
-    return (*past, t)
 
 
 def sticky_labels(success: np.ndarray) -> np.ndarray:

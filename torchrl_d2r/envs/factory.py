@@ -2,13 +2,16 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Sequence
+from typing import Literal
 
 import torch
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
 from torchrl_d2r.envs._base import CameraConfig, RewardMode
 from torchrl_d2r.envs.tasks import get_task_info
+from torchrl_d2r.frame_indices import subsample_indices
 
 __all__ = ["make_env", "make_batched_env"]
 
@@ -28,8 +31,8 @@ def make_env(
     shadows: bool = True,
     reflections: bool = True,
     info_keys: tuple[str, ...] = (),
-    critic_frames: str | Sequence[int] = "all",
-    critic_num_frames: int = 5,
+    critic_frames: Literal["all"] | Sequence[int] = "all",
+    critic_num_frames: int | None = None,
     seed: int | None = None,
     device: torch.device | str = "cpu",
 ) -> EnvBase:
@@ -55,11 +58,14 @@ def make_env(
         reflections: render reflections (on by default, same reason).
         info_keys: MetaWorld diagnostics exposed as ``("info", key)`` (e.g. ``("grasp_success",)``, which the
             ``premature`` confusion-model reward reads).
-        critic_frames: ``"all"`` renders the critic camera at every step; ``"episode_end"`` only at the
-            ``critic_num_frames`` steps an episode-end VLM reward reads (:func:`~torchrl_d2r.critics.frames.
-            subsample_indices` of the ``max_steps + 1`` frames; zeros elsewhere) — the reward is the same and
-            collection much faster; or explicit step counts.
-        critic_num_frames: frames the episode-end critic reads (5 in the paper).
+        critic_frames: ``"all"`` renders the reward-model camera at every step; step counts (frame indices of
+            the ``max_steps + 1`` frames of an episode) render it only there (zeros elsewhere) — for an
+            episode-end reward model that reads k frames,
+            :func:`~torchrl_d2r.frame_indices.subsample_indices` ``(max_steps + 1, k)`` gives the same reward
+            with much faster collection (:func:`~torchrl_d2r.reward_sources.make_reward_env` computes them from
+            its reward model). ``"episode_end"`` is a deprecated spelling of those indices for
+            ``critic_num_frames`` (default 5) frames.
+        critic_num_frames: deprecated, with ``critic_frames="episode_end"`` only.
         seed: seeds the task's initial-state sampling.
         device: output device.
 
@@ -105,14 +111,20 @@ def make_env(
         env = RobosuiteEnv(info.scene, seed=seed, **common)
     env.task = info.name
     env.instruction = info.instruction
+    if critic_num_frames is not None and critic_frames != "episode_end":
+        raise ValueError("make_env: critic_num_frames only goes with the deprecated critic_frames='episode_end'; "
+                         "pass the frame indices instead, critic_frames=subsample_indices(max_steps + 1, k) "
+                         "(torchrl_d2r.frame_indices).")
     if isinstance(critic_frames, str):
         if critic_frames not in ("all", "episode_end"):
-            raise ValueError(f"make_env: critic_frames must be 'all', 'episode_end' or step counts, "
-                             f"got {critic_frames!r}.")
+            raise ValueError(f"make_env: critic_frames must be 'all' or step counts (e.g. "
+                             f"torchrl_d2r.frame_indices.subsample_indices(max_steps + 1, 5)), got {critic_frames!r}.")
         if critic_frames == "episode_end":
-            from torchrl_d2r.critics.frames import subsample_indices
-
-            env.render_critic_only_at(subsample_indices(env.max_steps + 1, critic_num_frames))
+            # the env does not know which reward model reads it: the caller (make_reward_env) does
+            warnings.warn("make_env(critic_frames='episode_end') is deprecated: pass the reward model's frame "
+                          "indices, critic_frames=torchrl_d2r.frame_indices.subsample_indices(max_steps + 1, k).",
+                          DeprecationWarning, stacklevel=2)
+            env.render_critic_only_at(subsample_indices(env.max_steps + 1, critic_num_frames or 5))
     else:
         env.render_critic_only_at(critic_frames)
     return env

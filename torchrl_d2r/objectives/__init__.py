@@ -1,4 +1,5 @@
-"""IBRL, RLPD and ensemble TD3 as TorchRL loss modules, the IBRL acting rule, and network factories."""
+"""IBRL, RLPD and ensemble TD3 as TorchRL loss modules, the IBRL acting rule, network factories (actors and
+Q-value networks), and one gradient update of a loss."""
 from __future__ import annotations
 
 from torchrl_d2r.objectives.ibrl import IBRLActor, IBRLLoss
@@ -14,6 +15,7 @@ from torchrl_d2r.objectives.networks import (
     make_tanh_normal_actor,
     with_pixel_encoder,
 )
+from torchrl_d2r.objectives.update import augment_pixels, optimize_step
 
 __all__ = [
     "DrQEncoder",
@@ -23,9 +25,11 @@ __all__ = [
     "IBRLLoss",
     "RLPDLoss",
     "RandomShift",
+    "augment_pixels",
     "make_deterministic_actor",
     "make_ensemble_qvalue",
     "make_pixel_encoder",
     "make_tanh_normal_actor",
+    "optimize_step",
     "with_pixel_encoder",
 ]

@@ -1,0 +1,125 @@
+"""The package's layers (issue 18 §1): which subpackage may import which, read from the source with ``ast``.
+
+Every import counts, including those inside functions (a lazy import is still a dependency, and the
+envs -> critics -> data -> envs cycle of before was made of lazy ones). A new edge must be added to ALLOWED on
+purpose; an edge that closes a cycle is refused whatever the table says.
+"""
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_d2r"
+
+#: unit -> the units it may import. A unit is a subpackage or a top-level module of torchrl_d2r.
+ALLOWED: dict[str, set[str]] = {
+    "frame_indices": set(),  # the frame-index rule: dependency-free on purpose
+    "vlm": set(),
+    "objectives": set(),
+    "critics": {"vlm", "frame_indices"},
+    "envs": {"frame_indices"},
+    "transforms": {"critics", "vlm"},
+    "data": {"envs", "frame_indices", "transforms"},
+    "testing": {"vlm", "critics", "data", "envs", "frame_indices"},  # test doubles (issue 18 §4)
+    "optim": {"critics", "data", "vlm"},
+    "rollouts": {"transforms"},
+    "reward_sources": {"critics", "data", "envs", "frame_indices", "transforms", "vlm"},
+    "training": {"data", "envs", "objectives", "reward_sources", "rollouts", "transforms", "vlm", "critics"},
+    "cli": {"critics", "data", "envs", "frame_indices", "optim", "reward_sources", "rollouts", "testing",
+            "transforms", "vlm"},
+}
+
+
+def _unit(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else None  # None: the root package (its __init__ imports nothing of ours)
+
+
+def import_edges(package: Path = PACKAGE) -> dict[str, dict[str, list[str]]]:
+    """unit -> imported unit -> the files that import it."""
+    edges: dict[str, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for path in sorted(package.rglob("*.py")):
+        rel = path.relative_to(package)
+        unit = rel.parts[0].removesuffix(".py")
+        if unit == "__init__":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module] if node.module != package.name else [f"{package.name}.{a.name}"
+                                                                          for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level:
+                raise AssertionError(f"{rel}: use absolute imports (torchrl_d2r.<unit>), not relative ones")
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                if name.split(".")[0] != package.name:
+                    continue
+                target = _unit(name)
+                is_unit = target is not None and ((package / target).is_dir() or (package / f"{target}.py").exists())
+                if is_unit and target != unit:  # (``from torchrl_d2r import __version__`` is the root's)
+                    edges[unit][target].append(str(rel))
+    return edges
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A cycle of ``graph`` as a list of nodes (first repeated last), or None."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in state and (cycle := visit(nxt)):
+                return cycle
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (cycle := visit(node)):
+            return cycle
+    return None
+
+
+def test_find_cycle_finds_the_old_envs_critics_data_cycle():
+    old = {"envs": {"critics"}, "critics": {"data", "vlm"}, "data": {"envs"}, "vlm": set()}
+    assert find_cycle(old) == ["critics", "data", "envs", "critics"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_the_allowed_table_has_no_cycle():
+    assert find_cycle(ALLOWED) is None
+
+
+def test_imports_follow_the_allowed_edges():
+    edges = import_edges()
+    units = {p.name.removesuffix(".py") for p in PACKAGE.iterdir()
+             if (p.is_dir() and (p / "__init__.py").exists()) or (p.suffix == ".py" and p.name != "__init__.py")}
+    missing = sorted(units - set(ALLOWED))
+    assert not missing, f"new units {missing}: add them to ALLOWED in {Path(__file__).name} with what they import"
+    bad = {f"{src} -> {dst}": sorted(set(files)) for src, dsts in edges.items() for dst, files in dsts.items()
+           if dst not in ALLOWED.get(src, set())}
+    assert not bad, ("imports outside the allowed layers (add the edge to ALLOWED on purpose, if it closes no "
+                     f"cycle): {bad}")
+    cycle = find_cycle({src: set(dsts) for src, dsts in edges.items()})
+    assert cycle is None, f"import cycle between subpackages: {' -> '.join(cycle)}"
+
+
+def test_the_frame_index_rule_imports_nothing_of_the_package():
+    tree = ast.parse((PACKAGE / "frame_indices.py").read_text())
+    imported = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert all(isinstance(n, ast.ImportFrom) and n.module == "__future__" for n in imported)
+
+
+@pytest.mark.parametrize("edge", [("envs", "critics"), ("critics", "data")])
+def test_the_edges_of_the_old_cycle_are_gone(edge):
+    src, dst = edge
+    assert dst not in import_edges().get(src, {}), f"{src} imports {dst} again: {import_edges()[src][dst]}"
