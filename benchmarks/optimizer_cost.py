@@ -64,8 +64,11 @@ def run(model: Path, d_sub, task: str, out: Path, *, optimized: bool, steps: int
 def env_fps(task: str, frames: str, episodes: int, max_steps: int) -> float:
     """Frames/s of the env an episode-end VLM reward wraps (224 px critic camera, random actions)."""
     from torchrl_d2r.envs import make_env
+    from torchrl_d2r.frame_indices import subsample_indices
 
-    env = make_env(task, critic_pixels=True, max_steps=max_steps, seed=0, critic_frames=frames)
+    # "episode_end": only the 5 frames the episode-end reward model reads (what make_reward_env asks for)
+    steps = subsample_indices(max_steps + 1, 5) if frames == "episode_end" else frames
+    env = make_env(task, critic_pixels=True, max_steps=max_steps, seed=0, critic_frames=steps)
     env.rollout(2)  # renderer start-up outside the timing
     start = time.perf_counter()
     for _ in range(episodes):

@@ -144,10 +144,10 @@ def test_recipe_reward_config_takes_a_preset(tiny_vlm_path):
     """``reward.instruction=preset:NAME`` in a recipe: its reward factory hands the string to make_reward_model."""
     import warnings
 
-    from torchrl_d2r.training import _vlm_transform
+    from torchrl_d2r.reward_sources import vlm_reward_transform
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tiny model's random-weights warning
-        t = _vlm_transform({"task": "metaworld/coffee-push", "critic": str(tiny_vlm_path),
-                            "instruction": "preset:metaworld/coffee-push#2"})
+        t = vlm_reward_transform({"critic": str(tiny_vlm_path), "instruction": "preset:metaworld/coffee-push#2"},
+                                 task="metaworld/coffee-push")
     assert t.instruction == preset("metaworld/coffee-push#2")

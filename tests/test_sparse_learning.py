@@ -20,7 +20,9 @@ from torchrl.objectives import BCLoss, SoftUpdate
 from sparse_reach import SparseReachEnv, scripted_policy
 from torchrl_d2r.objectives import (EnsembleTD3Loss, IBRLActor, IBRLLoss, make_deterministic_actor,
                                     make_ensemble_qvalue)
-from torchrl_d2r.training import evaluate_policy, optimize_step, to_training_data, transition_keys
+from torchrl_d2r.data.transitions import to_training_data, transition_keys
+from torchrl_d2r.objectives import optimize_step
+from torchrl_d2r.rollouts import evaluate_policy
 
 GAMMA, N_STEP, HIDDEN = 0.99, 3, (64, 64)
 KEYS = transition_keys(False, n_steps=N_STEP)

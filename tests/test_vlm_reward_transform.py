@@ -225,20 +225,20 @@ def test_tiny_vlm_reward_on_metaworld_single_and_parallel(tiny_vlm):
 
 
 def test_render_on_demand_gives_the_same_reward_as_rendering_every_frame():
-    """Issue 7 §4: with critic_frames='episode_end' the env renders the critic camera only at the 5 steps the
-    episode-end critic reads; the clips sent (hence the reward) are identical to rendering every frame."""
+    """Issue 7 §4: with critic_frames = the 5 frame indices the episode-end reward model reads, the env renders
+    its camera only there; the clips sent (hence the reward) are identical to rendering every frame."""
     from torchrl.envs import TransformedEnv
     from torchrl.envs.utils import check_env_specs
 
     from torchrl_d2r.critics import VLMSuccessDetector
-    from torchrl_d2r.critics.frames import subsample_indices
     from torchrl_d2r.envs import make_env
+    from torchrl_d2r.frame_indices import subsample_indices
     from torchrl_d2r.transforms import VLMRewardTransform
 
     rollouts, backends = [], []
     torch.manual_seed(0)
     actions = torch.rand(8, 4) * 2 - 1
-    for frames in ("all", "episode_end"):
+    for frames in ("all", subsample_indices(8 + 1, 5)):
         backend = LastFrameBrightnessBackend()
         env = TransformedEnv(make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8,
                                       seed=3, critic_frames=frames),
@@ -262,9 +262,22 @@ def test_render_on_demand_gives_the_same_reward_as_rendering_every_frame():
     blank = [i for i in range(8) if not on_demand["critic_pixels"][i].any()]
     assert blank == sorted(set(range(8)) - rendered)
     spec_env = make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8,
-                        critic_frames="episode_end")
+                        critic_frames=subsample_indices(9, 5))
     check_env_specs(spec_env)
     spec_env.close()
+
+
+def test_critic_frames_episode_end_is_a_deprecated_spelling_of_the_indices():
+    from torchrl_d2r.envs import make_env
+    from torchrl_d2r.frame_indices import subsample_indices
+
+    with pytest.warns(DeprecationWarning, match=r"critic_frames='episode_end'\) is deprecated"):
+        env = make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8,
+                       critic_frames="episode_end", critic_num_frames=3)
+    assert env._critic_steps == frozenset(subsample_indices(9, 3))
+    env.close()
+    with pytest.raises(ValueError, match="critic_num_frames only goes with"):
+        make_env("metaworld/coffee-push", critic_pixels=True, max_steps=8, critic_frames=(0, 8), critic_num_frames=2)
 
 
 def test_per_step_rewards_on_an_on_demand_env_are_an_error():
@@ -275,7 +288,7 @@ def test_per_step_rewards_on_an_on_demand_env_are_an_error():
     from torchrl_d2r.transforms import VLMRewardTransform
 
     env = TransformedEnv(make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=8, seed=0,
-                                  critic_frames="episode_end"),
+                                  critic_frames=(0, 2, 4, 6, 8)),
                          VLMRewardTransform(VLMSuccessDetector(LastFrameBrightnessBackend(), instruction="push",
                                                                image_size=32), mode="per_step"))
     with pytest.raises(ValueError, match="critic_frames='all'"):

@@ -508,7 +508,7 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from torchrl_d2r.critics.registry import make_reward_model
+    from torchrl_d2r.critics.registry import get_reward_model, make_reward_model
     from torchrl_d2r.optim.evaluate import evaluate_reward_model
 
     d_sub, task = _load_d_sub(args)
@@ -525,8 +525,9 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]  # RoboCLIP's normalization
     rows = []
     for name in args.reward_model:
-        # VLM-SD variants read the (optimized) instruction; the baselines read the task description
-        text = instruction if name.startswith("vlm-sd") else task
+        # a model that reads an instruction (VLM-SD and its ablations) gets the (optimized) one; the others
+        # read the task description (the registry says which)
+        text = instruction if get_reward_model(name).config_class.text == "instruction" else task
         model = make_reward_model(name, critic.backend, instruction=text, demo=demo, real_robot=args.real_robot,
                                   seed=args.seed, s3d_files=s3d, calibration_demos=demos)
         model.answer_rule = critic.answer_rule  # one rule for every model in the table
@@ -679,7 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-score-cache", action="store_true", help="do not keep scores in RUN/score_cache.sqlite")
     p.set_defaults(func=_cmd_optimize)
 
-    from torchrl_d2r.critics.registry import REWARD_MODELS
+    from torchrl_d2r.critics.registry import reward_model_names
 
     p = sub.add_parser("evaluate", help="confusion matrix of an instruction (or of reward models) on D_sub")
     _add_dsub_args(p)
@@ -689,8 +690,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an optimize run directory: its best.json's instruction, on the run's own split and settings "
                         "(RUN/data.json; a D_sub/decision flag given with another value is an error)")
     p.add_argument("--json", default=None, help="write the report here")
-    p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
-                   help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
+    p.add_argument("--reward-model", action="append", default=[], metavar="NAME", choices=reward_model_names(),
+                   help="evaluate reward models instead (repeatable; one table): " + ", ".join(reward_model_names()))
     p.add_argument("--seed", type=_NON_NEGATIVE, default=0,
                    help="which demo is in context (icl, gvl) and GVL's shuffles")
     p.add_argument("--clip-stride", type=_POSITIVE, default=1, help="reward models: every K-th clip only (quick look)")

@@ -34,7 +34,8 @@ __all__ = ["REWARD_SOURCES", "augment_pixels", "optimize_step", "make_reward_env
 def _vlm_transform(cfg: dict) -> VLMRewardTransform:
     """Old spelling of :func:`~torchrl_d2r.reward_sources.vlm_reward_transform` (``task`` and ``demos`` inside
     ``cfg``)."""
-    return vlm_reward_transform(cfg, task=cfg["task"], demos=cfg.get("demos"))
+    reward = {k: v for k, v in cfg.items() if k not in ("task", "demos")}
+    return vlm_reward_transform(reward, task=cfg["task"], demos=cfg.get("demos"))
 
 
 def log_metrics(logger, metrics: dict[str, float], step: int) -> None:

@@ -13,7 +13,7 @@ def optimize_step(loss, batch: TensorDictBase, optimizers, updater=None) -> Tens
 
     Examples:
         >>> updater = SoftUpdate(loss, tau=0.01)  # doctest: +SKIP
-        >>> out = optimize_step(loss, rb.sample(), [critic_optim, actor_optim], updater)  # doctest: +SKIP
+        >>> out = optimize_step(loss, rb.sample(), [qvalue_optim, actor_optim], updater)  # doctest: +SKIP
     """
     out = loss(batch)
     for opt in optimizers:

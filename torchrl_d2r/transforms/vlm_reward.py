@@ -132,7 +132,7 @@ class VLMRewardTransform(EpisodeState, Transform):
             if not np.asarray(clip)[idx].reshape(len(idx), -1).any(-1).all():
                 raise ValueError(
                     f"{type(self).__name__}: a frame the critic reads is blank — the env renders the critic camera "
-                    "only at some steps (make_env(critic_frames='episode_end')), which suits episode-end rewards "
+                    "only at some steps (make_env(critic_frames=<frame indices>)), which suits episode-end rewards "
                     "over whole fixed-length episodes only. Use critic_frames='all' here.")
 
     def _score(self, clips: list[np.ndarray]) -> tuple[torch.Tensor, ...]:
