@@ -145,14 +145,14 @@ def test_recipe_reward_config_takes_a_preset(tiny_vlm_path, tmp_path):
     ``reward.best_json`` (a run directory or its best.json) is read by ``read_best_instruction``."""
     import warnings
 
-    from torchrl_d2r.training import _vlm_transform
+    from torchrl_d2r.reward_sources import vlm_reward_transform
 
     (tmp_path / "best.json").write_text(json.dumps({"instruction": "Is the mug under the machine?"}))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tiny model's random-weights warning
-        t = _vlm_transform({"task": "metaworld/coffee-push", "critic": str(tiny_vlm_path),
-                            "instruction": "preset:metaworld/coffee-push#2"})
-        from_run = _vlm_transform({"task": "metaworld/coffee-push", "critic": str(tiny_vlm_path),
-                                   "best_json": str(tmp_path)})
+        t = vlm_reward_transform({"critic": str(tiny_vlm_path), "instruction": "preset:metaworld/coffee-push#2"},
+                                 task="metaworld/coffee-push")
+        from_run = vlm_reward_transform({"critic": str(tiny_vlm_path), "best_json": str(tmp_path)},
+                                        task="metaworld/coffee-push")
     assert t.instruction == preset("metaworld/coffee-push#2")
     assert from_run.instruction == "Is the mug under the machine?"

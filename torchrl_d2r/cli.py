@@ -625,7 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "--concurrency, so size that to the server's batch (docs/optimizer.md, 'Parallel runs')")
     p.set_defaults(func=_cmd_optimize)
 
-    from torchrl_d2r.critics.registry import REWARD_MODELS
+    from torchrl_d2r.critics.registry import reward_model_names
 
     p = sub.add_parser("evaluate", help="confusion matrix of an instruction (or of reward models) on D_sub")
     _add_dsub_args(p)
@@ -635,8 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an optimize run directory: its best.json's instruction, on the run's own split and settings "
                         "(RUN/data.json; a D_sub/decision flag given with another value is an error)")
     p.add_argument("--json", default=None, help="write the report here")
-    p.add_argument("--reward-model", action="append", default=[], metavar="NAME",
-                   help="evaluate reward models instead (repeatable; one table): " + ", ".join(REWARD_MODELS))
+    p.add_argument("--reward-model", action="append", default=[], metavar="NAME", choices=reward_model_names(),
+                   help="evaluate reward models instead (repeatable; one table): " + ", ".join(reward_model_names()))
     p.add_argument("--seed", type=_NON_NEGATIVE, default=0,
                    help="which demo is in context (icl, gvl) and GVL's shuffles")
     p.add_argument("--clip-stride", type=_POSITIVE, default=1, help="reward models: every K-th clip only (quick look)")

@@ -39,8 +39,9 @@ from tqdm import tqdm
 
 from recipes.common.utils import (finish_run, log_metrics, make_collector, make_environment, recipe_device,
                                   start_run)
-from torchrl_d2r.training import EpisodeLog, augment_pixels, batch_metrics, evaluate_policy, optimize_step
-from torchrl_d2r.training import reward_monitor
+from torchrl_d2r.objectives.update import augment_pixels, optimize_step
+from torchrl_d2r.reward_sources import reward_monitor
+from torchrl_d2r.rollouts import EpisodeLog, batch_metrics, evaluate_policy
 
 __all__ = ["Agent", "Run", "train", "save_checkpoint", "load_checkpoint", "RESUMABLE_CHANGES"]
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_d2r.training import (demo_transitions, make_reward_env, reward_timing, to_training_data,
-                                  transition_keys)
+from torchrl_d2r.data.transitions import demo_transitions, to_training_data, transition_keys
+from torchrl_d2r.reward_sources import make_reward_env, reward_timing
 from torchrl_d2r.transforms import RewardHackingMonitor, TimeFeature
 
 __all__ = ["make_environment", "recipe_device", "make_collector", "make_demo_data", "make_transitions",
@@ -112,7 +112,7 @@ def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
 def finish_run(run_dir: Path, *, frames: int, monitor: RewardHackingMonitor, last_eval: float | dict | None,
                **extra) -> None:
     """Writes ``summary.json``: frames, the monitor's rates, the last GT eval (a success rate, or
-    :func:`~torchrl_d2r.training.evaluate_policy`'s dict, whose any-step rate is then saved too) and ``extra``
+    :func:`~torchrl_d2r.rollouts.evaluate_policy`'s dict, whose any-step rate is then saved too) and ``extra``
     (e.g. the checkpoint a resumed run started from)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     summary = {"frames": frames, **monitor.rates()}

@@ -60,7 +60,7 @@ def run_variant(demos_path: str, overrides: list[str], *, config: str, updates: 
                 random_episodes: int, seed: int) -> dict:
     import recipes.common.utils as common
     import recipes.rlpd.utils as rlpd
-    from torchrl_d2r.training import optimize_step
+    from torchrl_d2r.objectives.update import optimize_step
 
     cfg = _compose(demos_path, [f"env.seed={seed}", f"collector.warmup_episodes={random_episodes}", *overrides],
                    config)

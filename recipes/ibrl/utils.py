@@ -13,7 +13,8 @@ from recipes.common.train import Agent
 from recipes.common.utils import make_demo_data, make_transitions, recipe_device
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
-from torchrl_d2r.training import augment_pixels, warm_up
+from torchrl_d2r.objectives.update import augment_pixels
+from torchrl_d2r.rollouts import warm_up
 
 # loss output -> logged scalar (the mean over a batch's updates)
 LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss",

@@ -14,12 +14,17 @@ from torchrl_d2r.critics.icl import ICLSuccessDetector
 from torchrl_d2r.critics.prompts import (critic_system_prompt, critic_user_prompt, generic_instruction,
                                         parse_final_binary)
 from torchrl_d2r.critics.presets import list_presets, preset, resolve_instruction
-from torchrl_d2r.critics.registry import REWARD_MODELS, make_reward_model
+from torchrl_d2r.critics.registry import (REWARD_MODELS, RewardModelConfig, get_reward_model, make_reward_model,
+                                         register_reward_model, reward_model_names)
 from torchrl_d2r.critics.roboclip import RoboCLIPRewardModel
 from torchrl_d2r.critics.roboreward import RoboRewardModel
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 
 __all__ = [
+    "RewardModelConfig",
+    "get_reward_model",
+    "register_reward_model",
+    "reward_model_names",
     "CriticOutput",
     "GVLRewardModel",
     "ICLSuccessDetector",

@@ -146,7 +146,8 @@ class EnsembleCriticLoss(LossModule):
         """TD(0), the only estimator these losses take. ``gamma`` goes here, not in the constructor.
 
         n-step targets come from the data, not the estimator: TorchRL's ``MultiStep`` writes n-step rewards and
-        ``steps_to_next_obs``, and TD(0) discounts the bootstrap by γⁿ (``torchrl_d2r.training.to_training_data``).
+        ``steps_to_next_obs``, and TD(0) discounts the bootstrap by γⁿ
+        (``torchrl_d2r.data.transitions.to_training_data``).
 
         Raises:
             ValueError: TD(1) or TD(λ). They compute returns along the batch's time dimension, and the recipes

@@ -478,7 +478,8 @@ def compare_reward_models(
     """Reward models of :data:`~torchrl_d2r.critics.REWARD_MODELS` by name, on the same D_sub clips, under one answer
     rule (``d2r evaluate --reward-model A --reward-model B ...``).
 
-    The VLM-SD variants read ``instruction``, the baselines the task description ``task``. ICL and GVL show one
+    The models that read an instruction (VLM-SD and its ablations; the registry says which) get ``instruction``, the
+    others the task description ``task``. ICL and GVL show one
     optimization demo in context, drawn with ``seed`` (RoboCLIP's target video), and RoboCLIP normalizes its
     similarity on all of them.
 
@@ -507,7 +508,7 @@ def compare_reward_models(
         ...                                 task="close the box")
         >>> print(format_reward_model_table(reports))  # doctest: +SKIP
     """
-    from torchrl_d2r.critics.registry import make_reward_model
+    from torchrl_d2r.critics.registry import get_reward_model, make_reward_model
 
     rule = AnswerRule.of(answer_rule)
     rng = np.random.default_rng(seed)
@@ -516,8 +517,9 @@ def compare_reward_models(
     demos = [d_sub.demos[i].images[d_sub.camera] for i in opt_demos]  # RoboCLIP's normalization
     rows = []
     for name in names:
-        # VLM-SD variants read the (optimized) instruction; the baselines read the task description
-        text = instruction if name.startswith("vlm-sd") else task
+        # a model that reads an instruction (VLM-SD and its ablations) gets the (optimized) one; the others read
+        # the task description (each model's registered config says which)
+        text = instruction if get_reward_model(name).config_class.text == "instruction" else task
         model = make_reward_model(name, backend, instruction=text, demo=demo, real_robot=real_robot, seed=seed,
                                   s3d_files=s3d_files, calibration_demos=demos)
         model.answer_rule = rule  # one rule for every model in the table

@@ -1,4 +1,4 @@
-# The reward source and every source's options (torchrl_d2r.training.make_reward_env); reward.source picks one.
+# The reward source and every source's options (torchrl_d2r.reward_sources.make_reward_env); reward.source picks one.
 source: gt              # gt | vlm | premature | strict
 mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
 fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped
@@ -6,7 +6,7 @@ progress_key: grasp_success  # premature: the MetaWorld info flag of a "progress
 progress_below: null     # premature: read progress_key as a distance, progress = value < this (drawer-open: obj_to_target 0.1)
 fn_rate: 0.31           # strict: P(miss) on a success
 critic: null            # vlm: model id / folder / server URL
-model: vlm-sd           # vlm: vlm-sd | vlm-sd-full-video | vlm-sd-final-frame | vlm-sd-descr | icl | gvl | roboreward[-raw|-binary] | roboclip
+model: vlm-sd           # vlm: a registered reward model (`d2r evaluate --help` lists them; critics.reward_model_names())
 demo_index: 0           # vlm (icl, gvl, roboclip): the in-context / target demo
 s3d_weights: null       # roboclip: s3d_howto100m.pth
 s3d_dict: null          # roboclip: s3d_dict.npy
