@@ -15,7 +15,8 @@ from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, Reward
 
 __all__ = ["REWARD_SOURCES", "augment_pixels", "optimize_step", "make_reward_env", "transition_keys",
            "demo_transitions", "to_training_data",
-           "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "batch_metrics", "log_metrics",
+           "evaluate_success", "evaluate_policy", "EpisodeLog", "reward_monitor", "reward_transform", "batch_metrics",
+           "log_metrics",
            "make_recipe_env",
            "start_run", "finish_run", "warm_up", "check_demo_actions", "make_recipe_demos",
            "make_recipe_transitions", "REWARD_TIMINGS", "reward_timing", "recipe_device"]
@@ -75,7 +76,8 @@ def _vlm_transform(cfg: dict) -> VLMRewardTransform:
 
 
 def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: int = 0, pixels: bool = False,
-                    policy_size: int = 84, shadows: bool = True, demos: str | Path | None = None):
+                    policy_size: int = 84, shadows: bool = True, demos: str | Path | None = None,
+                    critic_frames: tuple[int | None, bool] | None = None):
     """The training env: ``task`` with the reward source ``reward.source`` and a :class:`RewardHackingMonitor`.
 
     Args:
@@ -96,6 +98,10 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     Keyword Args:
         max_steps, seed, pixels, policy_size, shadows: see :func:`~torchrl_d2r.envs.make_env`.
         demos: the demo dataset (the ``icl`` / ``gvl`` reward models' in-context demonstration).
+        critic_frames: ``vlm`` only: ``(num_frames, on_demand)`` of the trainer's critic builds the env of a
+            worker whose episodes the trainer labels (``reward.label_in=trainer``): the critic camera, rendered as
+            the trainer's critic reads it, and no critic or monitor in the env (no model loaded, no server
+            client); the trainer's :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector` labels and counts.
     """
     source = reward.source
     if source not in REWARD_SOURCES:
@@ -107,6 +113,11 @@ def make_reward_env(task: str, reward, *, max_steps: int | None = None, seed: in
     if source == "gt":
         return SeedingTransformedEnv(make_env(task, reward_mode="gt_step" if per_step else "gt_sparse", **kwargs),
                                      monitor)
+    if source == "vlm" and critic_frames is not None:
+        k, on_demand = critic_frames
+        base = make_env(task, reward_mode="none", critic_pixels=True,
+                        critic_frames="episode_end" if on_demand else "all", critic_num_frames=k or 5, **kwargs)
+        return SeedingTransformedEnv(base, Compose())
     if source == "vlm":
         transform = _vlm_transform({**dict(reward), "task": task, "demos": demos})
         # the episode-end critic reads 5 known frames: render the critic camera only there (same reward)
@@ -129,6 +140,13 @@ def reward_monitor(env) -> RewardHackingMonitor:
     transform = env.transform
     parts = list(transform) if isinstance(transform, Compose) else [transform]
     return next(t for t in parts if isinstance(t, RewardHackingMonitor))
+
+
+def reward_transform(env) -> VLMRewardTransform | None:
+    """The VLM reward transform inside a :func:`make_reward_env` env (``None`` for other reward sources)."""
+    transform = env.transform
+    parts = list(transform) if isinstance(transform, Compose) else [transform]
+    return next((t for t in parts if isinstance(t, VLMRewardTransform)), None)
 
 
 def transition_keys(pixels: bool, *, n_steps: int = 1) -> list:
@@ -376,15 +394,24 @@ def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
             logger.log_scalar(key, value, step=step)
 
 
-def make_recipe_env(cfg, *, train: bool = True):
+def make_recipe_env(cfg, *, train: bool = True, worker: int | None = None,
+                    critic_frames: tuple[int | None, bool] | None = None):
     """A recipe's training env (its configured reward source) or evaluation env (GT reward, other seeds), with
-    the :class:`~torchrl_d2r.transforms.TimeFeature` when ``cfg.env.time_feature`` is on."""
+    the :class:`~torchrl_d2r.transforms.TimeFeature` when ``cfg.env.time_feature`` is on.
+
+    ``worker=i`` builds collector worker ``i``'s training env (:func:`make_recipe_collector`): seed
+    ``cfg.env.seed + 1000 * (1 + i)`` (the trainer's own env, which the warm-up steps, keeps ``cfg.env.seed``), a VLM
+    critic that marks what its server could not answer instead of raising (the trainer labels it), or, with
+    ``critic_frames`` (see :func:`make_reward_env`), no critic at all."""
     from omegaconf import OmegaConf
 
     reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
-    seed = cfg.env.seed + (0 if train else 10_000)
+    seed = cfg.env.seed + (0 if train else 10_000) + (0 if worker is None else 1000 * (1 + worker))
     env = make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
-                          shadows=cfg.env.shadows, demos=cfg.demos.path)
+                          shadows=cfg.env.shadows, demos=cfg.demos.path, critic_frames=critic_frames)
+    transform = reward_transform(env)
+    if worker is not None and transform is not None:
+        transform.on_unscored = "mark"  # never a silent 0: nan, flagged, and labeled again in the trainer
     if cfg.env.get("time_feature"):
         env.append_transform(TimeFeature(cfg.env.max_steps))
     return env
@@ -414,20 +441,50 @@ def recipe_device(cfg) -> torch.device:
 
 
 def make_recipe_collector(cfg, env, policy):
-    """A recipe's :class:`~torchrl.collectors.Collector` (``cfg.collector``): whole episodes per batch from
-    ``env`` with ``policy``. The policy runs on :func:`recipe_device`, the env and the stored batches stay on
-    the env's device.
+    """A recipe's collector (``cfg.collector``): whole episodes per batch from ``env`` with ``policy``. The policy
+    runs on :func:`recipe_device`, the envs and the stored batches stay on the env's device.
 
-    The policies here are not recurrent, so the collector is told not to add transforms to ``env``: torchrl
-    0.14 otherwise warns on every non-recurrent policy that it "needs" an InitTracker, and from v0.15 would
-    append one, changing the env's specs under the user.
+    ``collector.kind`` (``sync`` | ``multi_sync`` | ``multi_async`` | ``ray``) and ``collector.num_workers`` pick
+    TorchRL's collector (:func:`torchrl_d2r.collectors.make_collector`; the workers' envs are
+    :func:`make_recipe_env` ``(worker=i)``, the trainer's ``env`` keeps the warm-up's state); ``collector.
+    ray_address`` joins a running Ray cluster (null: a local instance). With the VLM reward, ``reward.label_in``
+    says who calls the critic at an episode's end: ``worker`` (the env's transform) or ``trainer`` (``env``'s
+    transform labels each batch's finished episodes in one call; the workers never wait for the VLM). Except
+    for ``sync`` with another reward source (a plain :class:`~torchrl.collectors.Collector` on ``env``, as
+    before), the collector is an :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`: it yields whole,
+    labeled episodes, holds back those the server could not answer until it can, and counts every episode in
+    ``env``'s :class:`~torchrl_d2r.transforms.RewardHackingMonitor` (the recipes' ``summary.json``).
     """
-    from torchrl.collectors import Collector
+    from torchrl_d2r.collectors import EpisodeLabelingCollector, make_collector, worker_env_fns
 
-    return Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
-                     total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames,
-                     policy_device=recipe_device(cfg), env_device=env.device, storing_device=env.device,
-                     auto_register_policy_transforms=False)
+    col = cfg.collector
+    kind, workers = col.get("kind", None) or "sync", int(col.get("num_workers", None) or 1)
+    label_in = cfg.reward.get("label_in", None) or "worker"
+    if label_in not in ("worker", "trainer"):
+        raise ValueError(f"reward.label_in must be 'worker' or 'trainer', got {label_in!r}.")
+    opts = dict(frames_per_batch=col.frames_per_batch, total_frames=col.total_frames,
+                init_random_frames=col.init_random_frames, policy_device=recipe_device(cfg), env_device=env.device,
+                storing_device=env.device)
+    labeler = reward_transform(env)
+    if kind == "sync" and labeler is None:
+        return make_collector(env, policy, **opts)
+    if kind == "sync":
+        labeler.on_unscored = "mark"  # an episode the server could not answer waits, and is labeled again
+        labeler.score_in_env = label_in == "worker"
+        inner, count = make_collector(env, policy, **opts), "labeled"
+    else:
+        frames = None
+        if labeler is not None and label_in == "trainer":
+            k = labeler.critic.num_frames
+            frames = (k, bool(cfg.reward.get("render_on_demand", True)) and labeler.mode == "episode_end"
+                      and k is not None)
+        ray = {"address": col.ray_address} if col.get("ray_address", None) else None
+        fns = worker_env_fns(make_recipe_env, workers, cfg=cfg, critic_frames=frames)
+        inner = make_collector(fns, policy, kind=kind, num_workers=workers, ray_init_config=ray, **opts)
+        count = "all"
+    if labeler is not None:
+        labeler.on_unscored = "mark"
+    return EpisodeLabelingCollector(inner, labeler=labeler, monitor=reward_monitor(env), count=count)
 
 
 def make_recipe_demos(cfg, env) -> tuple[list, TensorDictBase]:

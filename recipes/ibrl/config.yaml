@@ -24,6 +24,8 @@ reward:
   best_json: null         # vlm: an optimize run's best.json
   render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
   answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
+  label_in: worker        # vlm: who asks the critic at an episode's end: worker (its env) | trainer (one batched call
+                          # per batch; the workers never wait). docs/performance.md, "RL collection"
 demos:
   path: ???               # a LeRobot dataset from `d2r collect`
   num_demos: 3
@@ -42,6 +44,9 @@ collector:
   total_frames: 20000
   frames_per_batch: 100   # one episode
   init_random_frames: 0
+  kind: sync              # sync (this process) | multi_sync | multi_async | ray (torchrl's collectors)
+  num_workers: 1          # env workers (1 for sync)
+  ray_address: null       # ray: a running cluster ("auto" or host:port); null starts a local instance
 optim:
   lr: 1.0e-4
   batch_size: 256

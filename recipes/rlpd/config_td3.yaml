@@ -32,6 +32,8 @@ reward:
   best_json: null
   render_on_demand: true
   answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
+  label_in: worker        # vlm: who asks the critic at an episode's end: worker (its env) | trainer (one batched call
+                          # per batch; the workers never wait). docs/performance.md, "RL collection"
 demos:
   path: ???
   num_demos: 3
@@ -46,6 +48,9 @@ collector:
   total_frames: 20000
   frames_per_batch: 100   # one episode
   init_random_frames: 0
+  kind: sync              # sync (this process) | multi_sync | multi_async | ray (torchrl's collectors)
+  num_workers: 1          # env workers (1 for sync)
+  ray_address: null       # ray: a running cluster ("auto" or host:port); null starts a local instance
   warmup_episodes: 50     # IBRL repo: num_warm_up_episode 50, random actions without a BC policy
 optim:
   lr: 1.0e-4

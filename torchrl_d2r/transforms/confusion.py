@@ -199,6 +199,8 @@ class RewardHackingMonitor(EpisodeState, Transform):
         every_step: count every step, not only episode ends.
         malformed_key: the reward transform's malformed-answer flag.
 
+    A ``nan`` reward (an episode the critic has not scored: ``on_unscored="mark"``) is not counted.
+
     Its counts are its own in a :meth:`clone` and saved in ``state_dict()``. It works in an env only:
     replay-buffer samples raise ``NotImplementedError``.
     """
@@ -221,6 +223,9 @@ class RewardHackingMonitor(EpisodeState, Transform):
         counted = next_tensordict.get(self.done_key).reshape(-1).bool()
         if self.every_step:
             counted = torch.ones_like(counted)
+        # an unscored reward (nan: the critic's server failed, or the label comes later in the trainer) is no
+        # decision yet; whoever labels it counts it then (EpisodeLabelingCollector)
+        counted = counted & ~torch.isnan(next_tensordict.get(self.in_keys[0]).reshape(-1).float())
         if counted.any():
             fired = (next_tensordict.get(self.in_keys[0]).reshape(-1) > self.threshold)[counted]
             success = next_tensordict.get(self.in_keys[1]).reshape(-1).bool()[counted]

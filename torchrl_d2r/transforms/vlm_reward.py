@@ -61,6 +61,10 @@ class VLMRewardTransform(EpisodeState, Transform):
         p_success_key, success_key, scored_key: the extra outputs.
         malformed_key: where a malformed answer is flagged (``bool``).
         on_unscored: ``"raise"`` or ``"mark"``.
+        score_in_env: ``False`` leaves the scoring to the replay-buffer path (:meth:`forward`): in an env the
+            transform then never calls the critic and marks every episode end unscored (``nan`` reward,
+            ``scored_key`` False), for :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector` to label the
+            finished episodes in the trainer, many in one call. The attribute may be switched between episodes.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -82,6 +86,7 @@ class VLMRewardTransform(EpisodeState, Transform):
         scored_key: NestedKey = "vlm_scored",
         malformed_key: NestedKey = "vlm_malformed",
         on_unscored: Literal["raise", "mark"] = "raise",
+        score_in_env: bool = True,
     ) -> None:
         in_keys = list(in_keys) if in_keys is not None else ["critic_pixels"]
         out_keys = list(out_keys) if out_keys is not None else ["reward"]
@@ -104,6 +109,7 @@ class VLMRewardTransform(EpisodeState, Transform):
         self.scored_key = scored_key
         self.malformed_key = malformed_key
         self.on_unscored = on_unscored
+        self.score_in_env = bool(score_in_env)
         self._episode_frames: list[list[np.ndarray]] = []
         self.counters = {"calls": 0, "clips_scored": 0, "episodes_scored": 0, "unscored": 0, "malformed": 0,
                          "seconds": 0.0}
@@ -189,13 +195,16 @@ class VLMRewardTransform(EpisodeState, Transform):
         if len(self._episode_frames) != n:
             raise RuntimeError(f"{type(self).__name__}: step before reset; reset the env first.")
         done = per_env(self, next_tensordict, self.done_key).reshape(n, -1).any(-1).cpu()
-        for i in range(n):
-            self._episode_frames[i].append(frames[i].cpu().numpy())
+        if self.score_in_env:  # otherwise the frames are read back from the stored data
+            for i in range(n):
+                self._episode_frames[i].append(frames[i].cpu().numpy())
         todo = torch.arange(n) if self.mode == "per_step" else torch.nonzero(done).flatten()
         reward, p = torch.zeros(n), torch.zeros(n)
         success, scored = torch.zeros(n, dtype=torch.bool), torch.zeros(n, dtype=torch.bool)
         malformed = torch.zeros(n, dtype=torch.bool)
-        if len(todo):
+        if len(todo) and not self.score_in_env:  # labeled later, from the stored frames (never a silent 0)
+            reward[todo], p[todo] = float("nan"), float("nan")
+        elif len(todo):
             clips = [np.stack(self._episode_frames[i]) for i in todo.tolist()]
             r, pp, dec, sc, bad = self._score(clips)
             reward[todo], p[todo], scored[todo], success[todo], malformed[todo] = r, pp, sc, dec, bad
