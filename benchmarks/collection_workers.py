@@ -3,6 +3,7 @@ served by a loopback server with a fixed latency per request and a fixed number 
 
 Usage:
     .venv/bin/python benchmarks/collection_workers.py [--latency 0.5] [--slots 4] [--workers 1 2 4]
+        [--kinds multi_async multi_sync]
 
 Each row runs ``torchrl_d2r.training.make_recipe_collector`` on the RLPD recipe's training env (100-step
 MetaWorld episodes, 224 px critic camera rendered on demand at the 5 frames the critic reads, shadows on, random
@@ -57,6 +58,7 @@ def main() -> None:
     parser.add_argument("--slots", type=int, default=4, help="requests the server serves at once")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     parser.add_argument("--episodes", type=int, default=4, help="measured episodes per row (after the first batch)")
+    parser.add_argument("--kinds", nargs="+", default=["multi_async"], help="collector kinds with spawned workers")
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
@@ -67,7 +69,9 @@ def main() -> None:
     rows = []
     for label_in in ("worker", "trainer"):
         for workers in args.workers:
-            kinds = ["sync", "multi_async"] if workers == 1 else ["multi_sync", "multi_async"]
+            # one worker in this process is the plain single-env path; spawned workers: multi_async (and
+            # --kinds multi_sync)
+            kinds = ["sync"] if workers == 1 and label_in == "worker" else list(args.kinds)
             for kind in kinds:
                 episodes = max(args.episodes, 2 * workers)
                 r = run(cfg, server, kind, workers, label_in, episodes)

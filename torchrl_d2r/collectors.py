@@ -100,7 +100,7 @@ def make_collector(
 
     Examples:
         >>> from torchrl_d2r.envs import make_env
-        >>> collector = make_collector(make_env("metaworld/reach", max_steps=10), frames_per_batch=10,
+        >>> collector = make_collector(make_env("metaworld/assembly", max_steps=10), frames_per_batch=10,
         ...                            total_frames=20)
         >>> [b.numel() for b in collector]
         [10, 10]
@@ -148,6 +148,10 @@ def make_collector(
 
 
 # ---- whole episodes out of collector batches ------------------------------------------------------
+
+def _under_next(key) -> tuple:
+    return ("next", key) if isinstance(key, str) else ("next", *key)
+
 
 def split_episodes(batch: TensorDictBase, *, done_key=("next", "done"), traj_key=("collector", "traj_ids")):
     """A collector batch as time-contiguous runs of one trajectory each: ``[(traj_id, run, finished), ...]``.
@@ -220,7 +224,7 @@ class EpisodeLabelingCollector:
         self.monitor = monitor
         self.count = count
         self.max_pending = int(max_pending)
-        self.scored_key = ("next", scored_key) if isinstance(scored_key, str) else ("next", *scored_key)
+        self.scored_key = _under_next(scored_key)
         self._partial: dict[int, list[TensorDictBase]] = {}  # trajectory id -> its runs so far
         self._pending: list[TensorDictBase] = []  # finished episodes waiting for a label, in order
         self.counters = {"episodes": 0, "labeled_here": 0, "label_calls": 0, "unscored_retries": 0}
@@ -253,7 +257,7 @@ class EpisodeLabelingCollector:
         lengths = [e.shape[0] for e in episodes]
         # the labels are written anew for every step: drop those of an earlier, failed try so all episodes match
         t = self.labeler
-        stale = [("next", k) for k in (t.p_success_key, t.success_key, t.scored_key, t.malformed_key)]
+        stale = [_under_next(k) for k in (t.p_success_key, t.success_key, t.scored_key, t.malformed_key)]
         joined = torch.cat([e.exclude(*stale) for e in episodes], 0)
         try:
             # the relabel path: every episode of the row in one call (it writes into the [1, N] view it is given)
