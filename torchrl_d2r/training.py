@@ -459,7 +459,7 @@ def make_recipe_collector(cfg, env, policy):
 
     col = cfg.collector
     kind, workers = col.get("kind", None) or "sync", int(col.get("num_workers", None) or 1)
-    label_in = cfg.reward.get("label_in", None) or "trainer"
+    label_in = cfg.reward.get("label_in", None) or "worker"
     if label_in not in ("worker", "trainer"):
         raise ValueError(f"reward.label_in must be 'worker' or 'trainer', got {label_in!r}.")
     opts = dict(frames_per_batch=col.frames_per_batch, total_frames=col.total_frames,

@@ -24,9 +24,9 @@ reward:
   best_json: null         # vlm: an optimize run's best.json
   render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
   answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
-  label_in: trainer       # vlm: who asks the critic at an episode's end: trainer (one call per batch for all its
-                          # episodes; workers never wait, load no model) | worker (each env). Same rewards; trainer
-                          # was the faster at 1, 2 and 4 workers (docs/performance.md, "RL collection")
+  label_in: worker        # vlm: who asks the critic at an episode's end: worker (each env; scales with workers) |
+                          # trainer (one call per batch: workers never wait and load no model; with multi_async the
+                          # trainer's calls run one at a time). Same rewards (docs/performance.md, "RL collection")
 demos:
   path: ???               # a LeRobot dataset from `d2r collect`
   num_demos: 3
@@ -46,8 +46,8 @@ collector:
   frames_per_batch: 100   # one episode
   init_random_frames: 0
   kind: sync              # sync (this process) | multi_sync | multi_async | ray (torchrl's collectors). With a VLM
-                          # server and spare cores: multi_async, num_workers 2+ (1.75x frames/s at 2 workers on 2
-                          # cores; slower at 4); sync keeps seeded runs reproducible (docs/performance.md)
+                          # server and free cores: multi_async, num_workers = free cores (1.8x frames/s at 4 on 2
+                          # idle cores, 0.6x on busy ones); sync keeps seeded runs exact (docs/performance.md)
   num_workers: 1          # env workers (1 for sync)
   ray_address: null       # ray: a running cluster ("auto" or host:port); null starts a local instance
 optim:
