@@ -334,7 +334,7 @@ def test_recipe_labels_in_the_trainer_with_the_tiny_model(demo_dataset, tiny_vlm
     assert all(e["reward"] in (0.0, 1.0) for e in episodes)  # labeled: no nan left
 
 
-@pytest.mark.slow  # 26 s here, a bare local Ray start 35-50 s on this loaded 2-core machine; .ci/run runs it
+# 25-26 s here (a local Ray instance starts in most of that): under the 30 s that would make it a slow test
 def test_recipe_runs_with_torchrl_ray_collector(demo_dataset, tmp_path):
     """collector.kind=ray: torchrl's RayCollector on a local Ray instance with 2 remote collectors, 240 frames
     (12 episodes) of the RLPD recipe with a confusion-model reward computed on the Ray workers."""
