@@ -26,6 +26,7 @@ ALLOWED: dict[str, set[str]] = {
     "testing": {"vlm", "critics", "data", "envs", "frame_indices"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "vlm"},
     "rollouts": {"transforms"},
+    "collectors": {"vlm"},  # TorchRL's collectors with episode labeling in the trainer (issue 20 §2)
     "reward_sources": {"critics", "data", "envs", "frame_indices", "optim", "transforms", "vlm"},
     "cli": {"critics", "data", "envs", "frame_indices", "optim", "reward_sources", "rollouts", "testing",
             "transforms", "vlm"},

@@ -27,7 +27,7 @@ from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, Reward
                                     SeedingTransformedEnv, VLMRewardTransform)
 
 __all__ = ["REWARD_SOURCES", "RewardSourceConfig", "reward_timing", "vlm_reward_transform", "make_reward_env",
-           "reward_monitor"]
+           "reward_transform", "reward_monitor"]
 
 
 @dataclass(kw_only=True)
@@ -49,6 +49,9 @@ class RewardSourceConfig:
         demo_index: ``vlm``: the demo a model that reads one gets.
         render_on_demand: ``vlm``: render the reward-model camera only at the frames an episode-end model reads.
         answer_rule: ``vlm``: what a malformed answer means (``official`` / ``renormalize``).
+        label_in: ``vlm``: who asks the reward model at an episode's end when collecting: ``worker`` (the env's
+            transform) or ``trainer`` (the recipe labels each batch's finished episodes in one call,
+            :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`; the workers never wait for the VLM).
         options: ``vlm``: the reward model's own options (e.g. ``threshold``, ``s3d_weights``).
     """
 
@@ -65,6 +68,7 @@ class RewardSourceConfig:
     demo_index: int = 0
     render_on_demand: bool = True
     answer_rule: str | None = None
+    label_in: str = "worker"
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -206,7 +210,8 @@ REWARD_SOURCES = tuple(_BUILDERS)
 
 def make_reward_env(task: str, reward: RewardSourceConfig | Mapping[str, Any], *, max_steps: int | None = None,
                     seed: int = 0, pixels: bool = False, policy_size: int = 84, shadows: bool = True,
-                    demos: str | Path | None = None) -> EnvBase:
+                    demos: str | Path | None = None,
+                    critic_frames: tuple[int | None, bool] | None = None) -> EnvBase:
     """The training env: ``task`` with the reward source ``reward.source`` and a :class:`RewardHackingMonitor`.
 
     Args:
@@ -227,6 +232,11 @@ def make_reward_env(task: str, reward: RewardSourceConfig | Mapping[str, Any], *
     Keyword Args:
         max_steps, seed, pixels, policy_size, shadows: see :func:`~torchrl_d2r.envs.make_env`.
         demos: the demo dataset (the demo a reward model such as ``icl`` / ``gvl`` reads).
+        critic_frames: ``vlm`` only: ``(num_frames, on_demand)`` of the trainer's reward model builds the env of
+            a collector worker whose episodes the trainer labels (``reward.label_in=trainer``): the reward-model
+            camera, rendered where that model reads it, and no reward model or monitor in the env (no model
+            loaded, no server client); the trainer's :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`
+            labels and counts its episodes.
 
     Examples:
         >>> env = make_reward_env("metaworld/drawer-open", RewardSourceConfig(source="strict"), max_steps=5)
@@ -235,6 +245,16 @@ def make_reward_env(task: str, reward: RewardSourceConfig | Mapping[str, Any], *
     """
     reward = RewardSourceConfig.of(reward)
     env_kwargs = dict(max_steps=max_steps, seed=seed, pixels=pixels, policy_size=policy_size, shadows=shadows)
+    if critic_frames is not None:
+        if reward.source != "vlm":
+            raise ValueError(f"make_reward_env: critic_frames is for reward.source=vlm with label_in=trainer, got "
+                             f"source={reward.source!r}.")
+        k, on_demand = critic_frames
+        frames: Any = "all"
+        if on_demand:
+            frames = subsample_indices((max_steps or get_task_info(task).max_steps) + 1, k or 5)
+        base = make_env(task, reward_mode="none", critic_pixels=True, critic_frames=frames, **env_kwargs)
+        return SeedingTransformedEnv(base, Compose())
     base, transforms = _BUILDERS[reward.source](task, reward, env_kwargs=env_kwargs, demos=demos)
     monitor = RewardHackingMonitor(every_step=reward.mode == "per_step")
     return SeedingTransformedEnv(base, Compose(*transforms, monitor) if transforms else monitor)
@@ -245,3 +265,10 @@ def reward_monitor(env: EnvBase) -> RewardHackingMonitor:
     transform = env.transform
     parts = list(transform) if isinstance(transform, Compose) else [transform]
     return next(t for t in parts if isinstance(t, RewardHackingMonitor))
+
+
+def reward_transform(env: EnvBase) -> VLMRewardTransform | None:
+    """The VLM reward transform inside a :func:`make_reward_env` env (``None`` for the other reward sources)."""
+    transform = env.transform
+    parts = list(transform) if isinstance(transform, Compose) else [transform]
+    return next((t for t in parts if isinstance(t, VLMRewardTransform)), None)

@@ -10,22 +10,31 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_d2r.data.transitions import demo_transitions, to_training_data, transition_keys
-from torchrl_d2r.reward_sources import make_reward_env, reward_timing
+from torchrl_d2r.reward_sources import make_reward_env, reward_monitor, reward_timing, reward_transform
 from torchrl_d2r.transforms import RewardHackingMonitor, TimeFeature
 
 __all__ = ["make_environment", "recipe_device", "make_collector", "make_demo_data", "make_transitions",
            "start_run", "finish_run", "log_metrics"]
 
 
-def make_environment(cfg, *, train: bool = True):
+def make_environment(cfg, *, train: bool = True, worker: int | None = None,
+                     critic_frames: tuple[int | None, bool] | None = None):
     """A recipe's training env (its configured reward source) or evaluation env (GT reward, other seeds), with
-    the :class:`~torchrl_d2r.transforms.TimeFeature` when ``cfg.env.time_feature`` is on."""
+    the :class:`~torchrl_d2r.transforms.TimeFeature` when ``cfg.env.time_feature`` is on.
+
+    ``worker=i`` builds collector worker ``i``'s training env (:func:`make_collector`): seed
+    ``cfg.env.seed + 1000 * (1 + i)`` (the trainer's own env, which the warm-up steps, keeps ``cfg.env.seed``), a
+    VLM reward model that marks what its server could not answer instead of raising (the trainer labels it), or,
+    with ``critic_frames`` (see :func:`~torchrl_d2r.reward_sources.make_reward_env`), no reward model at all."""
     from omegaconf import OmegaConf
 
     reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
-    seed = cfg.env.seed + (0 if train else 10_000)
+    seed = cfg.env.seed + (0 if train else 10_000) + (0 if worker is None else 1000 * (1 + worker))
     env = make_reward_env(cfg.env.task, reward, max_steps=cfg.env.max_steps, seed=seed, pixels=cfg.env.pixels,
-                          shadows=cfg.env.shadows, demos=cfg.demos.path)
+                          shadows=cfg.env.shadows, demos=cfg.demos.path, critic_frames=critic_frames)
+    transform = reward_transform(env)
+    if worker is not None and transform is not None:
+        transform.on_unscored = "mark"  # never a silent 0: nan, flagged, and labeled again in the trainer
     if cfg.env.get("time_feature"):
         env.append_transform(TimeFeature(cfg.env.max_steps))
     return env
@@ -55,21 +64,52 @@ def recipe_device(cfg) -> torch.device:
 
 
 def make_collector(cfg, env, policy, *, frames_done: int = 0):
-    """A recipe's :class:`~torchrl.collectors.Collector` (``cfg.collector``): whole episodes per batch from
-    ``env`` with ``policy``, for the ``collector.total_frames`` less the ``frames_done`` of a resumed run. The
-    policy runs on :func:`recipe_device`, the env and the stored batches stay on the env's device.
+    """A recipe's collector (``cfg.collector``): whole episodes per batch from ``env`` with ``policy``, for the
+    ``collector.total_frames`` less the ``frames_done`` of a resumed run. The policy runs on :func:`recipe_device`,
+    the envs and the stored batches stay on the env's device.
 
-    The policies here are not recurrent, so the collector is told not to add transforms to ``env``: torchrl
-    0.14 otherwise warns on every non-recurrent policy that it "needs" an InitTracker, and from v0.15 would
-    append one, changing the env's specs under the user.
+    ``collector.kind`` (``sync`` | ``multi_sync`` | ``multi_async`` | ``ray``) and ``collector.num_workers`` pick
+    TorchRL's collector (:func:`torchrl_d2r.collectors.make_collector`; the workers' envs are
+    :func:`make_environment` ``(worker=i)``, the trainer's ``env`` keeps the warm-up's state);
+    ``collector.ray_address`` joins a running Ray cluster (null: a local instance). With the VLM reward,
+    ``reward.label_in`` says who calls the reward model at an episode's end: ``worker`` (the env's transform) or
+    ``trainer`` (``env``'s transform labels each batch's finished episodes in one call; the workers never wait
+    for the VLM). Except for ``sync`` with another reward source (a plain :class:`~torchrl.collectors.Collector`
+    on ``env``, as before), the collector is an :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`: it
+    yields whole, labeled episodes, holds back those the server could not answer until it can, and counts every
+    episode in ``env``'s :class:`~torchrl_d2r.transforms.RewardHackingMonitor` (the recipes' ``summary.json``).
     """
-    from torchrl.collectors import Collector
+    from torchrl_d2r.collectors import EpisodeLabelingCollector, worker_env_fns
+    from torchrl_d2r.collectors import make_collector as make_torchrl_collector
 
-    return Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch,
-                     total_frames=cfg.collector.total_frames - frames_done,
-                     init_random_frames=max(0, cfg.collector.init_random_frames - frames_done),
-                     policy_device=recipe_device(cfg), env_device=env.device, storing_device=env.device,
-                     auto_register_policy_transforms=False)
+    col = cfg.collector
+    kind, workers = col.get("kind", None) or "sync", int(col.get("num_workers", None) or 1)
+    label_in = cfg.reward.get("label_in", None) or "worker"
+    if label_in not in ("worker", "trainer"):
+        raise ValueError(f"reward.label_in must be 'worker' or 'trainer', got {label_in!r}.")
+    opts = dict(frames_per_batch=col.frames_per_batch, total_frames=col.total_frames - frames_done,
+                init_random_frames=max(0, col.init_random_frames - frames_done), policy_device=recipe_device(cfg),
+                env_device=env.device, storing_device=env.device)
+    labeler = reward_transform(env)
+    if kind == "sync" and labeler is None:
+        return make_torchrl_collector(env, policy, **opts)
+    if kind == "sync":
+        labeler.on_unscored = "mark"  # an episode the server could not answer waits, and is labeled again
+        labeler.score_in_env = label_in == "worker"
+        inner, count = make_torchrl_collector(env, policy, **opts), "labeled"
+    else:
+        frames = None
+        if labeler is not None and label_in == "trainer":
+            k = labeler.critic.num_frames
+            frames = (k, bool(cfg.reward.get("render_on_demand", True)) and labeler.mode == "episode_end"
+                      and k is not None)
+        ray = {"address": col.ray_address} if col.get("ray_address", None) else None
+        fns = worker_env_fns(make_environment, workers, cfg=cfg, critic_frames=frames)
+        inner = make_torchrl_collector(fns, policy, kind=kind, num_workers=workers, ray_init_config=ray, **opts)
+        count = "all"
+    if labeler is not None:
+        labeler.on_unscored = "mark"
+    return EpisodeLabelingCollector(inner, labeler=labeler, monitor=reward_monitor(env), count=count)
 
 
 def make_demo_data(cfg, env) -> tuple[list, TensorDictBase]:

@@ -10,6 +10,12 @@ demos:
   path: ???               # a LeRobot dataset from `d2r collect`
   num_demos: 3
   terminal_at_end: true
+collector:                # each recipe's collector block adds its frames; these pick TorchRL's collector
+  kind: sync              # sync (this process) | multi_sync | multi_async | ray (torchrl's collectors). With a VLM
+                          # server and free cores: multi_async, num_workers = free cores (1.8x frames/s at 4 on 2
+                          # idle cores, 0.6x on busy ones); sync keeps seeded runs exact (docs/performance.md)
+  num_workers: 1          # env workers (1 for sync)
+  ray_address: null       # ray: a running cluster ("auto" or host:port); null starts a local instance
 eval:
   every_frames: 2000
   episodes: 5

@@ -14,3 +14,6 @@ instruction: null       # vlm: the instruction (default: the paper's generic one
 best_json: null         # vlm: an optimize run's best.json
 render_on_demand: true  # vlm: render the critic camera only at the 5 frames the episode-end critic reads
 answer_rule: official   # vlm: a malformed answer is no success (official) | renormalize (P("1") over the two digits)
+label_in: worker        # vlm: who asks the critic at an episode's end: worker (each env; scales with workers) |
+                        # trainer (one call per batch: workers never wait and load no model; with multi_async the
+                        # trainer's calls run one at a time). Same rewards (docs/performance.md, "RL collection")
