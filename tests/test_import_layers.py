@@ -23,7 +23,7 @@ ALLOWED: dict[str, set[str]] = {
     "envs": {"frame_indices"},
     "transforms": {"critics", "vlm"},
     "data": {"envs", "frame_indices", "transforms"},
-    "testing": {"vlm", "critics", "data", "envs", "frame_indices"},  # test doubles (issue 18 §4)
+    "testing": {"vlm", "critics", "data", "envs", "frame_indices", "transforms"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "vlm"},
     "rollouts": {"transforms"},
     "collectors": {"vlm"},  # TorchRL's collectors with episode labeling in the trainer (issue 20 §2)

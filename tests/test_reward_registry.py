@@ -142,7 +142,7 @@ def test_a_taken_name_is_refused(dummy_registered):
 
 
 def test_repr_of_every_registered_model_and_its_transform(dummy_registered):
-    from doubles import LastFrameBrightnessBackend
+    from torchrl_d2r.testing.doubles import LastFrameBrightnessBackend
 
     from torchrl_d2r.critics.roboclip import RoboCLIPRewardModel
     from torchrl_d2r.critics.s3d import S3D
