@@ -104,6 +104,7 @@ def _record_pusher_demos(root, episodes: int = 2, steps: int = 8):
     return root
 
 
+@pytest.mark.slow
 def test_rlpd_on_a_gym_env_with_demos_recorded_elsewhere(tmp_path):
     """docs/real-robot.md's "RLPD on your own env": demos from a LeRobot recording (a label rule, no next.reward)
     as the offline half, the gym env with the critic's episode-end reward as the online half, RLPDLoss updates."""

@@ -234,6 +234,7 @@ def test_baselines_run_on_the_tiny_model(tiny_vlm_path):
     assert vlm.stats.vision_images > 0
 
 
+@pytest.mark.slow
 def test_evaluate_reward_models_cli(demo_dataset, tiny_vlm_path, tmp_path, capsys):
     from torchrl_d2r.cli import main
 

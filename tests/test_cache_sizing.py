@@ -93,6 +93,7 @@ def test_the_memory_budget_bounds_the_sizes_frames_first(tiny_vlm_path, d_sub):
         _vlm(tiny_vlm_path, cache_memory_gib=-1)
 
 
+@pytest.mark.slow
 def test_a_prompt_without_a_cached_prefix_still_reuses_the_cached_frames(tiny_vlm_path, d_sub):
     """The store holds 2 prefixes: the other clips are scored in full (one instruction, no prefix kept), and those
     full prompts take their frames' features from the vision store: one vision pass per distinct frame over

@@ -20,6 +20,7 @@ def test_version_and_help():
     assert "collect" in out and "convert-robomimic" in out
 
 
+@pytest.mark.slow
 def test_bad_task_is_a_clean_error(tmp_path):
     res = subprocess.run([D2R, "collect", "--task", "metaworld/nope", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True)
@@ -27,6 +28,7 @@ def test_bad_task_is_a_clean_error(tmp_path):
     assert "Unknown task 'metaworld/nope'" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_only_datasets(tmp_path, demo_dataset):
     not_a_dataset = tmp_path / "notes"
     not_a_dataset.mkdir()
@@ -37,6 +39,7 @@ def test_overwrite_replaces_only_datasets(tmp_path, demo_dataset):
     assert (not_a_dataset / "keep.txt").exists()
 
 
+@pytest.mark.slow
 def test_collect_end_to_end_prints_what_it_did(tmp_path):
     out = tmp_path / "demos"
     res = subprocess.run([D2R, "collect", "--task", "metaworld/coffee-push", "--episodes", "1", "--out", str(out),
@@ -90,6 +93,7 @@ def test_numeric_flags_are_validated(argv, flag, why, capsys, tmp_path):
     assert not (tmp_path / "run" / "best.json").exists()
 
 
+@pytest.mark.slow
 def test_an_existing_out_is_refused_before_any_rollout_and_names_overwrite(tmp_path):
     out = tmp_path / "demos"
     out.mkdir()
@@ -109,6 +113,7 @@ def test_an_existing_out_is_refused_before_any_rollout_and_names_overwrite(tmp_p
     assert not empty.exists()
 
 
+@pytest.mark.slow
 def test_evaluate_against_a_server_that_never_answers_stops_at_the_timeout(demo_dataset, capsys):
     """Issue 16 §2: `d2r evaluate` on a server that accepts the connection and never answers used to hold the
     command for 33 minutes; with --timeout/--retries it is a clear error within one round of timeouts."""

@@ -145,6 +145,7 @@ def single_env_reference(url: str, workers: int, episodes: int) -> dict:
 EPISODES = 4  # per worker
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["multi_sync", "multi_async", "sync"])
 def test_rewards_equal_the_single_env_path(server, kind):
     """Two spawned workers against one server: worker 0 labels its episodes in its env (``label_in="worker"``),
@@ -316,6 +317,7 @@ def _check_counts(episodes, summary, n):
     assert summary["fpr"] == pytest.approx(fp / neg if neg else 0.0)
 
 
+@pytest.mark.slow
 def test_recipe_with_worker_processes_counts_every_episode_once(demo_dataset, tmp_path):
     """collector.kind=multi_async with 2 spawned workers, a confusion-model reward computed in the workers: the
     trainer's monitor counts every collected episode (the workers' own monitors are out of its reach)."""
@@ -324,6 +326,7 @@ def test_recipe_with_worker_processes_counts_every_episode_once(demo_dataset, tm
     _check_counts(episodes, summary, 5)
 
 
+@pytest.mark.slow
 def test_recipe_labels_in_the_trainer_with_the_tiny_model(demo_dataset, tiny_vlm_path, tmp_path):
     """reward.label_in=trainer with 2 multi_sync workers that load no model: the trainer's critic (the tiny
     random-weight Qwen3-VL: its answers mean nothing) labels every finished episode; all are logged and counted."""
@@ -335,6 +338,7 @@ def test_recipe_labels_in_the_trainer_with_the_tiny_model(demo_dataset, tiny_vlm
 
 
 # 25-26 s here (a local Ray instance starts in most of that): under the 30 s that would make it a slow test
+@pytest.mark.slow
 def test_recipe_runs_with_torchrl_ray_collector(demo_dataset, tmp_path):
     """collector.kind=ray: torchrl's RayCollector on a local Ray instance with 2 remote collectors, 240 frames
     (12 episodes) of the RLPD recipe with a confusion-model reward computed on the Ray workers."""

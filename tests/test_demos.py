@@ -35,6 +35,7 @@ def test_collect_writes_a_lerobot_v3_dataset(demo_dataset):
     assert side["task"] == DEMO_TASK and side["num_episodes"] == 3 and side["rejected"] == 0
 
 
+@pytest.mark.slow
 def test_lerobot_reads_back_the_same_labels_and_frames(demo_dataset):
     """Re-rolling the same seeded env gives the raw frames; lerobot's reader must give them back
     within video-codec error, and labels, states and actions exactly."""

@@ -72,6 +72,7 @@ def test_check_env_specs_single(task, pixels):
         env.close(raise_if_closed=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", [MW, RS])
 @pytest.mark.parametrize("parallel", [False, True])
 @pytest.mark.parametrize("pixels", [False, True])

@@ -132,6 +132,7 @@ def main_or_raise(dsub_args):
     return _load_d_sub(args)
 
 
+@pytest.mark.slow
 def test_cli_evaluate_on_a_real_robot_dataset(robot_dataset, tiny_vlm_path, tmp_path, capsys):
     report = tmp_path / "eval.json"
     base = ["evaluate", "--demos", str(robot_dataset), "--critic", str(tiny_vlm_path), "--real-robot"]

@@ -9,6 +9,7 @@ import pytest
 from torchrl_d2r.cli import main
 
 
+@pytest.mark.slow
 def test_optimize_and_evaluate_on_real_demos_with_the_tiny_model(demo_dataset, tiny_vlm_path, served_tiny, tmp_path,
                                                                     capsys):
     run = tmp_path / "run"
@@ -137,6 +138,7 @@ def test_evaluate_refuses_when_the_server_answers_http_500(demo_dataset, monkeyp
     assert unscored == int(failed.group(1)) > 0 and "retries" in captured.out
 
 
+@pytest.mark.slow
 def test_evaluate_first_demo_offset_and_renormalize_rule(demo_dataset, tiny_vlm_path, tmp_path, capsys):
     report = tmp_path / "eval.json"
     assert main(["evaluate", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--num-demos", "1",

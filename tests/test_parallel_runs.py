@@ -167,6 +167,7 @@ def test_in_process_backends_are_refused_with_parallel_runs(tmp_path):
     _optimizer(tmp_path / "d", KeywordThresholdCritic(), [ListMetaCritic(["x"])], parallel_runs=1, steps=1)
 
 
+@pytest.mark.slow
 def test_cli_parallel_runs_on_the_served_tiny_model_match_sequential(demo_dataset, served_tiny, tiny_vlm_path,
                                                                      tmp_path, capsys):
     """`d2r optimize --parallel-runs 2` with the tiny RANDOM-WEIGHT Qwen3-VL behind `d2r serve` as critic and

@@ -121,6 +121,7 @@ def test_d2r_presets_lists_and_prints(capsys):
     assert "Known presets: metaworld/assembly#initial" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_evaluate_and_optimize_take_presets(demo_dataset, tiny_vlm_path, tmp_path, capsys):
     report = tmp_path / "eval.json"
     base = ["--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--num-demos", "1", "--num-test", "0"]

@@ -122,6 +122,7 @@ def test_recipe_smoke(algo, source, demo_dataset, tmp_path):
     _check_smoke_run(run, algo, source)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo,source", [("ibrl", "premature"), ("rlpd_td3_bc", "strict")])
 def test_recipe_script_entry_point(algo, source, demo_dataset, tmp_path):
     """``python recipes/<algo>/<algo>.py [--config-name ...] overrides`` — the way reward_hacking.py runs a
@@ -222,6 +223,7 @@ def _state_equal(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd"])
 def test_a_resumed_run_continues_from_its_checkpoint(algo, demo_dataset, tmp_path):
     """checkpoint.resume: the run continues from the saved frame count with the saved networks, target networks,
@@ -360,6 +362,7 @@ def test_sac_sparse_config_turns_off_the_entropy_backup(demo_dataset, tmp_path):
     assert len((run.run_dir / "episodes.jsonl").read_text().splitlines()) == 4 + 1  # 1 random warm-up episode
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3_bc"])
 def test_recipe_with_the_time_feature(algo, demo_dataset, tmp_path):
     """env.time_feature=true: the networks read the 39-d state plus t / max_steps, the demos included."""
@@ -380,6 +383,7 @@ def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):
     assert len(per_step) == 2 and all(0.0 <= r <= 1.0 for r in per_step)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd_td3"])
 def test_probe_reads_a_finished_run(algo, demo_dataset, tmp_path):
     """recipes/experiments/probe_critic.py rebuilds the trained agent from the run's checkpoint (its config
@@ -399,6 +403,7 @@ def test_probe_reads_a_finished_run(algo, demo_dataset, tmp_path):
         assert row["gap"] > 0 and all(torch.isfinite(torch.tensor(v)) for v in row.values())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3"])
 def test_recipe_with_a_pixel_policy(algo, demo_dataset, tmp_path):
     """Pixel agents: each network behind a DrQ encoder of the 84 px policy camera, demos' policy view in the
@@ -424,6 +429,7 @@ def test_recipe_with_the_vlm_reward_on_the_tiny_model(demo_dataset, tiny_vlm_pat
     assert all(0 < reward[f] <= collect[f] for f in (40, 80))
 
 
+@pytest.mark.slow
 def test_recipe_with_a_baseline_reward_model(demo_dataset, tiny_vlm_path, tmp_path):
     """A baseline (ICL VLM-SD, with the recipe's first demo in context) as the recipe's reward source."""
     run = _run("ibrl", "vlm", demo_dataset, tmp_path, extra=[f"reward.critic={tiny_vlm_path}", "reward.model=icl"])

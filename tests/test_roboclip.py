@@ -120,6 +120,7 @@ def test_text_target_and_bad_arguments(s3d_files):
         model.similarity([np.zeros((4, 8, 8, 3), np.float32)])
 
 
+@pytest.mark.slow
 def test_roboclip_from_the_registry_in_the_reward_transform(s3d_files):
     from torchrl.envs import TransformedEnv
 

@@ -17,6 +17,7 @@ def robomimic_file(tmp_path_factory):
     return path, truth
 
 
+@pytest.mark.slow
 def test_convert_round_trips(robomimic_file, tmp_path):
     path, truth = robomimic_file
     out = tmp_path / "can"
@@ -44,6 +45,7 @@ def test_convert_round_trips(robomimic_file, tmp_path):
     assert official.labels().tolist() == ([False] * 7 + [True] * 5) * 2
 
 
+@pytest.mark.slow
 def test_first_positive_frame_satisfies_the_success_predicate_in_the_simulator(robomimic_file, tmp_path):
     """The label alignment, checked against robosuite itself: the first frame D_sub labels a success shows a
     state for which the task's ``_check_success()`` holds, and the frame before it one for which it does not.
@@ -81,6 +83,7 @@ def test_first_positive_frame_satisfies_the_success_predicate_in_the_simulator(r
         sim.close()
 
 
+@pytest.mark.slow
 def test_states_are_replayed_into_the_state_vector(robomimic_file, tmp_path):
     """The converter's state vector is robosuite's own observation at the stored state, the same as
     a live rollout observed at that state."""

@@ -77,6 +77,7 @@ def test_transient_faults_are_retried_then_succeed(faults, fault):
     assert vlm.stats.retries == 1 and len(srv.requests) == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault", ["http:500", "sleep", "truncated", "no_choices", "no_logprobs", "empty", "drop"])
 def test_persistent_faults_give_an_explicit_unscored_marker(faults, fault):
     srv, vlm = faults([fault] * 3)

@@ -86,6 +86,7 @@ def test_the_task_is_sparse_and_the_demos_solve_it(demo_episodes):
         assert td["next", "reward"][:-1].sum() == 0 and td["next", "reward"][-1].item() == 1.0
 
 
+@pytest.mark.slow
 def test_rlpd_bc_solves_the_sparse_task(demo_episodes):
     torch.manual_seed(0)
     env, eval_env = SparseReachEnv(seed=1), SparseReachEnv(seed=2)
@@ -109,6 +110,7 @@ def test_rlpd_bc_solves_the_sparse_task(demo_episodes):
     assert 0.5 * ret < q < 1.2, f"Q(s0, a_demo)={q:.2f}: the end reward did not propagate to the start ({ret:.2f})"
 
 
+@pytest.mark.slow
 def test_ibrl_solves_the_sparse_task(demo_episodes):
     torch.manual_seed(0)
     env, eval_env = SparseReachEnv(seed=1), SparseReachEnv(seed=2)

@@ -79,6 +79,7 @@ def test_parallel_env_check():
     env.close()
 
 
+@pytest.mark.slow
 def test_trans_parallel_env_check():
     env = ParallelEnv(2, [functools.partial(make_episode_env, T, s, all_transforms) for s in range(2)],
                       mp_start_method="spawn")
@@ -252,6 +253,7 @@ def _worker(seed):
     return SeedingTransformedEnv(env, ConfusionModelReward("premature", fp_rate=0.5, seed=0))
 
 
+@pytest.mark.slow
 def test_parallel_workers_seeded_with_set_seed_draw_differently():
     env = ParallelEnv(2, [functools.partial(_worker, s) for s in range(2)], mp_start_method="spawn")
     td = env.rollout(20 * T, break_when_any_done=False)  # every worker built with seed=0: the same draws

@@ -55,6 +55,7 @@ def test_the_same_seed_builds_the_same_model(tmp_path):
     assert (a / "model.safetensors").read_bytes() == (b / "model.safetensors").read_bytes()
 
 
+@pytest.mark.slow
 def test_tiny_vlm_cli(tmp_path):
     d2r = str(Path(sys.executable).parent / "d2r")
     res = subprocess.run([d2r, "tiny-vlm", "--out", str(tmp_path / "m")], capture_output=True, text=True)

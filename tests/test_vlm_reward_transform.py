@@ -43,6 +43,7 @@ def test_serial_env_check():
     env.close()
 
 
+@pytest.mark.slow
 def test_parallel_env_check():
     env = TransformedEnv(ParallelEnv(2, [functools.partial(make_pixel_env, T, s) for s in range(2)],
                                      mp_start_method="spawn"), VLMRewardTransform(_critic()))
@@ -56,6 +57,7 @@ def test_trans_serial_env_check():
     env.close()
 
 
+@pytest.mark.slow
 def test_trans_parallel_env_check():
     env = ParallelEnv(2, [functools.partial(make_brightness_reward_env, T, s) for s in range(2)],
                       mp_start_method="spawn")
@@ -209,6 +211,7 @@ def test_bad_arguments_and_missing_key():
 
 # ---- the tiny real-architecture model on real MetaWorld pixels -------------------------------
 
+@pytest.mark.slow
 def test_tiny_vlm_reward_on_metaworld_single_and_parallel(tiny_vlm):
     critic = VLMSuccessDetector(tiny_vlm, instruction=generic_instruction("push a mug under a coffee machine"))
     env = TransformedEnv(make_pixel_env(T), VLMRewardTransform(critic))

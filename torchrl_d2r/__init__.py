@@ -18,11 +18,12 @@ envs + objectives (+ the recipes, outside the package) for the RL. Subpackages:
 - :mod:`torchrl_d2r.testing` — honest test doubles (VLM backends, envs, fault-injecting servers) for tests and
   benchmarks, as :mod:`torchrl.testing` is for TorchRL.
 
-Modules: :mod:`torchrl_d2r.collectors` (TorchRL's single, multi-process and Ray collectors, with episodes labeled
-by the reward model in the trainer), :mod:`torchrl_d2r.reward_sources` (reward sources by name and the training env that carries one),
-:mod:`torchrl_d2r.rollouts` (evaluation, warm-up, episode logs), :mod:`torchrl_d2r.frame_indices` (the frame-index
-rule, dependency-free) and :mod:`torchrl_d2r.cli` (the ``d2r`` command line, which calls the library and keeps
-none of its logic). The recipes' hydra glue lives beside them in ``recipes/common/``.
+Modules: :mod:`torchrl_d2r.collectors` (TorchRL's single, multi-process and Ray collectors, with episodes
+labeled by the reward model in the trainer), :mod:`torchrl_d2r.reward_sources` (reward sources by name and the
+training env that carries one), :mod:`torchrl_d2r.rollouts` (evaluation, warm-up, episode logs),
+:mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free) and :mod:`torchrl_d2r.cli` (the ``d2r``
+command line, which calls the library and keeps none of its logic). The recipes' hydra glue lives beside them
+in ``recipes/common/``.
 """
 from __future__ import annotations
 
