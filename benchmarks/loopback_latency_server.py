@@ -7,8 +7,9 @@ slots were. Only ever bound to 127.0.0.1.
 """
 from __future__ import annotations
 
+from torchrl_d2r.vlm.server import send_json
+
 import hashlib
-import json
 import math
 import threading
 import time
@@ -40,12 +41,7 @@ class LatencyServer:
                 pass
 
             def _json(self, body: dict) -> None:
-                data = json.dumps(body).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
+                send_json(self, 200, body)
 
             def do_GET(self):  # noqa: N802
                 self._json({"data": [{"id": "latency-test-server"}]})

@@ -23,7 +23,7 @@ import numpy as np
 
 from torchrl_d2r.testing.doubles import KeywordThresholdCritic
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
-from torchrl_d2r.vlm.server import chat_completion, payload_query
+from torchrl_d2r.vlm.server import chat_completion, payload_query, send_json
 
 __all__ = ["ConcurrentKeywordCritic", "LatencySlotServer", "SeededMetaCritic", "distinct_progress_demos",
            "occupancy_of", "reset"]
@@ -159,12 +159,7 @@ class LatencySlotServer:
                 pass
 
             def _json(self, code: int, body: dict) -> None:
-                data = json.dumps(body).encode()
-                self.send_response(code)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
+                send_json(self, code, body)
 
             def do_GET(self):  # noqa: N802
                 if self.path.rstrip("/") == "/stats":

@@ -4,6 +4,8 @@ The well-behaved server, :func:`torchrl_d2r.vlm.server.make_server` (``d2r serve
 """
 from __future__ import annotations
 
+from torchrl_d2r.vlm.server import send_json
+
 import json
 import math
 import threading
@@ -51,12 +53,7 @@ class FaultServer:
                 pass
 
             def _json(self, code, body):
-                data = json.dumps(body).encode()
-                self.send_response(code)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
+                send_json(self, code, body)
 
             def do_GET(self):  # noqa: N802
                 self._json(200, {"data": [{"id": "fake-vlm"}]})
@@ -127,12 +124,7 @@ class NeverAnsweringServer:
                 pass
 
             def do_GET(self):  # noqa: N802
-                data = json.dumps({"data": [{"id": "stuck-vlm"}]}).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
+                send_json(self, 200, {"data": [{"id": "stuck-vlm"}]})
 
             def do_POST(self):  # noqa: N802
                 outer.posts += 1

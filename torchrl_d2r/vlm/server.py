@@ -19,7 +19,18 @@ import numpy as np
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, VLMBackend
 
-__all__ = ["make_server", "decode_image", "payload_query", "chat_completion"]
+__all__ = ["make_server", "decode_image", "payload_query", "chat_completion", "send_json"]
+
+
+def send_json(handler: BaseHTTPRequestHandler, code: int, body: dict) -> None:
+    """Answers ``handler``'s request with ``body`` as JSON and status ``code`` (this server's and the test
+    servers' one way to reply)."""
+    data = json.dumps(body).encode()
+    handler.send_response(code)
+    handler.send_header("Content-Type", "application/json")
+    handler.send_header("Content-Length", str(len(data)))
+    handler.end_headers()
+    handler.wfile.write(data)
 
 
 def decode_image(url: str) -> np.ndarray:
@@ -115,12 +126,7 @@ def make_server(backend: VLMBackend, *, host: str = "127.0.0.1", port: int = 0, 
             pass
 
         def _send(self, code: int, body: dict) -> None:
-            data = json.dumps(body).encode()
-            self.send_response(code)
-            self.send_header("Content-Type", "application/json")
-            self.send_header("Content-Length", str(len(data)))
-            self.end_headers()
-            self.wfile.write(data)
+            send_json(self, code, body)
 
         def do_GET(self):  # noqa: N802
             if self.path.rstrip("/") == "/v1/models":
