@@ -94,11 +94,14 @@ def record(out: Path, name: str, run: Path, meta: dict) -> None:
     (out / "logs" / f"{name}.json").write_text(json.dumps(compact_log(run, cell=name, **meta)))
 
 
-def ensure_demos(task: str) -> Path:
-    demos = ROOT / "outputs" / "demos" / f"metaworld_{task}"
+def ensure_demos(task: str, episodes: int = 3) -> Path:
+    """The scripted demos of ``task`` (``outputs/demos/metaworld_<task>`` for 3, ``..._<episodes>`` otherwise),
+    collected first when missing."""
+    name = f"metaworld_{task}" if episodes == 3 else f"metaworld_{task}_{episodes}"
+    demos = ROOT / "outputs" / "demos" / name
     if not (demos / "meta" / "d2r.json").is_file():
         subprocess.run([str(Path(sys.executable).parent / "d2r"), "collect", "--task", f"metaworld/{task}",
-                        "--episodes", "3", "--out", str(demos), "--no-shadows"], check=True)
+                        "--episodes", str(episodes), "--out", str(demos), "--no-shadows"], check=True)
     return demos
 
 
@@ -123,10 +126,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=1, help="cells run side by side")
     parser.add_argument("--seed-major", action="store_true",
                         help="run every cell of a seed before the next seed (an interrupted grid stays balanced)")
+    parser.add_argument("--demo-episodes", type=int, default=3,
+                        help="scripted demos per task (the paper: 3 to 20; IBRL's MetaWorld runs: 3)")
     parser.add_argument("--extra", nargs="*", default=[], help="more hydra overrides for every run")
     args = parser.parse_args(argv)
-    if args.jobs < 1 or args.frames < 1 or args.eval_episodes < 1 or args.eval_every < 1:
-        parser.error("--jobs, --frames, --eval-every and --eval-episodes must be positive.")
+    if min(args.jobs, args.frames, args.eval_episodes, args.eval_every, args.demo_episodes) < 1:
+        parser.error("--jobs, --frames, --eval-every, --eval-episodes and --demo-episodes must be positive.")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.json"
@@ -137,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.seed_major:
         cells.sort(key=lambda c: args.seeds.index(c[3]))  # stable: the other loops keep their order
     for algo, task, source, seed in cells:
-        demos = ensure_demos(task)
+        demos = ensure_demos(task, args.demo_episodes)
         name = f"{algo}_{task}_{source}_s{seed}"
         if name in done:
             continue
