@@ -29,7 +29,8 @@ COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_suc
                "time/elapsed", "time/collect", "time/relabel", "time/update", "time/eval"}
 # algo -> (recipe script, config name), as recipes/experiments/reward_hacking.py's RECIPES
 CONFIGS = {"ibrl": ("ibrl", "config"), "rlpd": ("rlpd", "config"), "rlpd_td3": ("rlpd", "config_td3"),
-           "rlpd_td3_bc": ("rlpd", "config_td3_bc"), "rlpd_sac_sparse": ("rlpd", "config_sac_sparse")}
+           "rlpd_td3_bc": ("rlpd", "config_td3_bc"), "rlpd_td3_bc1": ("rlpd", "config_td3_bc"),
+           "rlpd_sac_sparse": ("rlpd", "config_sac_sparse")}
 
 
 def _overrides(algo, source, demo_dataset, tmp_path, extra=()) -> list[str]:
@@ -165,8 +166,10 @@ def test_reward_hacking_cells_compose():
         assert CONFIGS[algo] == (script, config[1] if config else "config")
         for source in grid.SOURCES:
             cmd = grid.cell_command(algo, "drawer-open", source, 3, args, Path("/tmp/cell"), Path("/tmp/demos"))
-            overrides = [o for o in cmd[2 + len(config):] if not o.startswith("hydra.")]
+            overrides = [o for o in cmd[2 + min(len(config), 2):] if not o.startswith("hydra.")]
             cfg = _compose(algo, overrides)
+            assert cfg.optim.get("bc_coef", None) == {"rlpd_td3_bc": 0.1, "rlpd_td3_bc1": 1.0}.get(
+                algo, cfg.optim.get("bc_coef", None)), algo
             assert (cfg.env.task, cfg.env.seed, cfg.collector.total_frames) == ("metaworld/drawer-open", 3, 300)
             assert (cfg.eval.every_frames, cfg.eval.episodes, cfg.logger.log_dir) == (100, 2, "/tmp/cell")
             assert cfg.demos.path == "/tmp/demos" and cfg.env.time_feature is True

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
+              "rlpd_td3_bc1": "RLPD+BC (TD3, 2 heads, BC 1.0)",
               "rlpd_td3_bc_orth": "RLPD+BC with orthogonal init (ablation)",
               "rlpd_td3_bc_time": "RLPD+BC with the time feature (ablation)",
               "rlpd_td3": "RLPD (TD3, the IBRL repo's MetaWorld RLPD)", "rlpd": "RLPD (SAC)"}

@@ -32,6 +32,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"]),
            "rlpd_td3_bc": ("rlpd", ["--config-name", "config_td3_bc"]),
+           # the imitation term 10x stronger: what assembly needs (bc_coef 0.1 learned nothing there; measured in
+           # docs/experiments/reward-hacking.md)
+           "rlpd_td3_bc1": ("rlpd", ["--config-name", "config_td3_bc", "optim.bc_coef=1.0"]),
            "rlpd_sac_sparse": ("rlpd", ["--config-name", "config_sac_sparse"])}
 # source name -> hydra overrides. The premature critics pay a failed episode with probability 0.26 when its
 # "progress" predicate held at some step: premature (assembly: grasped), premature-near (coffee-push: the gripper
