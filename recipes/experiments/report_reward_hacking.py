@@ -243,7 +243,7 @@ def plot(groups: dict, out_prefix: Path, *, bin_frames: int = 1000) -> list[Path
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("logs", type=Path, help="folder of cell logs (reward_hacking.py's OUT/logs)")
-    parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half"],
+    parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half", "premature"],
                         help="the false-positive sources H2 is tested on")
     parser.add_argument("--png", type=Path, help="figure prefix: PREFIX_<algo>_<task>.png")
     parser.add_argument("--json", type=Path, help="write the summary here")
