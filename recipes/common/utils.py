@@ -94,7 +94,6 @@ def make_collector(cfg, env, policy, *, frames_done: int = 0):
     if kind == "sync" and labeler is None:
         return make_torchrl_collector(env, policy, **opts)
     if kind == "sync":
-        labeler.on_unscored = "mark"  # an episode the server could not answer waits, and is labeled again
         labeler.score_in_env = label_in == "worker"
         inner, count = make_torchrl_collector(env, policy, **opts), "labeled"
     else:
@@ -108,7 +107,7 @@ def make_collector(cfg, env, policy, *, frames_done: int = 0):
         inner = make_torchrl_collector(fns, policy, kind=kind, num_workers=workers, ray_init_config=ray, **opts)
         count = "all"
     if labeler is not None:
-        labeler.on_unscored = "mark"
+        labeler.on_unscored = "mark"  # an episode the server could not answer waits, and is labeled again
     return EpisodeLabelingCollector(inner, labeler=labeler, monitor=reward_monitor(env), count=count)
 
 
