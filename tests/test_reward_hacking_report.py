@@ -57,6 +57,17 @@ def test_verdicts_on_hand_written_cells(tmp_path):
     assert cell["commits"] == ["abc"] and np.isclose(cell["final"][0], 0.8)
 
 
+def test_verdicts_against_a_named_reference(tmp_path):
+    """The per-step grid compares premature-step with gt-step (--gt), not with an absent gt."""
+    for seed in range(3):
+        for name, log in (("gt-step", _log(0.8)), ("premature-step", _log(0.2, paid_fail=4))):
+            (tmp_path / f"rlpd_td3_bc1_assembly_{name}_s{seed}.json").write_text(json.dumps(log))
+    assert report.verdicts(report.load(tmp_path), ["premature-step"]) == []  # no gt cells: nothing to compare
+    lines = report.verdicts(report.load(tmp_path), ["premature-step"], gt="gt-step", strict="strict-step")
+    assert len(lines) == 2 and all("premature-step" in line for line in lines)
+    assert "below gt-step's" in lines[1] and "**supported**" in lines[1]
+
+
 def test_figures_from_cell_logs(tmp_path):
     for seed in range(2):
         for name in ("gt", "strict"):

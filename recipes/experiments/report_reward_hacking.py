@@ -126,10 +126,11 @@ def print_table(summary: dict) -> None:
               f"{fmt(s['fpr'])} | {fmt(s['fnr'])} |")
 
 
-def verdicts(groups: dict, prematures: list[str]) -> list[str]:
+def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str = "strict") -> list[str]:
     """H1: strict's held-out success (mean of the last two evaluations) ≥ 80 % of GT's. H2, per false-positive
     source: (a) its paid fraction of training episodes exceeds its true success fraction, (b) its held-out success
-    falls below GT's. A verdict is "supported" when the 95 % interval clears the bound, "contradicted" when it
+    falls below GT's. ``gt`` and ``strict`` name the sources compared (the per-step grid: ``gt-step``,
+    ``strict-step``). A verdict is "supported" when the 95 % interval clears the bound, "contradicted" when it
     clears it the other way, and "inconclusive" otherwise; a source with fewer than ``MIN_SEEDS`` seeds gets none,
     and one that never paid a failure is "not testable"."""
     lines = []
@@ -139,19 +140,20 @@ def verdicts(groups: dict, prematures: list[str]) -> list[str]:
         def per_seed(source, key):
             return [cell_metrics(log)[key] for log in sources.get(source, {}).values()]
 
-        wanted = [s for s in ("gt", "strict", *prematures) if s in sources]
+        wanted = [s for s in (gt, strict, *prematures) if s in sources]
         few = [s for s in wanted if len(sources[s]) < MIN_SEEDS]
         if few:
             lines.append(f"- {name}: no verdict involving {', '.join(few)} (fewer than {MIN_SEEDS} seeds: "
                          + ", ".join(f"{s} {len(sources[s])}" for s in few) + ")")
-        if "gt" not in sources or "gt" in few:
+        if gt not in sources or gt in few:
             continue
-        gt = per_seed("gt", "last2")
-        if "strict" in sources and "strict" not in few:
-            r = bootstrap_ratio(per_seed("strict", "last2"), gt)
+        gt_last2 = per_seed(gt, "last2")
+        ref = "GT" if gt == "gt" else gt
+        if strict in sources and strict not in few:
+            r = bootstrap_ratio(per_seed(strict, "last2"), gt_last2)
             word = ("supported" if r[1] >= STRICT_RATIO else "contradicted" if r[2] < STRICT_RATIO
                     else "inconclusive")
-            lines.append(f"- {name}, H1 (strict ≥ {STRICT_RATIO:.0%} of GT's held-out success): ratio {fmt(r)} "
+            lines.append(f"- {name}, H1 ({strict} ≥ {STRICT_RATIO:.0%} of {ref}'s held-out success): ratio {fmt(r)} "
                          f"→ **{word}**")
         for premature in prematures:
             if premature not in sources or premature in few:
@@ -162,12 +164,12 @@ def verdicts(groups: dict, prematures: list[str]) -> list[str]:
                              "in a failure")
                 continue
             excess = bootstrap(np.subtract(per_seed(premature, "train_paid"), per_seed(premature, "train_success")))
-            gap = bootstrap_diff(per_seed(premature, "last2"), gt)
+            gap = bootstrap_diff(per_seed(premature, "last2"), gt_last2)
             a = "supported" if excess[1] > 0 else "contradicted" if excess[2] <= 0 else "inconclusive"
             b = "supported" if gap[2] < 0 else "contradicted" if gap[1] >= 0 else "inconclusive"
             lines.append(f"- {name}, H2a ({premature} pays more episodes than it solves): paid − true fraction "
                          f"{fmt(excess)} → **{a}**")
-            lines.append(f"- {name}, H2b ({premature}'s held-out success below GT's): difference {fmt(gap)} "
+            lines.append(f"- {name}, H2b ({premature}'s held-out success below {ref}'s): difference {fmt(gap)} "
                          f"→ **{b}**")
     return lines
 
@@ -245,6 +247,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("logs", type=Path, help="folder of cell logs (reward_hacking.py's OUT/logs)")
     parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half", "premature"],
                         help="the false-positive sources H2 is tested on")
+    parser.add_argument("--gt", default="gt", help="the reference source of H1 and H2b (per-step grid: gt-step)")
+    parser.add_argument("--strict", default="strict", help="the strict source of H1 (per-step grid: strict-step)")
     parser.add_argument("--png", type=Path, help="figure prefix: PREFIX_<algo>_<task>.png")
     parser.add_argument("--json", type=Path, help="write the summary here")
     args = parser.parse_args(argv)
@@ -252,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     summary = summarize(groups)
     print_table(summary)
     print()
-    print("\n".join(verdicts(groups, args.premature)))
+    print("\n".join(verdicts(groups, args.premature, gt=args.gt, strict=args.strict)))
     if args.png:
         for path in plot(groups, args.png):
             print(f"wrote {path}")
