@@ -68,6 +68,15 @@ def test_verdicts_against_a_named_reference(tmp_path):
     assert "below gt-step's" in lines[1] and "**supported**" in lines[1]
 
 
+def test_per_seed_curves_are_printed_seed_by_seed(tmp_path, capsys):
+    for seed, final in ((0, 0.8), (1, 0.4)):
+        (tmp_path / f"rlpd_td3_bc1_assembly_gt_s{seed}.json").write_text(json.dumps(_log(final)))
+    report.print_per_seed(report.load(tmp_path))
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("- RLPD+BC (TD3, 2 heads, BC 1.0), assembly, gt, held-out success at 100 / 2.5k / 5k")
+    assert line.endswith("seed 0: 0 / 0.4 / 0.8; seed 1: 0 / 0.2 / 0.4")
+
+
 def test_figures_from_cell_logs(tmp_path):
     for seed in range(2):
         for name in ("gt", "strict"):

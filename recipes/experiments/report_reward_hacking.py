@@ -126,6 +126,17 @@ def print_table(summary: dict) -> None:
               f"{fmt(s['fpr'])} | {fmt(s['fnr'])} |")
 
 
+def print_per_seed(groups: dict) -> None:
+    """Each seed's held-out success at the last step, evaluation by evaluation, per (agent, task, source)."""
+    for (algo, task), sources in sorted(groups.items()):
+        for source, runs in sorted(sources.items()):
+            frames = [f for f, _ in next(iter(runs.values()))["eval"]["success_rate"]]
+            print(f"- {ALGO_NAMES[algo]}, {task}, {source}, held-out success at "
+                  + " / ".join(f"{f / 1000:g}k" if f >= 1000 else str(f) for f in frames) + " frames: "
+                  + "; ".join(f"seed {seed}: " + " / ".join(f"{v:g}" for _, v in runs[seed]["eval"]["success_rate"])
+                              for seed in sorted(runs)))
+
+
 def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str = "strict") -> list[str]:
     """H1: strict's held-out success (mean of the last two evaluations) ≥ 80 % of GT's. H2, per false-positive
     source: (a) its paid fraction of training episodes exceeds its true success fraction, (b) its held-out success
@@ -251,12 +262,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--strict", default="strict", help="the strict source of H1 (per-step grid: strict-step)")
     parser.add_argument("--png", type=Path, help="figure prefix: PREFIX_<algo>_<task>.png")
     parser.add_argument("--json", type=Path, help="write the summary here")
+    parser.add_argument("--per-seed", action="store_true", help="also print each seed's evaluation curve")
     args = parser.parse_args(argv)
     groups = load(args.logs)
     summary = summarize(groups)
     print_table(summary)
     print()
     print("\n".join(verdicts(groups, args.premature, gt=args.gt, strict=args.strict)))
+    if args.per_seed:
+        print()
+        print_per_seed(groups)
     if args.png:
         for path in plot(groups, args.png):
             print(f"wrote {path}")
