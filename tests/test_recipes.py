@@ -161,7 +161,8 @@ def test_reward_hacking_cells_compose():
     sys.path.insert(0, str(ROOT / "recipes" / "experiments"))
     import reward_hacking as grid
 
-    args = grid.argparse.Namespace(frames=300, eval_every=100, eval_episodes=2, extra=["env.time_feature=true"])
+    args = grid.argparse.Namespace(frames=300, eval_every=100, eval_episodes=2, demo_episodes=7,
+                                   extra=["env.time_feature=true"])
     for algo, (script, config) in grid.RECIPES.items():
         assert CONFIGS[algo] == (script, config[1] if config else "config")
         for source in grid.SOURCES:
@@ -172,7 +173,7 @@ def test_reward_hacking_cells_compose():
                 algo, cfg.optim.get("bc_coef", None)), algo
             assert (cfg.env.task, cfg.env.seed, cfg.collector.total_frames) == ("metaworld/drawer-open", 3, 300)
             assert (cfg.eval.every_frames, cfg.eval.episodes, cfg.logger.log_dir) == (100, 2, "/tmp/cell")
-            assert cfg.demos.path == "/tmp/demos" and cfg.env.time_feature is True
+            assert cfg.demos.path == "/tmp/demos" and cfg.demos.num_demos == 7 and cfg.env.time_feature is True
             for override in grid.SOURCES[source]:
                 key, value = override.split("=")
                 assert str(OmegaConf.select(cfg, key)) == value, (algo, source, key)

@@ -111,6 +111,7 @@ def ensure_demos(task: str, episodes: int = 3) -> Path:
 def cell_command(algo: str, task: str, source: str, seed: int, args, log_dir: Path, demos: Path) -> list[str]:
     script, config = RECIPES[algo]
     return [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config, f"demos.path={demos}",
+            f"demos.num_demos={args.demo_episodes}",  # the recipes read the first demos.num_demos (default 3)
             f"env.task=metaworld/{task}", f"env.seed={seed}", f"collector.total_frames={args.frames}",
             f"eval.every_frames={args.eval_every}", f"eval.episodes={args.eval_episodes}",
             f"logger.log_dir={log_dir}", f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
