@@ -155,6 +155,9 @@ def test_the_two_recipes_utils_do_not_collide():
     assert "utils" not in sys.modules or sys.modules["utils"] not in (ibrl, rlpd)
 
 
+BC_COEFS = {"rlpd_td3_bc": 0.1, "rlpd_td3_bc1": 1.0}  # the grid's RLPD+BC agents' imitation weights
+
+
 def test_reward_hacking_cells_compose():
     """Every cell of recipes/experiments/reward_hacking.py (each algo x reward source) composes to a config with
     its overrides applied: the shared config groups keep the override paths the grid builds its cells from."""
@@ -167,10 +170,11 @@ def test_reward_hacking_cells_compose():
         assert CONFIGS[algo] == (script, config[1] if config else "config")
         for source in grid.SOURCES:
             cmd = grid.cell_command(algo, "drawer-open", source, 3, args, Path("/tmp/cell"), Path("/tmp/demos"))
-            overrides = [o for o in cmd[2 + min(len(config), 2):] if not o.startswith("hydra.")]
+            # the overrides, the agent's own (rlpd_td3_bc1's bc_coef) included; not "--config-name NAME"
+            overrides = [o for o in cmd[2:] if "=" in o and not o.startswith("hydra.")]
             cfg = _compose(algo, overrides)
-            assert cfg.optim.get("bc_coef", None) == {"rlpd_td3_bc": 0.1, "rlpd_td3_bc1": 1.0}.get(
-                algo, cfg.optim.get("bc_coef", None)), algo
+            if algo in BC_COEFS:
+                assert cfg.optim.bc_coef == BC_COEFS[algo], algo
             assert (cfg.env.task, cfg.env.seed, cfg.collector.total_frames) == ("metaworld/drawer-open", 3, 300)
             assert (cfg.eval.every_frames, cfg.eval.episodes, cfg.logger.log_dir) == (100, 2, "/tmp/cell")
             assert cfg.demos.path == "/tmp/demos" and cfg.demos.num_demos == 7 and cfg.env.time_feature is True
