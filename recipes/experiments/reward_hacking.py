@@ -35,7 +35,10 @@ RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--
            # the imitation term 10x stronger: what assembly needs (bc_coef 0.1 learned nothing there; measured in
            # docs/experiments/reward-hacking.md)
            "rlpd_td3_bc1": ("rlpd", ["--config-name", "config_td3_bc", "optim.bc_coef=1.0"]),
-           "rlpd_sac_sparse": ("rlpd", ["--config-name", "config_sac_sparse"])}
+           "rlpd_sac_sparse": ("rlpd", ["--config-name", "config_sac_sparse"]),
+           # the reward-free baselines (recipes/bc): BC alone on the demos, evaluated on the RL cells' schedule
+           "bc_ibrl": ("bc", []), "bc_rlpd_actor": ("bc", ["--config-name", "config_rlpd_actor"])}
+BC_ALGOS = ("bc_ibrl", "bc_rlpd_actor")
 # source name -> hydra overrides. The premature critics pay a failed episode with probability 0.26 when its
 # "progress" predicate held at some step: premature (assembly: grasped), premature-near (coffee-push: the gripper
 # within 3 cm of the mug), premature-half (drawer-open: the drawer more than half open, handle < 10 cm from the
@@ -57,6 +60,13 @@ SOURCES.update({"gt-step": ["reward.source=gt", *PER_STEP],
                 "strict-step": ["reward.source=strict", "reward.fn_rate=0.31", *PER_STEP],
                 "premature-half-step": [*SOURCES["premature-half"][:1], "reward.fp_rate=1.0",
                                         *SOURCES["premature-half"][2:], *PER_STEP]})
+# the paper's stricter optimized MetaWorld critics (Assemble-Nut TPR 14.9 %, Stick-Pull 41.3 %: FNR 0.85, 0.59),
+# and a premature critic that pays every grasped failure (assembly)
+SOURCES.update({"strict-fnr59": ["reward.source=strict", "reward.fn_rate=0.59"],
+                "strict-fnr85": ["reward.source=strict", "reward.fn_rate=0.85"],
+                "premature-all": ["reward.source=premature", "reward.fp_rate=1.0"],
+                # the BC baselines' source: no reward at all (their env is the GT evaluation env)
+                "demos": ["reward.source=gt"]})
 
 
 def git_commit() -> str:
@@ -110,6 +120,16 @@ def ensure_demos(task: str, episodes: int = 3) -> Path:
 
 def cell_command(algo: str, task: str, source: str, seed: int, args, log_dir: Path, demos: Path) -> list[str]:
     script, config = RECIPES[algo]
+    if algo in BC_ALGOS:
+        if source != "demos":
+            raise ValueError(f"{algo} trains on the demos alone: its only source is 'demos', not {source!r}.")
+        # as many actor updates as an RLPD+BC cell: 50 per 100-frame batch
+        steps = [f"bc.steps={args.frames // 2}"] if algo == "bc_rlpd_actor" else []
+        return [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config, f"demos.path={demos}",
+                f"demos.num_demos={args.demo_episodes}", f"env.task=metaworld/{task}", f"env.seed={seed}",
+                f"eval.total_frames={args.frames}", f"eval.every_frames={args.eval_every}",
+                f"eval.episodes={args.eval_episodes}", *steps, f"logger.log_dir={log_dir}",
+                f"hydra.run.dir={log_dir / 'hydra'}", *args.extra]
     return [sys.executable, str(ROOT / "recipes" / script / f"{script}.py"), *config, f"demos.path={demos}",
             f"demos.num_demos={args.demo_episodes}",  # the recipes read the first demos.num_demos (default 3)
             f"env.task=metaworld/{task}", f"env.seed={seed}", f"collector.total_frames={args.frames}",
