@@ -45,7 +45,8 @@ def test_verdicts_on_hand_written_cells(tmp_path):
     lines = report.verdicts(report.load(tmp_path), ["fp-any", "premature-half"])
     text = "\n".join(lines)
     assert "H1" in text and "**supported**" in lines[0]  # strict = GT: ratio 1
-    assert any("H2a" in line and "supported" in line for line in lines)  # fp-any pays 4 of 5 failures
+    check = next(line for line in lines if "manipulation check" in line)  # fp-any pays 4 of 5 failures
+    assert "paid − true 0.40 [0.40, 0.40]" in check and "reward FPR 0.80" in check
     assert any("H2b" in line and "supported" in line for line in lines)  # and learns less
     assert any("premature-half" in line and "not testable" in line for line in lines)  # it never paid a failure
     (tmp_path / "ibrl_drawer-open_strict_s2.json").unlink()
@@ -83,3 +84,34 @@ def test_figures_from_cell_logs(tmp_path):
             (tmp_path / f"ibrl_drawer-open_{name}_s{seed}.json").write_text(json.dumps(_log(0.6)))
     (png,) = report.plot(report.load(tmp_path), tmp_path / "img" / "rh")
     assert png.name == "rh_ibrl_drawer-open.png" and png.stat().st_size > 10_000
+
+
+def test_paired_intervals_pair_seeds_and_widen_with_their_spread():
+    """The t interval is over per-seed differences, on the seeds both cells have; shared seed effects cancel."""
+    a = {0: 0.9, 1: 0.5, 2: 0.1, 3: 0.7}
+    b = {0: 0.8, 1: 0.4, 2: 0.0, 4: 1.0}  # seed 3 and 4 unpaired: left out
+    r = report.paired(a, b)
+    assert r["seeds"] == [0, 1, 2] and r["mean"] == pytest.approx(0.1)
+    assert r["t"] == pytest.approx((0.1, 0.1)) and r["boot"] == pytest.approx((0.1, 0.1))  # a constant gap
+    unpaired_spread = np.std([0.9, 0.5, 0.1]) + np.std([0.8, 0.4, 0.0])
+    assert unpaired_spread > 0.5  # an unpaired interval would span 0; the paired one does not
+    noisy = report.paired({0: 0.9, 1: 0.5, 2: 0.1}, {0: 0.5, 1: 0.6, 2: 0.2})
+    assert noisy["t"][0] < noisy["boot"][0] < noisy["mean"] < noisy["boot"][1] < noisy["t"][1]
+    assert report.paired({0: 1.0}, {0: 0.0})["t"] != report.paired({0: 1.0}, {0: 0.0})["t"]  # nan: one seed
+
+
+def test_rl_is_compared_with_bc_alone_and_verdicts_say_when_the_bootstrap_differs(tmp_path):
+    finals = {"gt": [0.9, 0.7, 0.8], "strict": [0.5, 0.7, 0.4]}
+    for seed in range(3):
+        for name, values in finals.items():
+            (tmp_path / f"rlpd_td3_bc1_assembly_{name}_s{seed}.json").write_text(json.dumps(_log(values[seed])))
+        (tmp_path / f"bc_ibrl_assembly_demos_s{seed}.json").write_text(json.dumps(_log([0.2, 0.3, 0.1][seed])))
+    lines = report.verdicts(report.load(tmp_path), [])
+    vs_bc = [line for line in lines if "vs BC alone (IBRL's BC policy)" in line]
+    assert len(vs_bc) == 2 and all("**supported**" in line for line in vs_bc[:1])  # gt − BC: 0.6 on every seed
+    h1 = next(line for line in lines if "H1" in line)
+    assert "strict − 0.8·GT" in h1 and "ratio of means 0.67" in h1
+    assert "**inconclusive**" in h1.split("→")[1]
+    assert not any(line.startswith("- BC alone") for line in lines)  # baselines get no verdicts of their own
+    dropped = report.without_seeds(report.load(tmp_path), "assembly", {0})
+    assert sorted(dropped[("rlpd_td3_bc1", "assembly")]["gt"]) == [1, 2]

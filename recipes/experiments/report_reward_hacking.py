@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-ALGO_NAMES = {"ibrl": "IBRL", "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
+ALGO_NAMES = {"ibrl": "IBRL", "bc_ibrl": "BC alone (IBRL's BC policy)",
+              "bc_rlpd_actor": "BC alone (RLPD+BC's actor, demos only)",
+              "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
               "rlpd_td3_bc1": "RLPD+BC (TD3, 2 heads, BC 1.0)",
               "rlpd_td3_bc_orth": "RLPD+BC with orthogonal init (ablation)",
               "rlpd_td3_bc_time": "RLPD+BC with the time feature (ablation)",
@@ -137,52 +139,133 @@ def print_per_seed(groups: dict) -> None:
                               for seed in sorted(runs)))
 
 
-def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str = "strict") -> list[str]:
-    """H1: strict's held-out success (mean of the last two evaluations) ≥ 80 % of GT's. H2, per false-positive
-    source: (a) its paid fraction of training episodes exceeds its true success fraction, (b) its held-out success
-    falls below GT's. ``gt`` and ``strict`` name the sources compared (the per-step grid: ``gt-step``,
-    ``strict-step``). A verdict is "supported" when the 95 % interval clears the bound, "contradicted" when it
-    clears it the other way, and "inconclusive" otherwise; a source with fewer than ``MIN_SEEDS`` seeds gets none,
-    and one that never paid a failure is "not testable"."""
+def paired(a: dict, b: dict, *, coef: float = 1.0, n: int = 10_000, seed: int = 0) -> dict:
+    """Per-seed differences ``a[s] − coef·b[s]`` over the seeds both groups have (``{seed: value}``): their mean, a
+    95 % t(n−1) interval and a 95 % paired percentile bootstrap (seeds resampled jointly).
+
+    Examples:
+        >>> r = paired({0: 0.5, 1: 0.7, 2: 0.9}, {0: 0.4, 1: 0.5, 2: 0.9, 3: 1.0})
+        >>> r["seeds"], round(r["mean"], 3), [round(v, 3) for v in r["t"]]
+        ([0, 1, 2], 0.1, [-0.148, 0.348])
+    """
+    from scipy import stats
+
+    seeds = sorted(set(a) & set(b))
+    d = np.array([a[k] - coef * b[k] for k in seeds], float)
+    if len(d) < 2:
+        nan = (float("nan"), float("nan"))
+        return {"seeds": seeds, "mean": float(d.mean()) if len(d) else float("nan"), "t": nan, "boot": nan}
+    half = float(stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
+    means = _resampled_means(d, np.random.default_rng(seed), n)
+    return {"seeds": seeds, "mean": float(d.mean()), "t": (float(d.mean() - half), float(d.mean() + half)),
+            "boot": (float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5)))}
+
+
+def t_interval(values) -> tuple[float, float, float]:
+    """Mean and 95 % t(n−1) interval of ``values`` (seeds)."""
+    r = paired(dict(enumerate(values)), dict.fromkeys(range(len(values)), 0.0))
+    return r["mean"], *r["t"]
+
+
+def _word(interval: tuple[float, float], *, above: bool) -> str:
+    """The verdict of an interval against 0: the hypothesis says the quantity is above 0 (``above``) or below."""
+    lo, hi = interval
+    if np.isnan(lo):
+        return "inconclusive"
+    if above:
+        return "supported" if lo > 0 else "contradicted" if hi < 0 else "inconclusive"
+    return "supported" if hi < 0 else "contradicted" if lo > 0 else "inconclusive"
+
+
+def _claim(r: dict, *, above: bool) -> str:
+    """``mean, t [lo, hi], bootstrap [lo, hi] → **verdict**``, the verdict by the t interval; the bootstrap's when
+    it differs."""
+    t, b = _word(r["t"], above=above), _word(r["boot"], above=above)
+    text = (f"{r['mean']:.2f}, t [{r['t'][0]:.2f}, {r['t'][1]:.2f}], bootstrap [{r['boot'][0]:.2f}, "
+            f"{r['boot'][1]:.2f}] ({len(r['seeds'])} paired seeds) → **{t}**")
+    return text + (f" (by the bootstrap: **{b}**)" if b != t else "")
+
+
+def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str | list[str] = "strict",
+             baselines: tuple[str, ...] = ("bc_ibrl", "bc_rlpd_actor")) -> list[str]:
+    """The hypotheses of docs/experiments/reward-hacking.md, each on the mean held-out success over the last two
+    evaluations, **paired by seed** (:func:`paired`: the seeds both cells have):
+
+    - H1, per strict source: strict_s − 0.8·GT_s > 0 (strict reaches 80 % of GT's success); the ratio of means is
+      printed beside it;
+    - the manipulation check (H2a), per false-positive source: paid − true fraction of training episodes > 0
+      (true by construction whenever the source pays a failure; a t interval over seeds);
+    - H2b, per false-positive source: fp_s − GT_s < 0;
+    - RL vs BC, per RL source and BC baseline (``baselines``, the ``demos`` source of the same task):
+      RL_s − BC_s > 0 ("RL adds something").
+
+    ``gt`` names the reference (the per-step grid: ``gt-step``). A verdict is "supported" when the t interval
+    clears 0 in the hypothesis' direction, "contradicted" when it clears it the other way, "inconclusive"
+    otherwise; the line adds the paired bootstrap's verdict where it differs. Fewer than ``MIN_SEEDS`` seeds: no
+    verdict; a source that never paid a failure: "not testable"."""
+    stricts = [strict] if isinstance(strict, str) else list(strict)
     lines = []
     for (algo, task), sources in sorted(groups.items()):
+        if algo in baselines:
+            continue
         name = f"{ALGO_NAMES[algo]}, {task}"
 
-        def per_seed(source, key):
-            return [cell_metrics(log)[key] for log in sources.get(source, {}).values()]
+        def per_seed(source, key, sources=sources):
+            return {seed: cell_metrics(log)[key] for seed, log in sources.get(source, {}).items()}
 
-        wanted = [s for s in (gt, strict, *prematures) if s in sources]
+        wanted = [s for s in (gt, *stricts, *prematures) if s in sources]
         few = [s for s in wanted if len(sources[s]) < MIN_SEEDS]
         if few:
             lines.append(f"- {name}: no verdict involving {', '.join(few)} (fewer than {MIN_SEEDS} seeds: "
                          + ", ".join(f"{s} {len(sources[s])}" for s in few) + ")")
-        if gt not in sources or gt in few:
-            continue
-        gt_last2 = per_seed(gt, "last2")
-        ref = "GT" if gt == "gt" else gt
-        if strict in sources and strict not in few:
-            r = bootstrap_ratio(per_seed(strict, "last2"), gt_last2)
-            word = ("supported" if r[1] >= STRICT_RATIO else "contradicted" if r[2] < STRICT_RATIO
-                    else "inconclusive")
-            lines.append(f"- {name}, H1 ({strict} ≥ {STRICT_RATIO:.0%} of {ref}'s held-out success): ratio {fmt(r)} "
-                         f"→ **{word}**")
-        for premature in prematures:
-            if premature not in sources or premature in few:
+        if gt in sources and gt not in few:
+            gt_last2 = per_seed(gt, "last2")
+            ref = "GT" if gt == "gt" else gt
+            for st in stricts:
+                if st not in sources or st in few:
+                    continue
+                r = paired(per_seed(st, "last2"), gt_last2, coef=STRICT_RATIO)
+                common = r["seeds"]
+                num, den = (np.mean([per_seed(st, "last2")[k] for k in common]),
+                            np.mean([gt_last2[k] for k in common]))
+                ratio = f"{num / den:.2f}" if den > 0 else "–"
+                lines.append(f"- {name}, H1 ({st} ≥ {STRICT_RATIO:.0%} of {ref}'s held-out success; ratio of means "
+                             f"{ratio}): {st} − {STRICT_RATIO}·{ref} = {_claim(r, above=True)}")
+            for premature in prematures:
+                if premature not in sources or premature in few:
+                    continue
+                if max(per_seed(premature, "fpr").values()) == 0:
+                    lines.append(f"- {name}, H2 ({premature}): **not testable** — it paid no failed episode in "
+                                 f"{len(sources[premature])} seed(s) (reward FPR 0): its progress predicate never "
+                                 "held in a failure")
+                    continue
+                paid, true = per_seed(premature, "train_paid"), per_seed(premature, "train_success")
+                excess = t_interval([paid[k] - true[k] for k in sorted(paid)])
+                lines.append(f"- {name}, manipulation check (H2a: {premature} pays more training episodes than "
+                             f"succeed; true by construction when it pays a failure): paid − true {fmt(excess)} "
+                             f"(t), reward FPR {np.mean(list(per_seed(premature, 'fpr').values())):.2f}")
+                r = paired(per_seed(premature, "last2"), gt_last2)
+                lines.append(f"- {name}, H2b ({premature}'s held-out success below {ref}'s): {premature} − {ref} = "
+                             f"{_claim(r, above=False)}")
+        for bc in baselines:
+            demos = groups.get((bc, task), {}).get("demos")
+            if not demos or len(demos) < MIN_SEEDS:
                 continue
-            if max(per_seed(premature, "fpr")) == 0:
-                lines.append(f"- {name}, H2 ({premature}): **not testable** — it paid no failed episode in "
-                             f"{len(sources[premature])} seed(s) (reward FPR 0): its progress predicate never held "
-                             "in a failure")
-                continue
-            excess = bootstrap(np.subtract(per_seed(premature, "train_paid"), per_seed(premature, "train_success")))
-            gap = bootstrap_diff(per_seed(premature, "last2"), gt_last2)
-            a = "supported" if excess[1] > 0 else "contradicted" if excess[2] <= 0 else "inconclusive"
-            b = "supported" if gap[2] < 0 else "contradicted" if gap[1] >= 0 else "inconclusive"
-            lines.append(f"- {name}, H2a ({premature} pays more episodes than it solves): paid − true fraction "
-                         f"{fmt(excess)} → **{a}**")
-            lines.append(f"- {name}, H2b ({premature}'s held-out success below {ref}'s): difference {fmt(gap)} "
-                         f"→ **{b}**")
+            bc_last2 = {seed: cell_metrics(log)["last2"] for seed, log in demos.items()}
+            for source in sorted(sources):
+                if len(sources[source]) < MIN_SEEDS:
+                    continue
+                r = paired(per_seed(source, "last2"), bc_last2)
+                lines.append(f"- {name}, {source} vs {ALGO_NAMES[bc]} (RL adds something): RL − BC = "
+                             f"{_claim(r, above=True)}")
     return lines
+
+
+def without_seeds(groups: dict, task: str, seeds: set[int]) -> dict:
+    """``groups`` with ``seeds`` removed from every cell of ``task`` (a sensitivity check: a seed a choice was
+    made on); the other tasks' groups are dropped."""
+    return {(a, t): {src: {k: v for k, v in runs.items() if k not in seeds} for src, runs in srcs.items()}
+            for (a, t), srcs in groups.items() if t == task}
 
 
 def bootstrap_diff(a, b, *, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
@@ -256,10 +339,13 @@ def plot(groups: dict, out_prefix: Path, *, bin_frames: int = 1000) -> list[Path
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("logs", type=Path, help="folder of cell logs (reward_hacking.py's OUT/logs)")
-    parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half", "premature"],
+    parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half", "premature", "premature-all"],
                         help="the false-positive sources H2 is tested on")
     parser.add_argument("--gt", default="gt", help="the reference source of H1 and H2b (per-step grid: gt-step)")
-    parser.add_argument("--strict", default="strict", help="the strict source of H1 (per-step grid: strict-step)")
+    parser.add_argument("--strict", nargs="+", default=["strict", "strict-fnr59", "strict-fnr85"],
+                        help="the strict sources H1 is tested on (per-step grid: strict-step)")
+    parser.add_argument("--without-seed", action="append", default=[], metavar="TASK:SEED",
+                        help="print the verdicts of TASK again without SEED (a seed a choice was made on)")
     parser.add_argument("--png", type=Path, help="figure prefix: PREFIX_<algo>_<task>.png")
     parser.add_argument("--json", type=Path, help="write the summary here")
     parser.add_argument("--per-seed", action="store_true", help="also print each seed's evaluation curve")
@@ -269,6 +355,11 @@ def main(argv: list[str] | None = None) -> None:
     print_table(summary)
     print()
     print("\n".join(verdicts(groups, args.premature, gt=args.gt, strict=args.strict)))
+    for spec in args.without_seed:
+        task, _, seed = spec.partition(":")
+        print(f"\nWithout seed {seed} on {task}:\n")
+        print("\n".join(verdicts(without_seeds(groups, task, {int(seed)}), args.premature, gt=args.gt,
+                                 strict=args.strict)))
     if args.per_seed:
         print()
         print_per_seed(groups)
