@@ -46,6 +46,12 @@ def test_collect_end_to_end_prints_what_it_did(tmp_path):
                           "--no-shadows", "--max-steps", "40"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "wrote 1 demos of metaworld/coffee-push" in res.stdout and "0 of 1" in res.stdout
+    from torchrl_d2r.data import read_demo_episodes
+
+    (episode,) = read_demo_episodes(out, progress=False)  # what it wrote, read back by lerobot
+    assert len(episode) == 40 and episode.success[-1] and episode.action.shape == (40, 4)
+    assert episode.images and all(v.shape[0] == 40 and v.dtype.name == "uint8" for v in episode.images.values())
+    assert episode.task  # the language instruction is stored with the episode
     res = subprocess.run([D2R, "collect", "--task", "metaworld/coffee-push", "--episodes", "1", "--out", str(out),
                           "--no-shadows", "--max-steps", "40", "--overwrite"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr

@@ -18,7 +18,9 @@ def test_gpu_check_without_cuda_says_so_and_exits_0(capsys):
 
 
 def test_gpu_check_precision_table_on_the_tiny_model(tiny_vlm_path):
+    """On the CPU the shared-prefix path decides as the plain one in bf16, and bf16 stays within the tolerance
+    of fp32: the check's own verdicts, which a broken prefix cache or a wrong dtype would turn."""
     rows = gpu_check.vlm_check(tiny_vlm_path, device="cpu")
-    assert "identical" in rows[2] or "DIFFERENT" in rows[2]
+    assert rows[2].endswith("| identical |"), rows[2]
     worst = float(rows[3].split("|")[2].split()[0])
-    assert 0.0 <= worst <= 1.0
+    assert 0.0 < worst <= gpu_check.BF16_TOL and "(ok)" in rows[3], rows[3]  # > 0: bf16 really ran

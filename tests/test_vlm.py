@@ -1,6 +1,8 @@
 """The in-process transformers backend on the tiny random-weight Qwen3-VL (real architecture)."""
 from __future__ import annotations
 
+import dataclasses
+
 import subprocess
 import sys
 import warnings
@@ -115,7 +117,11 @@ def test_score_instructions_equals_scoring_each_instruction(tiny_vlm):
 def test_generate_is_seeded(tiny_vlm):
     q = _query(2)
     s = SamplingParams(max_new_tokens=6, temperature=1.3, top_p=0.97, top_k=50, seed=7)
-    assert tiny_vlm.generate([q], s) == tiny_vlm.generate([q], s)
+    first = tiny_vlm.generate([q], s)
+    torch.manual_seed(1234)  # the global RNG moved: a seeded request must not depend on it
+    assert tiny_vlm.generate([q], s) == first
+    others = {tuple(tiny_vlm.generate([q], dataclasses.replace(s, seed=k))) for k in range(8, 14)}
+    assert len(others | {tuple(first)}) > 1  # the seed is used: other seeds sample other text
     assert isinstance(tiny_vlm.generate([q, q], SamplingParams(max_new_tokens=3))[1], str)
 
 

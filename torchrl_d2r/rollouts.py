@@ -14,11 +14,11 @@ from torchrl_d2r.transforms import RewardHackingMonitor
 __all__ = ["evaluate_policy", "evaluate_success", "warm_up", "EpisodeLog", "batch_metrics"]
 
 
-@torch.no_grad()
 def _episode_length(env) -> int:
     return env.base_env.max_steps if hasattr(env, "base_env") else env.max_steps
 
 
+@torch.no_grad()
 def evaluate_policy(env, policy, episodes: int) -> dict[str, float]:
     """GT success over ``episodes`` deterministic rollouts of the full fixed length, by two metrics:
     ``success_rate`` — success at the last step (the paper's fixed-length setting, what its reward pays) — and

@@ -15,6 +15,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_d2r.envs.gl import ensure_headless_gl
+
 __all__ = ["RewardMode", "REWARD_MODES", "CameraConfig", "FixedLengthSimEnv"]
 
 # Envs holding GL renderers. Closing them before interpreter teardown avoids EGL tracebacks from
@@ -125,6 +127,8 @@ class FixedLengthSimEnv(EnvBase):
             if cam is not None:
                 self._check_camera(cam.camera)
                 self.cameras[key] = cam
+        if self.cameras:
+            ensure_headless_gl()  # fails here, at construction, when no GL context can work
         self._renderers: dict[int, tuple] = {}  # size -> (model, mujoco.Renderer)
         self._critic_steps: frozenset[int] | None = None  # None: render the critic camera at every step
         self._t = 0
@@ -230,6 +234,7 @@ class FixedLengthSimEnv(EnvBase):
             # parent process) opens no GL context; rebuilt if the simulator replaced its model.
             if entry is not None:
                 entry[1].close()
+            ensure_headless_gl()  # mujoco may have been imported before torchrl_d2r chose EGL
             entry = self._renderers[size] = (model, mujoco.Renderer(model, height=size, width=size))
             _track_renderers(self)
         renderer = entry[1]
