@@ -78,7 +78,7 @@ def critic_user_prompt(instruction: str, *, reasoning: bool = False) -> str:
 
 
 def parse_final_binary(text: str | None) -> int | None:
-    """The final answer of a reasoning reply: the last "0" or "1" standing alone on the last non-empty line
+    r"""The final answer of a reasoning reply: the last "0" or "1" standing alone on the last non-empty line
     (optionally after "Answer:"), or ``None``.
 
     Examples:
