@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "optim": {"critics", "data", "vlm"},
     "rollouts": {"transforms"},
     "collectors": {"vlm"},  # TorchRL's collectors with episode labeling in the trainer (issue 20 §2)
-    "reward_sources": {"critics", "data", "envs", "frame_indices", "optim", "transforms", "vlm"},
+    "reward_sources": {"critics", "data", "envs", "frame_indices", "transforms", "vlm"},
     "cli": {"critics", "data", "envs", "frame_indices", "optim", "reward_sources", "rollouts", "testing",
             "transforms", "vlm"},
 }

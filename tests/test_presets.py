@@ -157,3 +157,22 @@ def test_recipe_reward_config_takes_a_preset(tiny_vlm_path, tmp_path):
                                         task="metaworld/coffee-push")
     assert t.instruction == preset("metaworld/coffee-push#2")
     assert from_run.instruction == "Is the mug under the machine?"
+
+
+def test_run_instruction_reads_best_json(tmp_path):
+    """``instruction="run:PATH"`` is the optimized prompt of a run, wherever ``preset:`` is accepted."""
+    import json
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.critics.presets import resolve_instruction
+    from torchrl_d2r.testing import LastFrameBrightnessBackend
+
+    (tmp_path / "best.json").write_text(json.dumps({"instruction": "Output 1 if the lid is on the box."}))
+    assert resolve_instruction(f"run:{tmp_path}") == "Output 1 if the lid is on the box."
+    assert resolve_instruction(f"run:{tmp_path / 'best.json'}") == "Output 1 if the lid is on the box."
+    critic = VLMSuccessDetector(LastFrameBrightnessBackend(), instruction=f"run:{tmp_path}")
+    assert critic.instruction == "Output 1 if the lid is on the box."
+    with pytest.raises(FileNotFoundError, match="best.json does not exist"):
+        resolve_instruction(f"run:{tmp_path / 'elsewhere'}")
+    with pytest.raises(ValueError, match="names no run"):
+        resolve_instruction("run:")

@@ -143,7 +143,7 @@ def vlm_reward_transform(reward: RewardSourceConfig | Mapping[str, Any], *, task
     task_text = get_task_info(task).instruction
     instruction = reward.instruction
     if reward.best_json:
-        from torchrl_d2r.optim import read_best_instruction
+        from torchrl_d2r.critics.best_json import read_best_instruction
 
         instruction = read_best_instruction(reward.best_json)
     if not instruction:

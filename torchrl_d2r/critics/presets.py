@@ -9,8 +9,8 @@ instruction before optimization.
 
 Wherever an instruction is accepted (``d2r evaluate --instruction``, ``d2r optimize
 --initial-instruction``, :class:`~torchrl_d2r.transforms.VLMRewardTransform`, the recipes'
-``reward.instruction``), ``"preset:NAME"`` stands for the preset's text
-(:func:`resolve_instruction`).
+``reward.instruction``), ``"preset:NAME"`` stands for the preset's text, and ``"run:PATH"`` for the optimized
+instruction of a ``d2r optimize`` run (its directory or its ``best.json``) (:func:`resolve_instruction`).
 """
 from __future__ import annotations
 
@@ -20,9 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PRESET_PREFIX", "Preset", "list_presets", "get_preset", "preset", "resolve_instruction"]
+__all__ = ["PRESET_PREFIX", "RUN_PREFIX", "Preset", "list_presets", "get_preset", "preset", "resolve_instruction"]
 
 PRESET_PREFIX = "preset:"
+RUN_PREFIX = "run:"
 _DATA = Path(__file__).with_name("presets.json")
 
 
@@ -101,13 +102,17 @@ def preset(name: str) -> str:
 
 
 def resolve_instruction(text: str | None) -> str | None:
-    """Maps ``"preset:NAME"`` to the preset's text; any other string (and ``None``) passes through unchanged.
+    """Maps ``"preset:NAME"`` to the preset's text and ``"run:PATH"`` to the optimized instruction of a
+    ``d2r optimize`` run (``PATH``: its directory or its ``best.json``); any other string (and ``None``) passes
+    through unchanged.
 
     Args:
-        text: an instruction, or ``"preset:NAME"``.
+        text: an instruction, ``"preset:NAME"`` or ``"run:PATH"``.
 
     Raises:
-        ValueError: ``"preset:NAME"`` with an unknown name (listing the known ones).
+        ValueError: ``"preset:NAME"`` with an unknown name (listing the known ones), or a ``best.json`` without
+            an instruction.
+        FileNotFoundError: ``"run:PATH"`` where no ``best.json`` is.
 
     Examples:
         >>> resolve_instruction("preset:metaworld/box-close#3").startswith('Output "1" if in the last frame')
@@ -117,4 +122,12 @@ def resolve_instruction(text: str | None) -> str | None:
     """
     if text is not None and text.startswith(PRESET_PREFIX):
         return preset(text)
+    if text is not None and text.startswith(RUN_PREFIX):
+        from torchrl_d2r.critics.best_json import read_best_instruction
+
+        path = text[len(RUN_PREFIX):].strip()
+        if not path:
+            raise ValueError('instruction "run:" names no run: use "run:PATH" with a `d2r optimize` run directory '
+                             "or its best.json.")
+        return read_best_instruction(path)
     return text

@@ -14,52 +14,17 @@ from typing import Literal
 import numpy as np
 from tqdm.auto import tqdm
 
+from torchrl_d2r.critics.best_json import BEST_JSON, read_best_instruction
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset
 from torchrl_d2r.optim.evaluate import (Evaluation, RaceRejection, evaluate_instruction, fit_critic_caches,
                                         race_instruction)
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
+from torchrl_d2r.optim.run_lock import RunDirectoryLock
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
 
 __all__ = ["OptimizerSettings", "RunResult", "OptimizationResult", "Demo2RewardOptimizer", "BEST_JSON",
            "read_best_instruction"]
-
-#: the file of a run directory that holds the optimized instruction (and its confusion matrices, the settings).
-BEST_JSON = "best.json"
-
-
-def read_best_instruction(run: str | Path) -> str:
-    """The optimized instruction of a ``d2r optimize`` run: its ``best.json``'s ``"instruction"``.
-
-    The one reader of ``best.json`` (``d2r evaluate --run``, the recipes' ``reward.best_json``).
-
-    Args:
-        run: the run directory, or its ``best.json`` itself.
-
-    Raises:
-        FileNotFoundError: no such file (a run writes ``best.json`` when its last restart finishes).
-        ValueError: the file is not JSON or holds no instruction.
-
-    Examples:
-        >>> instruction = read_best_instruction("outputs/runs/box-close")  # doctest: +SKIP
-    """
-    path = Path(run)
-    if path.is_dir() or not path.suffix:
-        path = path / BEST_JSON
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist: give a `d2r optimize` run directory (or its {BEST_JSON}); "
-                                f"a run writes {BEST_JSON} when its last restart finishes (rerun the same "
-                                "`d2r optimize` command to resume an interrupted one).")
-    try:
-        best = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise ValueError(f"{path}: not valid JSON ({err}); rerun `d2r optimize` on its run directory to "
-                         "rewrite it.") from err
-    instruction = best.get("instruction") if isinstance(best, dict) else None
-    if not isinstance(instruction, str) or not instruction.strip():
-        raise ValueError(f"{path} holds no \"instruction\" text: it is not a {BEST_JSON} written by `d2r optimize`.")
-    return instruction
-
 
 @dataclass
 class OptimizerSettings:
@@ -425,6 +390,16 @@ class Demo2RewardOptimizer:
                 lines.append(json.loads(line))
             except json.JSONDecodeError:  # a line cut by a kill: drop it and everything after
                 break
+        steps = [x.get("step") if isinstance(x, dict) else None for x in lines]
+        if steps != list(range(len(steps))):
+            seen, dup = set(), []
+            for k in steps:
+                (dup.append(k) if k in seen else seen.add(k))
+            missing = sorted(set(range(max((k for k in steps if isinstance(k, int)), default=-1) + 1)) - seen)
+            raise ValueError(f"{path}: the step log is damaged (steps must be 0, 1, 2, ... once each; duplicated: "
+                             f"{sorted(set(dup)) or 'none'}, missing: {missing or 'none'}), as when two processes "
+                             "wrote the same run directory. Start a new run directory, or delete this run's "
+                             "folder to run it again.")
         path.write_text("".join(json.dumps(x) + "\n" for x in lines))
         return lines
 
@@ -471,6 +446,8 @@ class Demo2RewardOptimizer:
                 log.write(json.dumps(entry) + "\n")
                 log.flush()
             start = done[-1]["step"] + 1 if done else 1
+            if done and start <= s.steps:
+                tqdm.write(f"resuming {self.run_dir / 'runs' / name} from step {start}")
             if bar is not None:
                 bar.update(start - 1)
             for step in range(start, s.steps + 1):
@@ -543,7 +520,12 @@ class Demo2RewardOptimizer:
                 raise
 
     def run(self) -> OptimizationResult:
-        """All runs (resuming any that are partly done), then ``best.json``."""
+        """All runs (resuming any that are partly done), then ``best.json``; the run directory is locked for the
+        whole run (:class:`~torchrl_d2r.optim.run_lock.RunDirectoryLock`: a second process is refused)."""
+        with RunDirectoryLock(self.run_dir):
+            return self._run_locked()
+
+    def _run_locked(self) -> OptimizationResult:
         s = self.settings
         self.run_dir.mkdir(parents=True, exist_ok=True)
         settings_path = self.run_dir / "settings.json"
