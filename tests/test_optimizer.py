@@ -225,6 +225,40 @@ def test_a_run_directory_refuses_other_settings(tmp_path):
         other.run()
 
 
+def test_a_run_directory_belongs_to_one_process(tmp_path):
+    """A second optimizer on a run directory that is being written is refused, naming the holder; the lock goes
+    with the run, so the next process may resume."""
+    from torchrl_d2r.optim.run_lock import RunDirectoryBusy, RunDirectoryLock
+
+    opt, _ = _setup(tmp_path, [GOOD, STRICT], steps=2)
+    with RunDirectoryLock(opt.run_dir):  # what a running `d2r optimize` holds
+        with pytest.raises(RunDirectoryBusy, match=r"is in use by process \d+ on .* wait for it"):
+            opt.run()
+    assert not (opt.run_dir / "runs" / "meta0_restart0" / "steps.jsonl").exists()  # it wrote nothing
+    opt.run()
+    assert [x["step"] for x in _steps(opt)] == [0, 1, 2]
+
+
+def test_resume_refuses_a_damaged_step_log_and_says_where_it_resumes(tmp_path, capsys):
+    opt, (meta,) = _setup(tmp_path, [GOOD, STRICT, NEVER], steps=3)
+    meta.fail_after = 2
+    with pytest.raises(KeyboardInterrupt):
+        opt.run()
+    log = opt.run_dir / "runs" / "meta0_restart0" / "steps.jsonl"
+    good = log.read_text()
+    again, (meta2,) = _setup(tmp_path, [GOOD, STRICT, NEVER], steps=3)
+    meta2.count = 2
+    again.run()
+    assert f"resuming {opt.run_dir / 'runs' / 'meta0_restart0'} from step 3" in capsys.readouterr().out
+    lines = good.splitlines()
+    log.write_text("\n".join([lines[0], lines[0], *lines[1:]]) + "\n")  # two writers: step 0 twice
+    with pytest.raises(ValueError, match=r"damaged .* duplicated: \[0\], missing: none"):
+        _setup(tmp_path, [GOOD], steps=3)[0].run()
+    log.write_text("\n".join([lines[0], lines[2]]) + "\n")  # step 1 lost
+    with pytest.raises(ValueError, match=r"duplicated: none, missing: \[1\]"):
+        _setup(tmp_path, [GOOD], steps=3)[0].run()
+
+
 def test_evaluation_cost_is_counted(tmp_path):
     opt, _ = _setup(tmp_path, [STRICT, GOOD], steps=2)
     opt.run()
