@@ -105,3 +105,10 @@ def test_convert_robomimic_refuses_a_file_that_is_not_hdf5(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     rc = main(["convert-robomimic", str(tmp_path / "missing.hdf5"), "--out", str(tmp_path / "out")])
     assert rc == 2 and "missing.hdf5: no such file" in capsys.readouterr().err
+
+
+def test_an_empty_demos_path_is_refused_not_read_as_the_current_directory():
+    from torchrl_d2r.data.lerobot_io import check_demos_source
+
+    with pytest.raises(ValueError, match="--demos is empty"):
+        check_demos_source("")

@@ -95,6 +95,16 @@ def test_a_non_binary_answer_is_scored_from_logprobs_and_counted_malformed(fault
     assert vlm.stats.malformed == 1 and vlm.stats.retries == 0
 
 
+def test_the_answer_is_the_first_generated_token_as_in_process(faults):
+    """Content "1." whose first token is "1": the answer "1", well formed under the default rule."""
+    _, vlm = faults(["one_dot"])
+    r = vlm.score([_query()])[0]
+    assert r.answer == "1" and r.well_formed and r.p1 == pytest.approx(0.8)
+    assert vlm.stats.malformed == 0
+    out = VLMSuccessDetector(vlm, instruction="x", image_size=16)([np.zeros((2, 16, 16, 3), np.uint8)])
+    assert not out.malformed.any()
+
+
 def test_an_answer_without_either_digit_is_one_malformed_answer_not_a_fault(faults):
     srv, vlm = faults(["not01"])
     r = vlm.score([_query()])[0]

@@ -177,3 +177,15 @@ def test_a_non_digit_greedy_answer_on_the_tiny_model_counts_by_the_rule(tiny_vlm
     assert (official.counted_decisions()[bad] == ~labels[bad]).all() and not official.decisions[bad].any()
     assert (renorm.counted_decisions() == (renorm.p_success > 0.5)).all()
     assert official.confusion.fp + official.confusion.fn >= int(bad.sum())
+
+
+def test_a_missing_model_folder_says_so(tmp_path):
+    from torchrl_d2r.vlm import make_backend
+
+    with pytest.raises(FileNotFoundError, match="no such model folder .* does not exist"):
+        make_backend(str(tmp_path / "models" / "tiny"))
+    with pytest.raises(FileNotFoundError, match="no such model folder"):
+        make_backend("./outputs/nope")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(FileNotFoundError, match="is a file, not a model folder"):
+        make_backend(str(tmp_path / "file"))

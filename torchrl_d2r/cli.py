@@ -345,7 +345,8 @@ def _print_backend(backend) -> dict:
     from torchrl_d2r.vlm.base import backend_counters
 
     c = backend_counters(backend)
-    print(f"critic backend: {c['malformed']} malformed answers, {c['retries']} retries, {c['unscored']} unscored, "
+    print(f"critic backend: {c['malformed']} answers other than \"0\"/\"1\" (before the answer rule), "
+          f"{c['retries']} retries, {c['unscored']} unscored, "
           f"{c['queries_scored']} scored, {c['cache_hits']} from the score cache")
     return c
 

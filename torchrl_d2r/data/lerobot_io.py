@@ -229,6 +229,10 @@ def check_demos_source(source: str | Path) -> None:
         FileNotFoundError: a missing or empty folder, one with no dataset, or a hub id while offline.
         ValueError: a damaged file (named).
     """
+    if not str(source).strip():
+        raise ValueError("--demos is empty: give a LeRobot dataset folder (e.g. outputs/demos/metaworld_box-close, "
+                         "from `d2r collect`) or a hub repo id <user>/<name>; an empty path is not taken to mean "
+                         "the current directory.")
     if not _is_hub_id(source):
         check_lerobot_files(source)
         return

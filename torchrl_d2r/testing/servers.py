@@ -85,6 +85,10 @@ class FaultServer:
                 elif kind == "not01":  # a wordy answer with no 0/1 among the top tokens
                     self._json(200, {"choices": [{"message": {"content": "Yes"}, "logprobs": {"content": [
                         {"token": "Yes", "logprob": -0.01, "top_logprobs": [{"token": "Yes", "logprob": -0.01}]}]}}]})
+                elif kind == "one_dot":  # the content "1." whose first generated token is "1"
+                    choice = logprob_answer(0.8)["choices"][0]
+                    choice["message"]["content"] = "1."
+                    self._json(200, {"choices": [choice]})
                 elif kind == "answer2":  # a non-binary answer, but 0/1 present in the top logprobs
                     self._json(200, logprob_answer(0.3, answer="2"))
                 elif kind == "empty_length":  # no text (vLLM with max_tokens=1 says "length"), digits in the top

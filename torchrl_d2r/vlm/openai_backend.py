@@ -372,10 +372,17 @@ class OpenAIVLM(VLMBackend):
         # a real vLLM reports "length" when one token is asked for, so finish_reason tells nothing here.
         answer = (choice.get("message") or {}).get("content") or ""
         try:
-            top = choice["logprobs"]["content"][0]["top_logprobs"]
+            first = choice["logprobs"]["content"][0]
+            top = first["top_logprobs"]
         except (KeyError, IndexError, TypeError) as err:
             raise TransientError("the answer carries no logprobs (is the server started with logprobs enabled?)") \
                 from err
+        # The answer is the first generated token, as in process (the argmax of the next-token distribution): a
+        # content "1." whose first token is "1" is the answer "1" (docs/optimizer.md, "Only the first answer
+        # token is read"). An empty content stays empty (malformed), whatever token the logprobs name.
+        token = first.get("token") if isinstance(first, dict) else None
+        if isinstance(token, str) and token.strip() and answer.strip().startswith(token.strip()):
+            answer = token
         lp = {}
         for entry in top:
             token = str(entry.get("token", "")).strip()
