@@ -30,7 +30,8 @@ COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_suc
 # algo -> (recipe script, config name), as recipes/experiments/reward_hacking.py's RECIPES
 CONFIGS = {"ibrl": ("ibrl", "config"), "rlpd": ("rlpd", "config"), "rlpd_td3": ("rlpd", "config_td3"),
            "rlpd_td3_bc": ("rlpd", "config_td3_bc"), "rlpd_td3_bc1": ("rlpd", "config_td3_bc"),
-           "rlpd_sac_sparse": ("rlpd", "config_sac_sparse")}
+           "rlpd_sac_sparse": ("rlpd", "config_sac_sparse"), "bc_ibrl": ("bc", "config"),
+           "bc_rlpd_actor": ("bc", "config_rlpd_actor")}
 
 
 def _overrides(algo, source, demo_dataset, tmp_path, extra=()) -> list[str]:
@@ -168,7 +169,12 @@ def test_reward_hacking_cells_compose():
                                    extra=["env.time_feature=true"])
     for algo, (script, config) in grid.RECIPES.items():
         assert CONFIGS[algo] == (script, config[1] if config else "config")
+        if algo in grid.BC_ALGOS:
+            _check_bc_cell(grid, algo, args)
+            continue
         for source in grid.SOURCES:
+            if source == "demos":
+                continue  # the BC baselines' source
             cmd = grid.cell_command(algo, "drawer-open", source, 3, args, Path("/tmp/cell"), Path("/tmp/demos"))
             # the overrides, the agent's own (rlpd_td3_bc1's bc_coef) included; not "--config-name NAME"
             overrides = [o for o in cmd[2:] if "=" in o and not o.startswith("hydra.")]
@@ -181,6 +187,37 @@ def test_reward_hacking_cells_compose():
             for override in grid.SOURCES[source]:
                 key, value = override.split("=")
                 assert str(OmegaConf.select(cfg, key)) == value, (algo, source, key)
+
+
+def _check_bc_cell(grid, algo, args):
+    """A BC cell: the demos and the RL cells' evaluation schedule; RLPD+BC's actor gets an RL cell's updates."""
+    cmd = grid.cell_command(algo, "assembly", "demos", 2, args, Path("/tmp/cell"), Path("/tmp/demos"))
+    cfg = _compose(algo, [o for o in cmd[2:] if "=" in o and not o.startswith("hydra.")])
+    assert (cfg.env.task, cfg.env.seed, cfg.demos.path, cfg.demos.num_demos) == ("metaworld/assembly", 2,
+                                                                                 "/tmp/demos", 7)
+    assert (cfg.eval.total_frames, cfg.eval.every_frames, cfg.eval.episodes) == (300, 100, 2)
+    assert cfg.bc.steps == (150 if algo == "bc_rlpd_actor" else 2000)  # 50 actor updates per 100 frames
+    with pytest.raises(ValueError, match="its only source is 'demos'"):
+        grid.cell_command(algo, "assembly", "gt", 2, args, Path("/tmp/cell"), Path("/tmp/demos"))
+
+
+def test_bc_baseline_trains_and_evaluates_on_the_rl_schedule(demo_dataset, tmp_path):
+    """recipes/bc: BC alone on the demos writes what the grid records (summary, eval curves, empty episodes)."""
+    import recipes.bc.utils as bc
+
+    cfg = _compose("bc_ibrl", [f"demos.path={demo_dataset}", "env.task=metaworld/coffee-push", "env.max_steps=20",
+                               "env.shadows=false", "bc.steps=20", "eval.episodes=1", "eval.total_frames=200",
+                               "eval.every_frames=100", f"logger.log_dir={tmp_path / 'logs'}",
+                               "network.hidden=[32,32]"])
+    last = bc.train_bc(cfg)
+    (run,) = [p for p in (tmp_path / "logs").iterdir() if p.is_dir()]
+    assert (run / "episodes.jsonl").read_text() == ""
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final_eval_success"] == last["success_rate"] and summary["frames"] == 0
+    rows = next(run.glob("*/scalars/eval/success_rate.csv")).read_text().split()  # the CSV logger nests a run
+    assert [int(float(r.split(",")[0])) for r in rows] == [100, 100, 200]  # first batch, then every 100
+    with pytest.raises(ValueError, match="must be positive"):
+        bc.eval_frames(100, 0)
 
 
 def test_logger_group_swaps_the_backend():
