@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -257,3 +258,33 @@ def test_demo_transitions_reward_timing(demo_dataset):
     assert torch.equal(end["next", "reward"], (end["next", "done"] & end["next", "success"]).float())
     with pytest.raises(ValueError, match="reward_mode must be one of"):
         demo_transitions(demo_dataset, keys, pixels=False, reward_mode="dense")
+
+
+@pytest.mark.slow
+def test_rendering_only_the_successes_writes_the_frames_of_rendering_every_attempt(monkeypatch):
+    """The default collect rolls attempts out without cameras and renders only the successful ones, replayed
+    from the same reset: every column (state, action, both camera views, labels) equals rendering while rolling,
+    on a task whose scripted policy fails often (box-close, seed 0: 5 of the first 8 attempts)."""
+    from torchrl_d2r.data import collect
+
+    written = {}
+
+    def capture(out, episodes, **kwargs):
+        written[out] = list(episodes)
+        return Path(out)
+
+    monkeypatch.setattr(collect, "write_lerobot_dataset", capture)
+    monkeypatch.setattr(collect, "write_sidecar", lambda *a, **k: None)
+    results = {mode: collect.collect_scripted_demos("metaworld/box-close", 3, f"/nonexistent/{mode}", shadows=False,
+                                                    critic_size=32, policy_pixels=True, policy_size=16,
+                                                    progress=False, render=mode)
+               for mode in ("always", "successes")}
+    assert results["always"].rejected == results["successes"].rejected > 0
+    always, successes = written["/nonexistent/always"], written["/nonexistent/successes"]
+    assert len(always) == len(successes) == 3
+    for a, b in zip(always, successes):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key], b[key]), key
+    with pytest.raises(ValueError, match="render must be"):
+        collect.collect_scripted_demos("metaworld/box-close", 1, "/nonexistent/x", render="never")

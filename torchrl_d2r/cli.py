@@ -98,6 +98,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         keep_failures=args.keep_failures,
         max_attempts=args.max_attempts,
         shadows=not args.no_shadows,
+        render=args.render,
     )
     print(
         f"wrote {result.accepted} demos of {args.task} to {result.path} "
@@ -587,6 +588,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-failures", action="store_true", help="write episodes that do not end in success too")
     p.add_argument("--max-attempts", type=_POSITIVE, default=None, help="give up after this many episodes")
     p.add_argument("--no-shadows", action="store_true", help="render without shadows (faster, looks different)")
+    p.add_argument("--render", choices=("successes", "always"), default="successes",
+                   help="successes (default): roll attempts out without cameras and render only the successful "
+                        "ones, replayed from the same reset (same frames); always: render every attempt")
     p.set_defaults(func=_cmd_collect)
 
     p = sub.add_parser("convert-robomimic", help="replay a RoboMimic HDF5 file into a LeRobot v3 dataset")

@@ -77,6 +77,7 @@ def collect_scripted_demos(
     keep_failures: bool = False,
     max_attempts: int | None = None,
     shadows: bool = True,
+    render: str = "successes",
     progress: bool = True,
 ) -> CollectResult:
     """Rolls out MetaWorld's official scripted policy and writes a LeRobot v3 dataset.
@@ -98,6 +99,10 @@ def collect_scripted_demos(
         keep_failures: write every episode, successful or not.
         max_attempts: give up after this many episodes (default ``10 * num_episodes``).
         shadows: render shadows.
+        render: ``"successes"`` (default): roll each attempt out without cameras and render only those that end
+            in success, replayed from the same reset (the same frames as rendering while rolling, at a fraction
+            of the cost when the scripted policy fails often); ``"always"``: render every attempt as it rolls.
+            ``keep_failures`` renders every attempt.
         progress: progress bar.
 
     Raises:
@@ -119,9 +124,17 @@ def collect_scripted_demos(
     if Path(out).exists():  # before building the env and rolling anything out
         raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "
                               "another folder, or remove it (`d2r collect`: pass --overwrite).")
+    if render not in ("successes", "always"):
+        raise ValueError(f"collect_scripted_demos: render must be 'successes' or 'always', got {render!r}.")
     env = make_env(task, critic_pixels=True, critic_size=critic_size, pixels=policy_pixels,
                    policy_size=policy_size, reward_mode="gt_sparse", seed=seed, shadows=shadows,
                    max_steps=max_steps)
+    # The scout rolls each attempt out without cameras; only an episode that ends in success is rolled out again
+    # on the rendering env, from the same reset (both envs are seeded alike and reset once per attempt; the
+    # simulator and the scripted policy are deterministic, and a replay that does not end as its scout did is an
+    # error, not a silently different demo).
+    scout = None if render == "always" or keep_failures else make_env(
+        task, reward_mode="gt_sparse", seed=seed, max_steps=max_steps)
     policy = ENV_POLICY_MAP[info.scene]()
     max_attempts = max_attempts or 10 * num_episodes
     stats = {"accepted": 0, "rejected": 0, "attempts": 0}
@@ -136,7 +149,18 @@ def collect_scripted_demos(
                     f"(needed {num_episodes}). Raise --max-attempts, or pass --keep-failures."
                 )
             stats["attempts"] += 1
+            if scout is not None:
+                scouted = bool(rollout_scripted_episode(scout, policy)[SUCCESS_KEY][-1].item())
+                if not scouted:
+                    env.reset()  # keeps the rendering env's resets in step with the scout's
+                    stats["rejected"] += 1
+                    bar.set_postfix(rejected=stats["rejected"])
+                    continue
             ep = rollout_scripted_episode(env, policy)
+            if scout is not None and not bool(ep[SUCCESS_KEY][-1].item()):
+                raise RuntimeError(f"{task}: attempt {stats['attempts']} succeeded without rendering and failed "
+                                   "when replayed with the cameras; the simulator is not deterministic here. "
+                                   "Collect with render='always' (d2r collect --render always).")
             if not keep_failures and not bool(ep[SUCCESS_KEY][-1].item()):
                 stats["rejected"] += 1
                 bar.set_postfix(rejected=stats["rejected"])
@@ -177,4 +201,6 @@ def collect_scripted_demos(
         )
     finally:
         env.close(raise_if_closed=False)
+        if scout is not None:
+            scout.close(raise_if_closed=False)
     return CollectResult(path, stats["accepted"], stats["rejected"], stats["attempts"])
