@@ -10,12 +10,14 @@ log() { echo "[setup] $*" >&2; }
 # ---- system libraries ---------------------------------------------------------------------------
 # torchcodec (lerobot's video decoder) links the FFmpeg 5 shared libraries; MuJoCo renders headless
 # through EGL (Mesa).
+# chromium and chromium-driver: the headless browser the report page is tested in (tests/test_report.py).
 SYSTEM_PKGS=(libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4
-             libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)
+             libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri chromium chromium-driver)
 missing_libs() {
   for lib in libavcodec.so.59 libavformat.so.59 libavutil.so.57 libswscale.so.6 libEGL.so.1; do
     ldconfig -p 2>/dev/null | grep -q "$lib" || { echo "$lib"; return; }
   done
+  for tool in chromium chromedriver; do command -v "$tool" >/dev/null || { echo "$tool"; return; }; done
 }
 if [ -n "$(missing_libs)" ]; then
   SUDO=""
@@ -25,7 +27,7 @@ if [ -n "$(missing_libs)" ]; then
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${SYSTEM_PKGS[@]}" >/dev/null
   else
-    log "WARNING: missing $(missing_libs); install FFmpeg 5 and EGL libraries (${SYSTEM_PKGS[*]}) by hand."
+    log "WARNING: missing $(missing_libs); install FFmpeg 5, EGL and Chromium (${SYSTEM_PKGS[*]}) by hand."
   fi
 fi
 

@@ -390,9 +390,12 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache,
                                parallel_runs=args.parallel_runs)
-    result = opt.run()
+    with _warnings_to(Path(args.out) / "warnings.txt"):
+        result = opt.run()
     _write_run_data(args)  # after run(): settings.json has accepted this directory (a new or a matching run)
     plots = write_run_plots(opt, result)
+    _write_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
+                       result.initial["instruction"], result.instruction)
     _print_confusion("before (optimization set)", result.initial["confusion"])
     _print_confusion("after  (optimization set)", result.confusion)
     if result.test_confusion is not None:
@@ -411,6 +414,64 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     _print_backend(opt.critic.backend)  # the score cache's wrapper: its hits and the backend's own counts
     print(f"best instruction ({result.best_run}, objective {result.objective:.4f}):\n{result.instruction}")
     print(f"wrote {Path(args.out) / BEST_JSON} and plots {', '.join(str(p) for p in plots)}")
+    _finish_report(args.out, write=args.report)
+    return 0
+
+
+def _warnings_to(path: Path):
+    """A context in which every warning is shown as usual and also appended to ``path`` (the run's
+    warnings.txt, which ``d2r report`` shows)."""
+    import contextlib
+    import warnings
+
+    @contextlib.contextmanager
+    def tee():
+        shown = warnings.showwarning
+
+        def both(message, category, filename, lineno, file=None, line=None):
+            shown(message, category, filename, lineno, file, line)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with path.open("a") as f:
+                f.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+        warnings.showwarning = both
+        try:
+            yield
+        finally:
+            warnings.showwarning = shown
+
+    return tee()
+
+
+def _write_clip_scores(run_dir, d_sub, evaluate, initial: str, best: str) -> None:
+    """RUN/clip_scores.json and the frames the report shows (:func:`torchrl_d2r.optim.report.write_clip_scores`)."""
+    from torchrl_d2r.optim.report import write_clip_scores
+
+    splits = [s for s in ("optimize", "test") if d_sub.split(s)]
+    write_clip_scores(run_dir, d_sub, {which: {s: evaluate(text, s) for s in splits}
+                                       for which, text in (("initial", initial), ("best", best))})
+
+
+def _finish_report(run_dir, *, write: bool) -> None:
+    if write:
+        from torchrl_d2r.optim.report import build_report
+
+        print(f"wrote the run's report {build_report(run_dir)}")
+    else:
+        print(f"see what the critic gets wrong: d2r report {run_dir}  (or pass --report)")
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    import time
+
+    from torchrl_d2r.optim.report import build_report
+
+    start = time.perf_counter()
+    path = build_report(args.run, args.out)
+    size = sum(f.stat().st_size for f in [path, *path.parent.glob(path.stem + "_files/*"),
+                                          *(Path(args.run) / "frames").glob("*.jpg")] if f.is_file())
+    print(f"wrote {path} ({size / 1e6:.1f} MB with its images, {time.perf_counter() - start:.1f} s); open it in a "
+          "browser, no server needed")
     return 0
 
 
@@ -454,6 +515,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.run is not None:  # the run directory keeps a log of its evaluations
         with (Path(args.run) / "evaluations.jsonl").open("a") as log:
             log.write(json.dumps(report) + "\n")
+        initial = json.loads((Path(args.run) / "best.json").read_text())["initial"]["instruction"]
+        _write_clip_scores(args.run, d_sub, lambda text, split: evaluate_instruction(
+            critic, d_sub, text, split, progress=False, chunk=_clip_chunk(critic.backend)), initial, instruction)
+        _finish_report(args.run, write=args.report)
+    elif args.report:
+        raise ValueError("--report needs --run RUN (the page is a run's).")
     out = Path(args.json) if args.json else None
     if out is not None:
         out.write_text(json.dumps(report, indent=2))
@@ -628,6 +695,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="(meta model, restart) runs at once, sharing the backends (default 1); the same logs and "
                         "result as one after another. Needs server backends (URLs): all runs' requests share "
                         "--concurrency, so size that to the server's batch (docs/optimizer.md, 'Parallel runs')")
+    p.add_argument("--report", action="store_true", help="also write RUN/report.html (`d2r report RUN`)")
     p.set_defaults(func=_cmd_optimize)
 
     from torchrl_d2r.critics.registry import reward_model_names
@@ -647,7 +715,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clip-stride", type=_POSITIVE, default=1, help="reward models: every K-th clip only (quick look)")
     p.add_argument("--s3d-weights", default=None, help="roboclip: s3d_howto100m.pth (local path)")
     p.add_argument("--s3d-dict", default=None, help="roboclip: s3d_dict.npy (local path)")
+    p.add_argument("--report", action="store_true", help="with --run: also write RUN/report.html")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("report", help="one static HTML page of an optimize run: curves, diffs, the clips it gets wrong")
+    p.add_argument("run", help="a `d2r optimize --out` run directory")
+    p.add_argument("--out", default=None, help="the page (default RUN/report.html; its images beside it)")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("presets", help="the paper's instructions (generic and discovered), usable as preset:NAME")
     p.add_argument("name", nargs="?", default=None, help="print this preset's full text")
