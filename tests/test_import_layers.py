@@ -123,3 +123,17 @@ def test_the_frame_index_rule_imports_nothing_of_the_package():
 def test_the_edges_of_the_old_cycle_are_gone(edge):
     src, dst = edge
     assert dst not in import_edges().get(src, {}), f"{src} imports {dst} again: {import_edges()[src][dst]}"
+
+
+def test_reading_demos_imports_no_vlm():
+    """``import torchrl_d2r.data`` loads the data layer and the light transforms it needs (the reward timings,
+    the time feature), not the VLM backends, the reward models or the optimizer."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torchrl_d2r.data; print(' '.join(sorted(k for k in sys.modules "
+            "if k.startswith('torchrl_d2r'))))")
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    heavy = [m for m in loaded if m.split(".")[1:2] and m.split(".")[1] in ("vlm", "critics", "optim", "objectives")]
+    assert heavy == [] and "torchrl_d2r.transforms.vlm_reward" not in loaded, loaded
+    assert len(loaded) <= 12, loaded

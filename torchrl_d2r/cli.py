@@ -515,7 +515,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.run is not None:  # the run directory keeps a log of its evaluations
         with (Path(args.run) / "evaluations.jsonl").open("a") as log:
             log.write(json.dumps(report) + "\n")
-        initial = json.loads((Path(args.run) / "best.json").read_text())["initial"]["instruction"]
+        from torchrl_d2r.critics.best_json import read_best
+
+        initial = read_best(args.run)["initial"]["instruction"]
         _write_clip_scores(args.run, d_sub, lambda text, split: evaluate_instruction(
             critic, d_sub, text, split, progress=False, chunk=_clip_chunk(critic.backend)), initial, instruction)
         _finish_report(args.run, write=args.report)

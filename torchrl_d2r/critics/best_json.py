@@ -5,17 +5,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["BEST_JSON", "read_best_instruction"]
+__all__ = ["BEST_JSON", "read_best", "read_best_instruction"]
 
 #: the file of a run directory that holds the optimized instruction (and its confusion matrices, the settings).
 BEST_JSON = "best.json"
 
 
-def read_best_instruction(run: str | Path) -> str:
-    """The optimized instruction of a ``d2r optimize`` run: its ``best.json``'s ``"instruction"``.
-
-    The one reader of ``best.json`` (``d2r evaluate --run``, the recipes' ``reward.best_json``, the
-    ``"run:PATH"`` instructions of :func:`~torchrl_d2r.critics.presets.resolve_instruction`).
+def read_best(run: str | Path) -> dict:
+    """A ``d2r optimize`` run's ``best.json``, checked: a dict with an ``"instruction"`` text.
 
     Args:
         run: the run directory, or its ``best.json`` itself.
@@ -23,9 +20,6 @@ def read_best_instruction(run: str | Path) -> str:
     Raises:
         FileNotFoundError: no such file (a run writes ``best.json`` when its last restart finishes).
         ValueError: the file is not JSON or holds no instruction.
-
-    Examples:
-        >>> instruction = read_best_instruction("outputs/runs/box-close")  # doctest: +SKIP
     """
     path = Path(run)
     if path.is_dir() or not path.suffix:
@@ -42,4 +36,24 @@ def read_best_instruction(run: str | Path) -> str:
     instruction = best.get("instruction") if isinstance(best, dict) else None
     if not isinstance(instruction, str) or not instruction.strip():
         raise ValueError(f"{path} holds no \"instruction\" text: it is not a {BEST_JSON} written by `d2r optimize`.")
-    return instruction
+    return best
+
+
+def read_best_instruction(run: str | Path) -> str:
+    """The optimized instruction of a ``d2r optimize`` run: its ``best.json``'s ``"instruction"``.
+
+    The one reader of ``best.json`` (``d2r evaluate --run``, the recipes' ``reward.best_json``, the
+    ``"run:PATH"`` instructions of :func:`~torchrl_d2r.critics.presets.resolve_instruction`), with
+    :func:`read_best`.
+
+    Args:
+        run: the run directory, or its ``best.json`` itself.
+
+    Raises:
+        FileNotFoundError: no such file (a run writes ``best.json`` when its last restart finishes).
+        ValueError: the file is not JSON or holds no instruction.
+
+    Examples:
+        >>> instruction = read_best_instruction("outputs/runs/box-close")  # doctest: +SKIP
+    """
+    return read_best(run)["instruction"]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_d2r.critics.best_json import BEST_JSON
+from torchrl_d2r.critics.best_json import BEST_JSON, read_best
 
 __all__ = ["CLIP_SCORES", "FRAMES_DIR", "ReportError", "write_clip_scores", "build_report", "word_diff"]
 
@@ -309,7 +309,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     data = _read_json(run_dir / "data.json") if (run_dir / "data.json").is_file() else {}
     steps = _steps(run_dir)
     finished = (run_dir / BEST_JSON).is_file()
-    best = _read_json(run_dir / BEST_JSON) if finished else None
+    best = read_best(run_dir) if finished else None
     scores = _read_json(run_dir / CLIP_SCORES) if (run_dir / CLIP_SCORES).is_file() else None
     if finished and scores is None:
         raise ReportError(f"{run_dir} has no per-clip scores ({CLIP_SCORES}): it was written before runs kept "
