@@ -28,7 +28,9 @@ ALGO_NAMES = {"ibrl": "IBRL", "bc_ibrl": "BC alone (IBRL's BC policy)",
               "rlpd_td3": "RLPD (TD3, the IBRL repo's MetaWorld RLPD)", "rlpd": "RLPD (SAC)"}
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "premature-half": "tab:red",
           "fp-any": "tab:olive",
-          "strict": "tab:purple", "gt-step": "tab:cyan", "premature-half-step": "tab:brown", "strict-step": "tab:pink"}
+          "strict": "tab:purple", "gt-step": "tab:cyan", "premature-half-step": "tab:brown", "strict-step": "tab:pink",
+          "premature-all": "darkred", "strict-fnr59": "mediumorchid", "strict-fnr85": "indigo"}
+BC_ALGOS = ("bc_ibrl", "bc_rlpd_actor")  # the reward-free baselines (source "demos")
 STRICT_RATIO = 0.8  # H1: strict reaches at least this fraction of GT's success
 MIN_SEEDS = 3  # fewer seeds per group: no verdict (a bootstrap over 1-2 seeds has no spread worth the name)
 
@@ -187,7 +189,7 @@ def _claim(r: dict, *, above: bool) -> str:
 
 
 def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str | list[str] = "strict",
-             baselines: tuple[str, ...] = ("bc_ibrl", "bc_rlpd_actor")) -> list[str]:
+             baselines: tuple[str, ...] = BC_ALGOS) -> list[str]:
     """The hypotheses of docs/experiments/reward-hacking.md, each on the mean held-out success over the last two
     evaluations, **paired by seed** (:func:`paired`: the seeds both cells have):
 
@@ -292,7 +294,19 @@ def plot(groups: dict, out_prefix: Path, *, bin_frames: int = 1000) -> list[Path
 
     paths = []
     for (algo, task), sources in sorted(groups.items()):
+        if algo in BC_ALGOS:
+            continue  # drawn as the reference lines of the RL figures of their task
         fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharex=True)
+        for k, bc in enumerate(BC_ALGOS):
+            runs = groups.get((bc, task), {}).get("demos")
+            if not runs:
+                continue
+            for ax, key in zip(axes[:2], ("success_rate", "success_any_step")):
+                curves = [[v for _, v in runs[s]["eval"][key]] for s in sorted(runs)]
+                x = [f for f, _ in runs[sorted(runs)[0]]["eval"][key]]
+                n = min(map(len, curves))
+                ax.plot(x[:n], np.mean([c[:n] for c in curves], 0), color="black", lw=1, ls=("--", ":")[k % 2],
+                        label=f"{ALGO_NAMES[bc]} ({len(runs)} seeds)")
         for source, runs in sorted(sources.items()):
             color = COLORS.get(source, None)
             curves = [runs[s]["eval"] for s in sorted(runs)]
