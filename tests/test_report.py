@@ -123,3 +123,31 @@ def test_the_cli_prints_size_and_time_and_refuses_a_folder_that_is_not_a_run(tmp
     assert main(["report", str(tmp_path / "elsewhere")]) == 2
     assert "is not a d2r optimize run directory" in capsys.readouterr().err
     shutil.rmtree(tmp_path / "elsewhere")
+
+
+def test_an_rl_run_gets_the_monitors_page_with_its_probe(tmp_path, capsys):
+    from torchrl_d2r.cli import main
+
+    cell = tmp_path / "rlpd_td3_bc1_assembly_premature-all_s0"
+    run = cell / "RLPD_x"
+    (run / "RLPD_x" / "scalars" / "eval").mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({"frames": 300, "fpr": 0.5, "true_success_rate": 0.33}))
+    episodes = [{"frames": 0, "reward": 1.0, "success": False},  # warm-up: not a training episode
+                {"frames": 100, "reward": 1.0, "success": False}, {"frames": 200, "reward": 1.0, "success": True},
+                {"frames": 300, "reward": 0.0, "success": False}]
+    (run / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in episodes))
+    (run / "RLPD_x" / "scalars" / "eval" / "success_rate.csv").write_text("100,0.0\n300,0.5\n")
+    assert main(["report", str(cell)]) == 0
+    page = (run / "report.html").read_text()
+    assert "paid without success: 1 of 3</h2>" in page and "probe_hacked_policy.py" in page
+    (cell / "probe").mkdir()
+    (cell / "probe" / "ep0_t100.jpg").write_bytes(b"x")
+    (cell / "probe" / "probe.json").write_text(json.dumps({
+        "seeds_from": 20000, "reward_source": {"source": "premature"}, "progress_key": "grasp_success",
+        "episodes": [{"episode": 0, "paid": True, "success": False, "progress_held": True, "hand_to_object_m": 0.05,
+                      "object_to_goal_m": 0.2, "frames": [{"step": 100, "file": "ep0_t100.jpg"}]}]}))
+    assert main(["report", str(cell)]) == 0
+    page = (run / "report.html").read_text()
+    assert "1 of 1 episodes paid without success" in page and "src='../probe/ep0_t100.jpg'" in page
+    assert main(["report", str(tmp_path / "nothing-here")]) == 2
+    assert "no such folder" in capsys.readouterr().err

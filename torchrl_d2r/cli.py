@@ -467,6 +467,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from torchrl_d2r.optim.report import build_report
 
     start = time.perf_counter()
+    if not (Path(args.run) / "settings.json").is_file():
+        from torchrl_d2r.rl_report import build_rl_report, find_rl_run
+
+        if find_rl_run(args.run) is not None:  # a recipe's log folder: the reward-hacking monitor's page
+            path = build_rl_report(args.run, args.out)
+            print(f"wrote {path} ({time.perf_counter() - start:.1f} s); open it in a browser, no server needed")
+            return 0
     path = build_report(args.run, args.out)
     size = sum(f.stat().st_size for f in [path, *path.parent.glob(path.stem + "_files/*"),
                                           *(Path(args.run) / "frames").glob("*.jpg")] if f.is_file())
@@ -720,8 +727,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", action="store_true", help="with --run: also write RUN/report.html")
     p.set_defaults(func=_cmd_evaluate)
 
-    p = sub.add_parser("report", help="one static HTML page of an optimize run: curves, diffs, the clips it gets wrong")
-    p.add_argument("run", help="a `d2r optimize --out` run directory")
+    p = sub.add_parser("report", help="one static HTML page of an optimize run (curves, diffs, the clips it gets "
+                                      "wrong) or of an RL run (what its reward paid that GT did not)")
+    p.add_argument("run", help="a `d2r optimize --out` run directory, or a recipe run's folder")
     p.add_argument("--out", default=None, help="the page (default RUN/report.html; its images beside it)")
     p.set_defaults(func=_cmd_report)
 
