@@ -554,3 +554,26 @@ def test_orthogonal_init_starts_every_head_unbiased():
     assert linears and all(torch.count_nonzero(m.bias) == 0 for m in linears)
     with pytest.raises(ValueError, match="init="):
         EnsembleQMLP(OBS, ACT, init="xavier")
+
+
+@pytest.mark.parametrize("name", list(_LOSSES))
+def test_estimator_instances_and_classes_are_taken_as_torchrl_losses_take_them(name):
+    """make_value_estimator takes a TD0Estimator instance (used as given) or class, as LossModule does; the
+    trajectory estimators are refused in every form; the loss value is the enum's with the same gamma."""
+    from torchrl.objectives.value import TD0Estimator, TD1Estimator
+
+    batch = _data()
+    want = _LOSSES[name]().make_value_estimator(gamma=0.7)
+    torch.manual_seed(0)
+    expected = want(batch.clone())["loss_qvalue"]
+    est = TD0Estimator(gamma=0.7, value_network=None)
+    loss = _LOSSES[name]()
+    loss.load_state_dict(want.state_dict())
+    assert loss.make_value_estimator(est) is loss and loss.value_estimator is est
+    torch.manual_seed(0)
+    assert torch.allclose(loss(batch.clone())["loss_qvalue"], expected)
+    assert loss.make_value_estimator(TD0Estimator, gamma=0.3).value_estimator.gamma == 0.3
+    with pytest.raises(ValueError, match="no trajectory"):
+        loss.make_value_estimator(TD1Estimator(gamma=0.9, value_network=None))
+    with pytest.raises(ValueError, match="no trajectory"):
+        loss.make_value_estimator(TD1Estimator, gamma=0.9)

@@ -156,9 +156,15 @@ class EnsembleCriticLoss(LossModule):
                 without a word.
             NotImplementedError: any other estimator (GAE, V-trace need a state-value network).
         """
-        from torchrl.objectives.value import TD0Estimator
+        from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator, ValueEstimatorBase
 
         value_type = value_type or self.default_value_estimator
+        # TorchRL's LossModule also takes an estimator instance or class: the same TD(0)-only rule applies to them
+        estimator = value_type if isinstance(value_type, ValueEstimatorBase) else None
+        kind = type(value_type) if estimator is not None else value_type
+        if isinstance(kind, type) and issubclass(kind, ValueEstimatorBase):
+            value_type = {TD0Estimator: ValueEstimators.TD0, TD1Estimator: ValueEstimators.TD1,
+                          TDLambdaEstimator: ValueEstimators.TDLambda}.get(kind, kind)
         if value_type in (ValueEstimators.TD1, ValueEstimators.TDLambda):
             raise ValueError(
                 f"{type(self).__name__}: {value_type} is a trajectory estimator (returns accumulated along the "
@@ -168,9 +174,13 @@ class EnsembleCriticLoss(LossModule):
         if value_type != ValueEstimators.TD0:
             raise NotImplementedError(f"{type(self).__name__} supports only ValueEstimators.TD0, got {value_type}.")
         self.value_type = value_type
-        hp = dict(default_value_kwargs(value_type))
-        hp.update(hyperparams)
-        self._value_estimator = TD0Estimator(value_network=None, **hp)
+        if estimator is not None:  # used as given (its gamma, its device)
+            self._value_estimator = estimator
+        else:
+            hp = dict(default_value_kwargs(value_type))
+            hp.update(hyperparams)
+            hp.setdefault("value_network", None)
+            self._value_estimator = TD0Estimator(**hp)
         self._value_estimator.set_keys(value=self.tensor_keys.state_action_value, reward=self.tensor_keys.reward,
                                        done=self.tensor_keys.done, terminated=self.tensor_keys.terminated)
         return self
