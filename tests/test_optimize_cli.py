@@ -38,7 +38,7 @@ def test_optimize_and_evaluate_on_real_demos_with_the_tiny_model(demo_dataset, t
         assert (run / "plots" / png).stat().st_size > 5000
     # every clip's score under both instructions, for `d2r report`, whose path it prints
     scores = json.loads((run / "clip_scores.json").read_text())
-    assert len(scores["splits"]["optimize"]["best"]) == 50 and len(scores["splits"]["test"]["initial"]) == 50
+    assert len(scores["splits"]["optimize"]["best"]) == len(scores["splits"]["test"]["initial"]) == 100
     assert f"d2r report {run}" in out
     assert main(["report", str(run)]) == 0 and (run / "report.html").stat().st_size > 1000
     # resuming a finished run changes nothing
