@@ -49,8 +49,8 @@ def demo_thirds(buffer_demos, horizon: int) -> list[torch.Tensor]:
 @torch.no_grad()
 def measure(loss, demos, thirds, gamma: float, horizon: int) -> list[dict]:
     t = torch.arange(demos.shape[0]) % horizon
-    action = loss._act(demos, loss.actor_network_params)
-    q = loss._q(demos, demos["action"], loss.qvalue_network_params).mean(-1)
+    action = loss.actor_action(demos)
+    q = loss.qvalues(demos, demos["action"]).mean(-1)
     ret = gamma ** (horizon - 1 - t).float()
     return [{"gap": (action[i] - demos["action"][i]).norm(dim=-1).mean().item(), "q_demo": q[i].mean().item(),
              "return": ret[i].mean().item()} for i in thirds]

@@ -121,6 +121,12 @@ class EnsembleCriticLoss(LossModule):
     def in_keys(self, values):
         self._in_keys = values
 
+    def qvalues(self, td: TensorDictBase, action: torch.Tensor, *, target: bool = False) -> torch.Tensor:
+        """Every Q head's value of ``action`` in ``td``'s states, ``[..., H]``, with the trained (or, ``target``,
+        the target) critic parameters: the public path for acting rules (IBRL's actor) and diagnostics."""
+        params = getattr(self, "target_qvalue_network_params", None) if target else None
+        return self._q(td, action, params if params is not None else self.qvalue_network_params)
+
     def _q(self, td: TensorDictBase, action: torch.Tensor, params) -> torch.Tensor:
         td = td.select(*self.qvalue_network.in_keys, strict=False).set(self.tensor_keys.action, action)
         with params.to_module(self.qvalue_network):

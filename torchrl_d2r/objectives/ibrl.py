@@ -103,14 +103,13 @@ class IBRLActor(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         loss = self.loss
-        a_rl = loss._act(tensordict, loss.actor_network_params)
+        a_rl = loss.actor_action(tensordict)
         if exploration_type() != ExplorationType.DETERMINISTIC and self.exploration_noise > 0:
             a_rl = (a_rl + torch.randn_like(a_rl) * self.exploration_noise).clamp(loss.min_action, loss.max_action)
         a_il = loss.bc_actor_network(tensordict.select(*loss.bc_actor_network.in_keys, strict=False).clone())[
             loss.tensor_keys.action]
-        params = getattr(loss, "target_qvalue_network_params", None) if self.use_target_critic else None
-        params = params if params is not None else loss.qvalue_network_params
-        q = torch.stack([loss._q(tensordict, a, params).min(-1).values for a in (a_rl, a_il)], -1)  # [..., 2]
+        q = torch.stack([loss.qvalues(tensordict, a, target=self.use_target_critic).min(-1).values
+                         for a in (a_rl, a_il)], -1)  # [..., 2]
         if self.mode == "ibrl":
             choose_bc = q[..., 1] > q[..., 0]
         else:

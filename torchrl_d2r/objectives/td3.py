@@ -136,6 +136,11 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
     def _noise(self, like: torch.Tensor) -> torch.Tensor:
         return (torch.randn_like(like) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
 
+    def actor_action(self, td: TensorDictBase) -> torch.Tensor:
+        """The trained actor's action in ``td``'s states (no exploration noise): the public path for acting rules
+        (IBRL's actor) and diagnostics."""
+        return self._act(td, self.actor_network_params)
+
     def _act(self, td: TensorDictBase, params) -> torch.Tensor:
         with params.to_module(self.actor_network):
             return self.actor_network(td.select(*self.actor_network.in_keys, strict=False))[self.tensor_keys.action]
