@@ -67,9 +67,26 @@ pip_q() {
   { .venv/bin/python -m pip "$@" -q 2>&1 1>&3 3>&- \
       | { grep -v -E "^WARNING: Location '[^']*' is ignored" || true; } >&2; } 3>&1
 }
-log "installing the pinned stack (requirements/lock.txt); the first time takes a few minutes"
+log "installing the pinned stack (requirements/lock.txt); the first time takes a minute or a few"
 pip_q install --upgrade "pip>=24"
-pip_q install -r requirements/lock.txt
+# uv installs the same pins as pip (same versions, checked with pip freeze) in about a third of the time (62 s
+# against ~3.5 min for the whole lock on a 2-core machine, measured 2026-12-21). It does not read pip's
+# configuration, so the machine's extra indexes and find-links are handed to it; pip does the work if uv fails.
+UV_VERSION="$(grep -E '^uv==' requirements/lock.txt | cut -d= -f3)"
+uv_args=(--python .venv/bin/python --index-strategy unsafe-best-match)
+for url in $(.venv/bin/python -m pip config get global.extra-index-url 2>/dev/null) ${PIP_EXTRA_INDEX_URL:-}; do
+  uv_args+=(--extra-index-url "$url")
+done
+for dir in $(.venv/bin/python -m pip config get global.find-links 2>/dev/null) ${PIP_FIND_LINKS:-}; do
+  uv_args+=(--find-links "$dir")
+done
+if [ -n "$UV_VERSION" ] && pip_q install "uv==$UV_VERSION" \
+    && .venv/bin/uv pip install -q -r requirements/lock.txt "${uv_args[@]}"; then
+  :
+else
+  log "uv unavailable or failed: installing with pip"
+  pip_q install -r requirements/lock.txt
+fi
 log "installing torchrl_d2r itself (editable)"
 pip_q install --no-deps --no-build-isolation -e .
 pip_q check >/dev/null || { log "ERROR: pip check found broken requirements:"; .venv/bin/python -m pip check; exit 1; }
