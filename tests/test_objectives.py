@@ -577,3 +577,22 @@ def test_estimator_instances_and_classes_are_taken_as_torchrl_losses_take_them(n
         loss.make_value_estimator(TD1Estimator(gamma=0.9, value_network=None))
     with pytest.raises(ValueError, match="no trajectory"):
         loss.make_value_estimator(TD1Estimator, gamma=0.9)
+
+
+@pytest.mark.parametrize("name", list(_LOSSES))
+def test_priority_weights_give_torchrls_weighted_mean(name):
+    """With priority_weight in the batch the loss is TorchRL's Σ l·w / Σ w (not mean(l·w)); without weights, or
+    with use_prioritized_weights=False, it is the plain mean."""
+    loss = _LOSSES[name]()
+    loss.reduction = "none"
+    batch = _data()
+    torch.manual_seed(0)
+    per_sample = loss(batch.clone())["loss_qvalue"]
+    loss.reduction = "mean"
+    w = torch.rand(B, 1, generator=torch.Generator().manual_seed(1)) * 3
+    torch.manual_seed(0)
+    weighted = loss(batch.clone().set("priority_weight", w))["loss_qvalue"]
+    assert torch.allclose(weighted, (per_sample * w.squeeze(-1)).sum() / w.sum())
+    loss.use_prioritized_weights = False
+    torch.manual_seed(0)
+    assert torch.allclose(loss(batch.clone().set("priority_weight", w))["loss_qvalue"], per_sample.mean())

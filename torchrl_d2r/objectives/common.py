@@ -139,14 +139,13 @@ class EnsembleCriticLoss(LossModule):
         tensordict.set(self.tensor_keys.priority, td_error.detach().reshape(tensordict.shape))
 
     def _reduce_loss(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
-        weights = tensordict.get(self.tensor_keys.priority_weight, None)
+        """TorchRL's reduction (``LossModule._reduce_loss``): with prioritized-replay weights (unless
+        ``use_prioritized_weights=False``) the mean is Σ l·w / Σ w, the importance-weighted mean; masks in the
+        input are honoured; without either it is ``loss.mean()``, as before."""
+        weights = self._maybe_get_priority_weight(tensordict)
         if weights is not None:
-            loss = loss * weights.reshape(loss.shape)
-        if self.reduction == "mean":
-            return loss.mean()
-        if self.reduction == "sum":
-            return loss.sum()
-        return loss
+            weights = weights.reshape(loss.shape)
+        return super()._reduce_loss(loss, tensordict, weights=weights)
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
         """TD(0), the only estimator these losses take. ``gamma`` goes here, not in the constructor.
