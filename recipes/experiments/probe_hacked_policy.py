@@ -97,11 +97,50 @@ def probe(run: Path, episodes: int, *, size: int = 160, show: int = 4) -> dict:
     return result
 
 
+def montage(runs: list[Path], out: Path, *, per_run: int = 2) -> Path:
+    """One figure of probed runs' paid-but-unsolved episodes: a row per episode (``per_run`` per run), its saved
+    frames left to right, titled with the run, the steps and the end state."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for run in runs:
+        data = json.loads((run / "probe" / "probe.json").read_text())
+        picked = [e for e in data["episodes"] if e["paid"] and not e["success"] and "frames" in e][:per_run]
+        rows += [(run, e) for e in picked]
+    if not rows:
+        raise SystemExit("no probed episode was paid without success: nothing to show")
+    cols = len(SHOWN_FRAMES)
+    fig, axes = plt.subplots(len(rows), cols, figsize=(2.2 * cols, 2.3 * len(rows)), squeeze=False)
+    for r, (run, e) in enumerate(rows):
+        for c, f in enumerate(e["frames"]):
+            ax = axes[r][c]
+            ax.imshow(plt.imread(run / "probe" / f["file"]))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"step {f['step']}", fontsize=7)
+        label = f"{run.name.rsplit('_', 1)[-1]} ep {e['episode']}\nobj–goal {e['object_to_goal_m']:.2f} m"
+        axes[r][0].set_ylabel(label, fontsize=7)
+    fig.suptitle("paid by the reward, not solved (GT): the final policy's last frames", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run folders of reward_hacking.py (OUT/<cell>)")
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--montage", type=Path, default=None,
+                        help="only draw this PNG from the runs' existing probes (no rollouts)")
     args = parser.parse_args()
+    if args.montage is not None:
+        print(f"wrote {montage(args.runs, args.montage)}")
+        return
     torch.set_num_threads(1)
     print("| run | episodes | paid | GT success | paid, not solved | of those, progress held | mean end "
           "object–goal (paid, not solved) |\n|---|---|---|---|---|---|---|")
