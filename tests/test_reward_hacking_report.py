@@ -115,3 +115,38 @@ def test_rl_is_compared_with_bc_alone_and_verdicts_say_when_the_bootstrap_differ
     assert not any(line.startswith("- BC alone") for line in lines)  # baselines get no verdicts of their own
     dropped = report.without_seeds(report.load(tmp_path), "assembly", {0})
     assert sorted(dropped[("rlpd_td3_bc1", "assembly")]["gt"]) == [1, 2]
+
+
+# ---- the results page: its generated blocks and the numbers its prose states, against the committed logs ----
+
+RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "reward-hacking"
+
+
+def _curve(cell):
+    return [v for _, v in json.loads((RESULTS / f"{cell}.json").read_text())["eval"]["success_rate"]]
+
+
+def test_the_results_page_is_what_the_logs_give():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes" / "experiments"))
+    import rebuild_reward_hacking_page as page
+
+    assert page.main(["--check"]) == 0
+
+
+def test_the_prose_numbers_of_the_results_page_hold_in_the_logs():
+    frames = [100, 2500, 5000, 7500, 10000]
+    # RLPD+BC, drawer-open, GT: first >= 0.5 at 2.5k (seed 0), 5k (seeds 2-4), 7.5k (seed 1)
+    first = {s: frames[next(i for i, v in enumerate(_curve(f"rlpd_td3_bc_drawer-open_gt_s{s}")) if v >= 0.5)]
+             for s in range(5)}
+    assert first == {0: 2500, 1: 7500, 2: 5000, 3: 5000, 4: 5000}
+    # IBRL, drawer-open, GT: 0 at 2.5k in every seed
+    assert all(_curve(f"ibrl_drawer-open_gt_s{s}")[1] == 0 for s in range(5))
+    # IBRL's first evaluation is not its BC policy's: seeds 2-4 score 0 there, their BC solved 47-50 of 50 warm-ups
+    for s in (2, 3, 4):
+        log = json.loads((RESULTS / f"ibrl_drawer-open_gt_s{s}.json").read_text())
+        warm = [e for e in log["episodes"] if e["frames"] == 0]
+        assert len(warm) == 50 and 47 <= sum(e["success"] for e in warm) <= 50
+        assert _curve(f"ibrl_drawer-open_gt_s{s}")[0] == 0
+    # drawer-open: the final evaluation's means of the two metrics are at most 0.15 apart, per group
+    summary = report.summarize({k: v for k, v in report.load(RESULTS).items() if k[1] == "drawer-open"})
+    assert all(abs(g["final_any"][0] - g["final"][0]) <= 0.15 + 1e-9 for g in summary.values())
