@@ -23,13 +23,13 @@ ALLOWED: dict[str, set[str]] = {
     "envs": {"frame_indices"},
     "transforms": {"critics", "vlm"},
     "data": {"envs", "frame_indices", "transforms"},
-    "testing": {"vlm", "critics", "data", "envs", "frame_indices", "transforms"},  # test doubles (issue 18 §4)
+    "testing": {"vlm", "critics", "data", "envs", "transforms"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "vlm"},
     "rollouts": {"transforms"},
     "collectors": {"vlm"},  # TorchRL's collectors with episode labeling in the trainer (issue 20 §2)
     "reward_sources": {"critics", "data", "envs", "frame_indices", "transforms", "vlm"},
-    "cli": {"critics", "data", "envs", "frame_indices", "optim", "reward_sources", "rollouts", "testing",
-            "transforms", "vlm"},
+    "rl_report": set(),  # an RL run's page, from its log files alone
+    "cli": {"critics", "data", "optim", "rl_report", "vlm"},
 }
 
 
@@ -111,6 +111,14 @@ def test_imports_follow_the_allowed_edges():
                      f"cycle): {bad}")
     cycle = find_cycle({src: set(dsts) for src, dsts in edges.items()})
     assert cycle is None, f"import cycle between subpackages: {' -> '.join(cycle)}"
+
+
+def test_the_allowed_table_is_tight():
+    """Every allowed edge is used: an edge nobody takes would let the next import in without a decision."""
+    edges = import_edges()
+    unused = {src: sorted(allowed - set(edges.get(src, {}))) for src, allowed in ALLOWED.items()
+              if allowed - set(edges.get(src, {}))}
+    assert not unused, f"allowed but unused (remove them from ALLOWED): {unused}"
 
 
 def test_the_frame_index_rule_imports_nothing_of_the_package():
