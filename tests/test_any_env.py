@@ -7,6 +7,7 @@ instruction written by hand. Pusher-v5 renders headless here (EGL) and never ter
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,6 +107,19 @@ def _record_pusher_demos(root, episodes: int = 2, steps: int = 8):
 
 @pytest.mark.slow
 def test_rlpd_on_a_gym_env_with_demos_recorded_elsewhere(tmp_path):
+    """Run in a fresh interpreter: gymnasium's own offscreen viewer shares the process's EGL state with every
+    renderer earlier tests left in it, and in a 2-worker run (pytest-xdist) its frames came back black twice (never
+    alone, nor with its file); a process of its own makes the test about the recipe, not about that state."""
+    import subprocess
+    import sys
+
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import test_any_env as t; "
+            f"from pathlib import Path; t._rlpd_on_a_gym_env_with_demos_recorded_elsewhere(Path({str(tmp_path)!r}))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
+def _rlpd_on_a_gym_env_with_demos_recorded_elsewhere(tmp_path):
     """docs/real-robot.md's "RLPD on your own env": demos from a LeRobot recording (a label rule, no next.reward)
     as the offline half, the gym env with the critic's episode-end reward as the online half, RLPDLoss updates."""
     from torchrl.collectors import Collector
