@@ -464,7 +464,7 @@ def _finish_report(run_dir, *, write: bool) -> None:
 def _cmd_report(args: argparse.Namespace) -> int:
     import time
 
-    from torchrl_d2r.optim.report import build_report
+    from torchrl_d2r.optim.report import FRAMES_DIR, build_report
 
     start = time.perf_counter()
     if not (Path(args.run) / "settings.json").is_file():
@@ -476,7 +476,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             return 0
     path = build_report(args.run, args.out)
     size = sum(f.stat().st_size for f in [path, *path.parent.glob(path.stem + "_files/*"),
-                                          *(Path(args.run) / "frames").glob("*.jpg")] if f.is_file())
+                                          *(Path(args.run) / FRAMES_DIR).glob("*.jpg")] if f.is_file())
     print(f"wrote {path} ({size / 1e6:.1f} MB with its images, {time.perf_counter() - start:.1f} s); open it in a "
           "browser, no server needed")
     return 0
@@ -507,11 +507,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
         critic.backend = CachedVLM(critic.backend, Path(args.run) / "score_cache.sqlite")  # nothing scored twice
     report["answer_rule"] = critic.answer_rule.as_dict()
+    scored = {}  # (instruction, split) -> its evaluation: the clip scores below reuse the best instruction's
     try:
         for split in ("optimize", "test"):
             if d_sub.split(split):
-                ev = evaluate_instruction(critic, d_sub, instruction, split, progress=True,
-                                          chunk=_clip_chunk(critic.backend))
+                ev = scored[(instruction, split)] = evaluate_instruction(critic, d_sub, instruction, split,
+                                                                         progress=True,
+                                                                         chunk=_clip_chunk(critic.backend))
                 report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict(),
                                  **ev.answer_stats()}
                 _print_confusion(f"{split:<8}", report[split]["confusion"])
@@ -525,8 +527,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         from torchrl_d2r.critics.best_json import read_best
 
         initial = read_best(args.run)["initial"]["instruction"]
-        _write_clip_scores(args.run, d_sub, lambda text, split: evaluate_instruction(
-            critic, d_sub, text, split, progress=False, chunk=_clip_chunk(critic.backend)), initial, instruction)
+        def evaluate(text, split):
+            if (text, split) not in scored:  # the initial instruction (the best one was scored above)
+                scored[(text, split)] = evaluate_instruction(critic, d_sub, text, split, progress=False,
+                                                             chunk=_clip_chunk(critic.backend))
+            return scored[(text, split)]
+
+        _write_clip_scores(args.run, d_sub, evaluate, initial, instruction)
         _finish_report(args.run, write=args.report)
     elif args.report:
         raise ValueError("--report needs --run RUN (the page is a run's).")

@@ -12,7 +12,6 @@ and after on both splits, the galleries, and the run's settings and warnings. A 
 from __future__ import annotations
 
 import difflib
-import fcntl
 import html
 import json
 import os
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_d2r.critics.best_json import BEST_JSON, read_best
+from torchrl_d2r.optim.run_lock import RunDirectoryLock
 
 __all__ = ["CLIP_SCORES", "FRAMES_DIR", "ReportError", "write_clip_scores", "build_report", "word_diff"]
 
@@ -142,21 +142,6 @@ def _steps(run_dir: Path) -> dict[str, list[dict]]:
                 break  # a line cut by a kill
         out[log.parent.name] = rows
     return out
-
-
-def _lock_held(run_dir: Path) -> bool:
-    path = run_dir / ".lock"
-    if not path.is_file():
-        return False
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except BlockingIOError:
-        return True
-    finally:
-        os.close(fd)
 
 
 def _confusion_table(title: str, c: dict | None) -> str:
@@ -320,8 +305,8 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     parts = [f"<h1>Demo2Reward run {html.escape(run_dir.name)}</h1>"]
     total = settings["settings"]["steps"]
     if not finished:
-        state = "is in progress" if _lock_held(run_dir) else "stopped before it finished (rerun the same " \
-                                                             "`d2r optimize` command to resume it)"
+        state = ("is in progress" if RunDirectoryLock.is_held(run_dir)
+                 else "stopped before it finished (rerun the same `d2r optimize` command to resume it)")
         logged = ", ".join(f"{name}: step {rows[-1]['step'] if rows else 0} of {total}"
                            for name, rows in steps.items()) or "no step logged yet"
         parts.append(f"<div class='banner' id='in-progress'>This run {state}: {html.escape(logged)}. The confusion "

@@ -72,6 +72,22 @@ class RunDirectoryLock:
             self._fd = None
 
     @staticmethod
+    def is_held(run_dir: str | Path) -> bool:
+        """Whether a process holds ``run_dir``'s lock now (a run in progress), without taking it."""
+        path = Path(run_dir) / LOCK_FILE
+        if not path.is_file():
+            return False
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return False
+        except BlockingIOError:
+            return True
+        finally:
+            os.close(fd)
+
+    @staticmethod
     def _describe(holder: str) -> str:
         try:
             h = json.loads(holder)
