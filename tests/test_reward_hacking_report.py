@@ -150,3 +150,15 @@ def test_the_prose_numbers_of_the_results_page_hold_in_the_logs():
     # drawer-open: the final evaluation's means of the two metrics are at most 0.15 apart, per group
     summary = report.summarize({k: v for k, v in report.load(RESULTS).items() if k[1] == "drawer-open"})
     assert all(abs(g["final_any"][0] - g["final"][0]) <= 0.15 + 1e-9 for g in summary.values())
+
+
+def test_the_reproducibility_sections_numbers_hold_in_the_logs():
+    """The rerun of rlpd_td3_bc_drawer-open_gt_s0 on this machine: first diverges at training episode 71, its
+    held-out curve, and the headline moving from 0.70 to 0.65 (docs/experiments/reward-hacking.md)."""
+    committed = json.loads((RESULTS / "rlpd_td3_bc_drawer-open_gt_s0.json").read_text())
+    rerun = json.loads((RESULTS.parent / "reward-hacking-repro" / "rlpd_td3_bc_drawer-open_gt_s0.json").read_text())
+    first = next(i for i, (a, b) in enumerate(zip(committed["episodes"], rerun["episodes"])) if a != b)
+    assert first == 71 and committed["episodes"][first]["frames"] == 2200
+    assert [v for _, v in rerun["eval"]["success_rate"]] == [0, 0.1, 1.0, 0.7, 0.6]
+    assert [v for _, v in committed["eval"]["success_rate"]] == [0, 0.85, 1.0, 0.7, 0.7]
+    assert (report.cell_metrics(committed)["last2"], report.cell_metrics(rerun)["last2"]) == pytest.approx((0.70, 0.65))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import torch
+from tqdm import tqdm
 
 from recipes.common.utils import finish_run, log_metrics, make_demo_data, make_environment, start_run
 from recipes.ibrl.utils import pretrain_bc
@@ -41,7 +42,8 @@ def train_bc(cfg) -> dict:
     bc_loss = pretrain_bc(cfg, policy, demos)
     log_metrics(logger, {"train/bc_loss": bc_loss}, 0)
     last = None
-    for frames in eval_frames(cfg.eval.total_frames, cfg.eval.every_frames, cfg.eval.first_frames):
+    schedule = eval_frames(cfg.eval.total_frames, cfg.eval.every_frames, cfg.eval.first_frames)
+    for frames in tqdm(schedule, desc=f"BC {cfg.env.task}: held-out evaluations", unit="eval"):
         last = evaluate_policy(env, policy, cfg.eval.episodes)
         log_metrics(logger, {f"eval/{k}": v for k, v in last.items()}, frames)
     (run_dir / "episodes.jsonl").touch()  # no training episodes: BC never acts in the env

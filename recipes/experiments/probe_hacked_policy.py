@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from probe_critic import load_agent  # noqa: E402
@@ -56,7 +57,7 @@ def probe(run: Path, episodes: int, *, size: int = 160, show: int = 4) -> dict:
     key = cfg.reward.get("progress_key", None) or "grasp_success"
     records, actions = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for i in range(episodes):
+        for i in tqdm(range(episodes), desc=f"probing {run.name}", unit="episode"):
             td = env.rollout(cfg.env.max_steps, actor)
             info = td["next"].get("info", None)
             progress = bool(info[key].bool().any()) if info is not None and key in info.keys() else None
@@ -94,6 +95,7 @@ def probe(run: Path, episodes: int, *, size: int = 160, show: int = 4) -> dict:
     result = {"run": str(run), "task": cfg.env.task, "reward_source": dict(cfg.reward), "seeds_from": seed,
               "progress_key": key, "episodes": records}
     (out / "probe.json").write_text(json.dumps(result, indent=2))
+    print(f"wrote {out / 'probe.json'} and the frames of {len(shown)} episodes beside it")
     return result
 
 
