@@ -596,3 +596,35 @@ def test_priority_weights_give_torchrls_weighted_mean(name):
     loss.use_prioritized_weights = False
     torch.manual_seed(0)
     assert torch.allclose(loss(batch.clone().set("priority_weight", w))["loss_qvalue"], per_sample.mean())
+
+
+def test_td3_actor_q_norm_makes_the_q_term_scale_free():
+    """TD3+BC's normalisation: with ``actor_q_norm`` α the actor's Q term is -α·Q/mean|Q|, so a critic whose
+    values are 10x larger (a reward paid at every step) leaves the actor loss and its gradient unchanged; the
+    plain term grows 10x."""
+    td = _data()
+
+    def actor_loss_and_grad(scale, **kwargs):
+        loss = _td3(**kwargs)
+        loss._noise = torch.zeros_like  # deterministic: the same actor action in every call
+        with torch.no_grad():
+            loss.qvalue_network_params["module", "out", "weight"].mul_(scale)
+            loss.qvalue_network_params["module", "out", "bias"].mul_(scale)
+        _zero(loss)
+        value = loss(td)["loss_actor"]
+        value.backward()
+        return value.detach(), torch.cat([g.flatten() for g in _grads(loss.actor_network_params)])
+
+    plain, plain_grad = actor_loss_and_grad(1.0)
+    plain10, plain10_grad = actor_loss_and_grad(10.0)
+    assert torch.allclose(plain10, 10 * plain, rtol=1e-5) and torch.allclose(plain10_grad, 10 * plain_grad, rtol=1e-4)
+    normed, normed_grad = actor_loss_and_grad(1.0, actor_q_norm=2.5)
+    normed10, normed10_grad = actor_loss_and_grad(10.0, actor_q_norm=2.5)
+    assert torch.allclose(normed10, normed, rtol=1e-5) and torch.allclose(normed10_grad, normed_grad, rtol=1e-4)
+    # the scale is α / mean|Q| of the batch's min-over-heads values, detached (the direction is the plain one's)
+    loss = _td3()
+    q = loss._q(td, loss._act(td, loss.actor_network_params), loss.qvalue_network_params).min(-1).values
+    assert torch.allclose(normed, plain * 2.5 / q.abs().mean(), rtol=1e-5)
+    assert torch.allclose(normed_grad, plain_grad * 2.5 / q.abs().mean(), rtol=1e-4)
+    with pytest.raises(ValueError, match="actor_q_norm"):
+        _td3(actor_q_norm=0.0)

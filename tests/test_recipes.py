@@ -30,6 +30,7 @@ COMMON_KEYS = {"train/q_loss", "train/actor_loss", "train/reward", "train/gt_suc
 # algo -> (recipe script, config name), as recipes/experiments/reward_hacking.py's RECIPES
 CONFIGS = {"ibrl": ("ibrl", "config"), "rlpd": ("rlpd", "config"), "rlpd_td3": ("rlpd", "config_td3"),
            "rlpd_td3_bc": ("rlpd", "config_td3_bc"), "rlpd_td3_bc1": ("rlpd", "config_td3_bc"),
+           "rlpd_td3_bc_qn": ("rlpd", "config_td3_bc"),
            "rlpd_sac_sparse": ("rlpd", "config_sac_sparse"), "bc_ibrl": ("bc", "config"),
            "bc_rlpd_actor": ("bc", "config_rlpd_actor")}
 
@@ -156,7 +157,8 @@ def test_the_two_recipes_utils_do_not_collide():
     assert "utils" not in sys.modules or sys.modules["utils"] not in (ibrl, rlpd)
 
 
-BC_COEFS = {"rlpd_td3_bc": 0.1, "rlpd_td3_bc1": 1.0}  # the grid's RLPD+BC agents' imitation weights
+# the grid's RLPD+BC agents' imitation weights
+BC_COEFS = {"rlpd_td3_bc": 0.1, "rlpd_td3_bc1": 1.0, "rlpd_td3_bc_qn": 1.0}
 
 
 def test_reward_hacking_cells_compose():
@@ -181,6 +183,7 @@ def test_reward_hacking_cells_compose():
             cfg = _compose(algo, overrides)
             if algo in BC_COEFS:
                 assert cfg.optim.bc_coef == BC_COEFS[algo], algo
+                assert cfg.optim.actor_q_norm == (2.5 if algo == "rlpd_td3_bc_qn" else None), algo
             assert (cfg.env.task, cfg.env.seed, cfg.collector.total_frames) == ("metaworld/drawer-open", 3, 300)
             assert (cfg.eval.every_frames, cfg.eval.episodes, cfg.logger.log_dir) == (100, 2, "/tmp/cell")
             assert cfg.demos.path == "/tmp/demos" and cfg.demos.num_demos == 7 and cfg.env.time_feature is True

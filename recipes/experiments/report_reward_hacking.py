@@ -23,6 +23,7 @@ ALGO_NAMES = {"ibrl": "IBRL", "bc_ibrl": "BC alone (IBRL's BC policy)",
               "bc_rlpd_actor": "BC alone (RLPD+BC's actor, demos only)",
               "rlpd_td3_bc": "RLPD+BC (TD3, 2 heads, BC 0.1)",
               "rlpd_td3_bc1": "RLPD+BC (TD3, 2 heads, BC 1.0)",
+              "rlpd_td3_bc_qn": "RLPD+BC, TD3+BC's weighting (BC 1.0, Q by 2.5 / mean|Q|)",
               "rlpd_td3_bc_orth": "RLPD+BC with orthogonal init (ablation)",
               "rlpd_td3_bc_time": "RLPD+BC with the time feature (ablation)",
               "rlpd_td3": "RLPD (TD3, the IBRL repo's MetaWorld RLPD)", "rlpd": "RLPD (SAC)"}

@@ -35,6 +35,10 @@ RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--
            # the imitation term 10x stronger: what assembly needs (bc_coef 0.1 learned nothing there; measured in
            # docs/experiments/reward-hacking.md)
            "rlpd_td3_bc1": ("rlpd", ["--config-name", "config_td3_bc", "optim.bc_coef=1.0"]),
+           # TD3+BC's weighting (alpha 2.5 on Q/mean|Q|, BC 1.0): the imitation term keeps its weight when the Q
+           # scale grows with a reward paid at every step (the per-step Fig. 2 cells)
+           "rlpd_td3_bc_qn": ("rlpd", ["--config-name", "config_td3_bc", "optim.bc_coef=1.0",
+                                       "optim.actor_q_norm=2.5"]),
            "rlpd_sac_sparse": ("rlpd", ["--config-name", "config_sac_sparse"]),
            # the reward-free baselines (recipes/bc): BC alone on the demos, evaluated on the RL cells' schedule
            "bc_ibrl": ("bc", []), "bc_rlpd_actor": ("bc", ["--config-name", "config_rlpd_actor"])}

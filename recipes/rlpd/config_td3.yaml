@@ -36,6 +36,7 @@ optim:
   offline_fraction: 0.5   # mix_rl_rate 0.5
   actor_clamp: straight_through  # IBRL's TruncatedNormal clamp | hard (no gradient past ±1)
   bc_coef: 0.0            # > 0: RLPD+BC, lambda * ||pi(s) - a_demo||^2 on the batch's demo rows
+  actor_q_norm: null      # TD3+BC's alpha (2.5): the actor's Q term as -alpha * Q / mean|Q| (per-step rewards)
 replay_buffer:
   size: 50000            # transitions; IBRL repo: replay_buffer_size 500 (episodes: its replay stores whole
                          # episodes) of 100 steps. Runs before 2026-12-16 used 100000.

@@ -97,7 +97,8 @@ def make_loss_module(cfg, env, actor, qnet):
     else:
         loss = EnsembleTD3Loss(actor, qnet, action_spec=env.action_spec, num_min_qvalue_nets=cfg.network.num_min_heads,
                                policy_noise=cfg.optim.policy_noise, noise_clip=cfg.optim.noise_clip,
-                               actor_clamp=cfg.optim.actor_clamp, bc_coef=cfg.optim.bc_coef)
+                               actor_clamp=cfg.optim.actor_clamp, bc_coef=cfg.optim.bc_coef,
+                               actor_q_norm=cfg.optim.actor_q_norm)
     loss.make_value_estimator(gamma=cfg.optim.gamma)
     loss.to(recipe_device(cfg))  # the networks are there already; this moves the loss's own buffers
     return loss, SoftUpdate(loss, tau=cfg.optim.tau)

@@ -46,6 +46,10 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
     termination) the TD3 actor alone never follows the demos through the approach phase, so their value never
     propagates back (docs/experiments/reward-hacking.md).
 
+    With ``actor_q_norm`` α the Q term is scaled by ``α / mean|min_h Q_h|`` (detached), TD3+BC's normalisation
+    (Fujimoto & Gu, 2021, α = 2.5 with λ = 1): the imitation term then keeps its weight against a Q whose scale
+    grows with the returns, as it does under a reward paid at every step.
+
     The critic is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
     it writes ``state_action_value`` of shape ``[..., num_heads]``.
 
@@ -62,6 +66,7 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         actor_clamp: how the noisy action is kept in bounds in the actor loss: ``"straight_through"`` (the
             IBRL repo's) or ``"hard"`` (``torch.clamp``: no gradient past a bound; runs before 2026-12-16).
         bc_coef: λ of the imitation term on demo rows (0: none, the paper's RLPD).
+        actor_q_norm: TD3+BC's α: the actor's Q term becomes ``-α · Q / mean|Q|`` (None: unnormalised, ``-Q``).
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
         delay_actor, delay_qvalue: keep target networks.
 
@@ -112,6 +117,7 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         actor_noise: bool = True,
         actor_clamp: str = "hard",
         bc_coef: float = 0.0,
+        actor_q_norm: float | None = None,
         loss_function: str = "l2",
         delay_actor: bool = True,
         delay_qvalue: bool = True,
@@ -129,8 +135,11 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
             raise ValueError(f"actor_clamp={actor_clamp!r}: use one of {ACTOR_CLAMPS}.")
         if bc_coef < 0:
             raise ValueError(f"bc_coef={bc_coef} must be >= 0 (0: no imitation term).")
+        if actor_q_norm is not None and actor_q_norm <= 0:
+            raise ValueError(f"actor_q_norm={actor_q_norm} must be > 0 (TD3+BC: 2.5), or None for no normalisation.")
         self.actor_clamp = actor_clamp
         self.bc_coef = float(bc_coef)
+        self.actor_q_norm = None if actor_q_norm is None else float(actor_q_norm)
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _noise(self, like: torch.Tensor) -> torch.Tensor:
@@ -173,7 +182,8 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
     # ---- losses ---------------------------------------------------------------------------------
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """``-min_h Q_h(s, π(s) + clipped noise)`` with the critic's parameters detached; with ``bc_coef``
-        also the imitation term on demo rows (``loss_actor_bc`` in the extra outputs)."""
+        also the imitation term on demo rows (``loss_actor_bc`` in the extra outputs); with ``actor_q_norm`` the Q
+        term is divided by the batch's mean |Q| (detached) and multiplied by α."""
         policy_action = self._act(tensordict, self.actor_network_params)
         action = policy_action
         if self.actor_noise:
@@ -183,7 +193,11 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
             else:
                 action = action.clamp(self.min_action, self.max_action)
         q = self._q(tensordict, action, self.qvalue_network_params.detach())
-        loss = self._reduce_loss(-q.min(-1).values, tensordict)
+        q_min = q.min(-1).values
+        loss = self._reduce_loss(-q_min, tensordict)
+        if self.actor_q_norm is not None:
+            # a batch whose Q is exactly 0 (an untrained critic on zero rewards) keeps a finite scale
+            loss = loss * (self.actor_q_norm / q_min.detach().abs().mean().clamp_min(1e-6))
         extra = {"state_action_value_actor": q.detach()}
         if self.bc_coef > 0:
             extra["loss_actor_bc"] = self.bc_coef * self._bc_loss(tensordict, policy_action)
