@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import nn
 from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -628,3 +629,54 @@ def test_td3_actor_q_norm_makes_the_q_term_scale_free():
     assert torch.allclose(normed_grad, plain_grad * 2.5 / q.abs().mean(), rtol=1e-4)
     with pytest.raises(ValueError, match="actor_q_norm"):
         _td3(actor_q_norm=0.0)
+
+
+@pytest.mark.parametrize("make", [_td3, _ibrl, _rlpd], ids=["td3", "ibrl", "rlpd"])
+def test_targets_run_only_the_random_subset_of_heads_with_the_same_values(make):
+    """A target that takes the min over a random pair of heads runs those heads only (EnsembleQMLP's per-head
+    slices), and gives what running every head and then picking the pair gave: the same loss values, TD errors
+    and gradients for the same seed (the pair is drawn at the same point of the random stream)."""
+    kwargs = {"num_min_qvalue_nets": 2}
+    fast, slow = make(**kwargs), make(**kwargs)
+    assert fast.num_qvalue_heads == (10 if make is _rlpd else H)
+    assert len(fast._head_param_keys) == 2 * 3  # two hidden layers and the output, weight and bias each
+    slow._head_param_keys = slow.num_qvalue_heads = None  # the all-heads path, as any other critic takes
+    calls = []
+    forward = type(fast.qvalue_network.module).forward
+
+    def counting(module, observation, action):
+        out = forward(module, observation, action)
+        calls.append(out.shape[-1])
+        return out
+
+    type(fast.qvalue_network.module).forward = counting
+    try:
+        for seed in range(3):
+            td_fast, td_slow = _data(seed), _data(seed)
+            torch.manual_seed(seed)
+            out_fast = fast(td_fast)
+            torch.manual_seed(seed)
+            out_slow = slow(td_slow)
+            for key in out_fast.keys():
+                assert torch.equal(out_fast[key], out_slow[key]), key
+            assert torch.equal(td_fast["td_error"], td_slow["td_error"])
+            _zero(fast), _zero(slow)
+            sum(v for k, v in out_fast.items() if k.startswith("loss_")).backward()
+            sum(v for k, v in out_slow.items() if k.startswith("loss_")).backward()
+            for g_fast, g_slow in zip(_grads(fast.qvalue_network_params), _grads(slow.qvalue_network_params)):
+                assert (g_fast is None and g_slow is None) or torch.equal(g_fast, g_slow)
+    finally:
+        type(fast.qvalue_network.module).forward = forward
+    assert 2 in calls  # the targets ran two heads
+
+
+def test_head_subsets_stay_off_for_critics_that_are_not_an_ensemble_mlp():
+    """A critic whose ensemble layers live outside an EnsembleQMLP keeps the all-heads path."""
+    from torchrl_d2r.objectives.common import _ensemble_head_params
+    from torchrl_d2r.objectives.networks import EnsembleLinear
+
+    assert _ensemble_head_params(nn.Sequential(nn.Linear(3, 3))) == (None, None)
+    assert _ensemble_head_params(nn.Sequential(EnsembleLinear(4, 3, 1))) == (None, None)
+    keys, heads = _ensemble_head_params(make_ensemble_qvalue(OBS, ACT, num_heads=5, hidden=(8,)))
+    assert heads == 5 and keys == [("module", "linears", "0", "weight"), ("module", "linears", "0", "bias"),
+                                   ("module", "out", "weight"), ("module", "out", "bias")]

@@ -30,6 +30,25 @@ def action_bounds(action_spec, bounds) -> tuple[torch.Tensor, torch.Tensor]:
     return low, high
 
 
+def _ensemble_head_params(network) -> tuple[list[tuple[str, ...]] | None, int | None]:
+    """The parameter keys that hold one slice per Q head (the weights and biases of every
+    :class:`~torchrl_d2r.objectives.networks.EnsembleLinear` of an ``EnsembleQMLP``), and the number of heads;
+    ``(None, None)`` for any other critic, or one whose ensemble layers live outside an ``EnsembleQMLP``."""
+    from torchrl_d2r.objectives.networks import EnsembleLinear, EnsembleQMLP
+
+    modules = dict(network.named_modules())
+    owned = {f"{name}.{sub}" if name else sub for name, m in modules.items() if isinstance(m, EnsembleQMLP)
+             for sub, child in m.named_modules() if isinstance(child, EnsembleLinear)}
+    ensemble = [name for name, m in modules.items() if isinstance(m, EnsembleLinear)]
+    if not ensemble or set(ensemble) != owned:
+        return None, None
+    heads = {modules[name].weight.shape[0] for name in ensemble}
+    if len(heads) != 1:
+        return None, None
+    keys = [(*name.split("."), leaf) for name in ensemble for leaf in ("weight", "bias")]
+    return keys, heads.pop()
+
+
 class EnsembleCriticLoss(LossModule):
     """Base of the actor / Q-ensemble losses: ``qvalue_network`` writes ``state_action_value`` ``[..., H]``.
 
@@ -100,6 +119,7 @@ class EnsembleCriticLoss(LossModule):
         self.register_buffer("max_action", high)
         self.loss_function = loss_function
         self.reduction = reduction
+        self._head_param_keys, self.num_qvalue_heads = _ensemble_head_params(self.qvalue_network)
 
     # ---- keys -----------------------------------------------------------------------------------
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -131,6 +151,21 @@ class EnsembleCriticLoss(LossModule):
         td = td.select(*self.qvalue_network.in_keys, strict=False).set(self.tensor_keys.action, action)
         with params.to_module(self.qvalue_network):
             return self.qvalue_network(td)[self.tensor_keys.state_action_value]  # [..., H]
+
+    def _q_heads(self, td: TensorDictBase, action: torch.Tensor, params, heads: torch.Tensor | None) -> torch.Tensor:
+        """The values of the heads ``heads`` only (``[..., len(heads)]``; all heads when None). With an
+        :class:`~torchrl_d2r.objectives.EnsembleQMLP` critic only those heads run: a target that takes the min
+        over a random pair of 10 heads costs a fifth of the full ensemble's forward, with the same values (each
+        head is its own slice of one batched matmul). Gradients do not flow through the sliced parameters: this
+        is for targets, under ``no_grad``."""
+        if heads is None:
+            return self._q(td, action, params)
+        if self._head_param_keys is None:  # another critic: run all heads, keep those asked for
+            return self._q(td, action, params)[..., heads]
+        sub = params.data.clone(recurse=False)
+        for key in self._head_param_keys:
+            sub.set(key, sub.get(key)[heads])
+        return self._q(td, action, sub)
 
     def _write_priority(self, tensordict: TensorDictBase, td_error: torch.Tensor) -> None:
         """Writes the TD error (detached, the batch's shape: the max over heads of the squared error) into the

@@ -60,10 +60,15 @@ class IBRLLoss(EnsembleTD3Loss):
         a_rl = self._smoothed_target_action(next_td, target_actor)
         a_il = self.bc_actor_network(next_td.select(*self.bc_actor_network.in_keys, strict=False).clone())[
             self.tensor_keys.action]
-        q_rl = self._q(next_td, a_rl, target_q)
-        idx = self._subset(q_rl.shape[-1])
-        v_rl = self._subset_min(q_rl, idx)
-        v_il = self._subset_min(self._q(next_td, a_il, target_q), idx)
+        if self.num_qvalue_heads is None:
+            q_rl = self._q(next_td, a_rl, target_q)
+            idx = self._subset(q_rl.shape[-1])
+            v_rl = self._subset_min(q_rl, idx)
+            v_il = self._subset_min(self._q(next_td, a_il, target_q), idx)
+        else:  # only the subset's heads run; drawn where it was when all heads ran first (the same random stream)
+            idx = self._subset(self.num_qvalue_heads)
+            v_rl = self._q_heads(next_td, a_rl, target_q, idx).min(-1).values
+            v_il = self._q_heads(next_td, a_il, target_q, idx).min(-1).values
         bc_wins = v_il > v_rl
         return torch.where(bc_wins, v_il, v_rl), {"bc_action_chosen": bc_wins.float().mean()}
 

@@ -100,11 +100,12 @@ class EnsembleQMLP(nn.Module):
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([observation, action], -1)
         batch = x.shape[:-1]
-        x = x.reshape(1, -1, x.shape[-1]).expand(self.num_heads, -1, -1)
+        # the heads present: all of them, or a subset when a loss swaps in sliced parameters (a target's pair)
+        x = x.reshape(1, -1, x.shape[-1]).expand(self.out.weight.shape[0], -1, -1)
         for linear, norm in zip(self.linears, self.norms):
             x = torch.relu(norm(linear(x)))
         q = self.out(x).squeeze(-1)  # [H, N]
-        return q.transpose(0, 1).reshape(*batch, self.num_heads)
+        return q.transpose(0, 1).reshape(*batch, q.shape[0])
 
 
 def make_ensemble_qvalue(obs_dim: int, action_dim: int, *, obs_key="observation", num_heads: int = 10,

@@ -116,8 +116,12 @@ class RLPDLoss(EnsembleCriticLoss):
         with torch.no_grad():
             next_td = step_mdp(td, keep_other=False)
             next_action, next_log_prob = self._sample(next_td)
-            q_next = self._q(next_td, next_action, target_q)
-            next_value = q_next[..., self._subset(q_next.shape[-1])].min(-1).values
+            if self.num_qvalue_heads is None:
+                q_next = self._q(next_td, next_action, target_q)
+                next_value = q_next[..., self._subset(q_next.shape[-1])].min(-1).values
+            else:  # only the subset's heads run (the subset drawn after the actor's sample, as before)
+                next_value = self._q_heads(next_td, next_action, target_q,
+                                           self._subset(self.num_qvalue_heads)).min(-1).values
             if self.backup_entropy:
                 next_value = next_value - self.alpha * next_log_prob
         td.set(("next", self.tensor_keys.state_action_value), next_value.unsqueeze(-1))

@@ -220,8 +220,12 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         """Q̄(s', ā) (min over a random subset of target heads) per sample, and extra outputs (none here)."""
         next_td = step_mdp(tensordict, keep_other=False)
         target_actor, target_q = self._target_params()
-        q = self._q(next_td, self._smoothed_target_action(next_td, target_actor), target_q)
-        return self._subset_min(q, self._subset(q.shape[-1])), {}
+        action = self._smoothed_target_action(next_td, target_actor)
+        if self.num_qvalue_heads is None:
+            q = self._q(next_td, action, target_q)
+            return self._subset_min(q, self._subset(q.shape[-1])), {}
+        # the subset is drawn after the noise, as when all heads ran first: the same random stream
+        return self._q_heads(next_td, action, target_q, self._subset(self.num_qvalue_heads)).min(-1).values, {}
 
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """Every head regresses on the same target."""
