@@ -72,6 +72,9 @@ pip_q install --upgrade "pip>=24"
 # uv installs the same pins as pip (same versions, checked with pip freeze) in about a third of the time (62 s
 # against ~3.5 min for the whole lock on a 2-core machine, measured 2026-12-21). It does not read pip's
 # configuration, so the machine's extra indexes and find-links are handed to it; pip does the work if uv fails.
+# --compile-bytecode: uv writes no .pyc by default (pip does), and these machines set PYTHONDONTWRITEBYTECODE=1, so
+# without it every interpreter compiles torch, torchrl and transformers from source again: importing the stack
+# took 20 s instead of 8 (measured 2026-12-22), in every test subprocess and ParallelEnv worker.
 UV_VERSION="$(grep -E '^uv==' requirements/lock.txt | cut -d= -f3)"
 uv_args=(--python .venv/bin/python --index-strategy unsafe-best-match)
 for url in $(.venv/bin/python -m pip config get global.extra-index-url 2>/dev/null) ${PIP_EXTRA_INDEX_URL:-}; do
@@ -81,7 +84,7 @@ for dir in $(.venv/bin/python -m pip config get global.find-links 2>/dev/null) $
   uv_args+=(--find-links "$dir")
 done
 if [ -n "$UV_VERSION" ] && pip_q install "uv==$UV_VERSION" \
-    && .venv/bin/uv pip install -q -r requirements/lock.txt "${uv_args[@]}"; then
+    && .venv/bin/uv pip install -q --compile-bytecode -r requirements/lock.txt "${uv_args[@]}"; then
   :
 else
   log "uv unavailable or failed: installing with pip"
@@ -89,6 +92,8 @@ else
 fi
 log "installing torchrl_d2r itself (editable)"
 pip_q install --no-deps --no-build-isolation -e .
+# the project's own modules, for the same reason (an edited module is simply compiled again when imported)
+.venv/bin/python -m compileall -q -j 0 torchrl_d2r recipes benchmarks >/dev/null
 pip_q check >/dev/null || { log "ERROR: pip check found broken requirements:"; .venv/bin/python -m pip check; exit 1; }
 echo "$WANT" > "$STAMP"
 log "done: $(.venv/bin/d2r --version)"
