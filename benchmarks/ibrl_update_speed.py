@@ -11,8 +11,9 @@ updates of both targets, each network with its own Adam (lr 1e-4). The shapes ar
 agent (``QAgentConfig`` with ``use_state``): 39-d observations, 4-d actions, a 10-head critic of 3 x 512 layers
 (no LayerNorm, ``MultiFcQConfig``), a 3 x 512 actor with dropout 0.5 (``FcActorConfig``), a frozen BC policy of the
 actor's shape, batch 256, on random batches (the same ones for both). ``rounds`` alternate the two sides back to
-back; the table gives each side's best round and the ratio. A second row per side runs the recipes' 256-wide
-agent (2 x 256 with LayerNorm, the project's default).
+back; the table gives each side's best round and the ratio to the reference. More rows: the recipes' 256-wide
+agent (2 x 256 with LayerNorm, the project's default), and both agents as the loss was before 2026-12-22 (every
+target head run; the actor loss's backward through a critic wrapped in fresh Parameters).
 
 The reference is imported from ``--ibrl-repo`` (never copied here). Its ``common_utils`` package also loads a
 compiled replay buffer and logging helpers (psutil, tabulate, wandb) that the update never calls; the benchmark
@@ -104,13 +105,28 @@ def reference_agent(q_agent):
     return agent
 
 
-def project_update(hidden: tuple[int, ...], layer_norm: bool, dropout: float):
+def _as_before(loss: IBRLLoss) -> None:
+    """The loss as it was before 2026-12-22: every target head run, and the actor loss's detached critic wrapped
+    in fresh Parameters (tensordict's default), so its backward also computed the critic's weight gradients."""
+    loss._head_param_keys = loss.num_qvalue_heads = None
+
+    def wrapping_q(td, action, params):
+        td = td.select(*loss.qvalue_network.in_keys, strict=False).set(loss.tensor_keys.action, action)
+        with params.to_module(loss.qvalue_network, preserve_module_state=True):
+            return loss.qvalue_network(td)[loss.tensor_keys.state_action_value]
+
+    loss._q = wrapping_q
+
+
+def project_update(hidden: tuple[int, ...], layer_norm: bool, dropout: float, before: bool = False):
     spec = Bounded(-torch.ones(ACT), torch.ones(ACT))
     actor = make_deterministic_actor(OBS, spec, hidden=hidden, layer_norm=layer_norm, dropout=dropout)
     bc = make_deterministic_actor(OBS, spec, hidden=hidden, layer_norm=layer_norm, dropout=dropout).eval()
     qnet = make_ensemble_qvalue(OBS, ACT, num_heads=10, hidden=hidden, layer_norm=layer_norm)
     loss = IBRLLoss(actor, qnet, bc, action_spec=spec, num_min_qvalue_nets=2)
     loss.make_value_estimator(gamma=GAMMA)
+    if before:
+        _as_before(loss)
     optims = [torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=1e-4),
               torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=1e-4)]
     updater = SoftUpdate(loss, tau=0.01)
@@ -165,7 +181,9 @@ def main(argv: list[str] | None = None) -> None:
     sides = {
         "IBRL repo QAgent.update (3 x 512, 10 heads)": (lambda b: agent.update(b, 0.1, True), ref_data),
         "IBRLLoss (3 x 512, 10 heads)": (project_update((512,) * 3, False, 0.5), td_data),
+        "IBRLLoss before 2026-12-22 (3 x 512, 10 heads)": (project_update((512,) * 3, False, 0.5, True), td_data),
         "IBRLLoss, the recipes' width (2 x 256, LayerNorm)": (project_update((256,) * 2, True, 0.0), td_data),
+        "the same, before 2026-12-22": (project_update((256,) * 2, True, 0.0, True), td_data),
     }
     best = {name: 0.0 for name in sides}
     for _ in range(args.rounds):
@@ -173,9 +191,9 @@ def main(argv: list[str] | None = None) -> None:
             best[name] = max(best[name], rate(step, d))
     reference = next(iter(best.values()))
     print(f"batch {args.batch}, {args.threads} thread(s), {args.updates} updates x {args.rounds} rounds (best round)")
-    print(f"{'update':<52} {'updates/s':>10} {'ratio':>7}")
+    print(f"{'update':<56} {'updates/s':>10} {'ratio':>7}")
     for name, value in best.items():
-        print(f"{name:<52} {value:>10.2f} {value / reference:>7.2f}")
+        print(f"{name:<56} {value:>10.2f} {value / reference:>7.2f}")
 
 
 if __name__ == "__main__":

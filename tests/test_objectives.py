@@ -680,3 +680,48 @@ def test_head_subsets_stay_off_for_critics_that_are_not_an_ensemble_mlp():
     keys, heads = _ensemble_head_params(make_ensemble_qvalue(OBS, ACT, num_heads=5, hidden=(8,)))
     assert heads == 5 and keys == [("module", "linears", "0", "weight"), ("module", "linears", "0", "bias"),
                                    ("module", "out", "weight"), ("module", "out", "bias")]
+
+
+def _leaves(grad_fn) -> list[torch.Tensor]:
+    """The leaf tensors an autograd graph accumulates gradients into."""
+    seen, stack, leaves = set(), [grad_fn], []
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        if hasattr(node, "variable"):
+            leaves.append(node.variable)
+        stack.extend(next_fn for next_fn, _ in node.next_functions)
+    return leaves
+
+
+@pytest.mark.parametrize("make", [_td3, _ibrl, _rlpd], ids=["td3", "ibrl", "rlpd"])
+def test_actor_loss_graph_holds_no_critic_weight_and_its_gradients_are_unchanged(make):
+    """The actor loss's frozen critic enters as plain tensors: its backward accumulates into the actor's parameters
+    only (tensordict's default would wrap each detached critic tensor in a fresh Parameter and compute a weight
+    gradient for it), and the actor's gradients are those of the Parameter-wrapping path."""
+    loss = make()
+    torch.manual_seed(0)
+    out = loss(_data())
+    actor_ids = {id(p) for p in loss.actor_network_params.values(True, True)}
+    leaves = _leaves(out["loss_actor"].grad_fn)
+    assert leaves and {id(v) for v in leaves} <= actor_ids
+    _zero(loss)
+    out["loss_actor"].backward()
+    new = [g.clone() for g in _grads(loss.actor_network_params)]
+
+    def wrapping_q(td, action, params):  # the call as it was: detached tensors wrapped in Parameters
+        td = td.select(*loss.qvalue_network.in_keys, strict=False).set("action", action)
+        with params.to_module(loss.qvalue_network, preserve_module_state=True):
+            return loss.qvalue_network(td)["state_action_value"]
+
+    loss._q = wrapping_q
+    torch.manual_seed(0)
+    old_out = loss(_data())
+    assert len(_leaves(old_out["loss_actor"].grad_fn)) > len(leaves)  # the critic's wrapped weights were leaves
+    _zero(loss)
+    old_out["loss_actor"].backward()
+    assert torch.equal(old_out["loss_actor"], out["loss_actor"])
+    for g_new, g_old in zip(new, _grads(loss.actor_network_params)):
+        assert torch.equal(g_new, g_old)

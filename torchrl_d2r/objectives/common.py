@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictParams
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
 from tensordict.nn import TensorDictModule
@@ -149,7 +150,12 @@ class EnsembleCriticLoss(LossModule):
 
     def _q(self, td: TensorDictBase, action: torch.Tensor, params) -> torch.Tensor:
         td = td.select(*self.qvalue_network.in_keys, strict=False).set(self.tensor_keys.action, action)
-        with params.to_module(self.qvalue_network):
+        # Detached parameters (a plain TensorDict: the actor loss's frozen critic, a target's sliced heads) go in
+        # as plain tensors. tensordict's default (preserve_module_state) wraps each in a fresh Parameter that
+        # requires grad, and the actor loss's backward then computes, and drops, a weight gradient for every
+        # critic layer: a third of an IBRL update's matmuls at 3 x 512 (docs/benchmarks.md).
+        frozen = not isinstance(params, TensorDictParams)
+        with params.to_module(self.qvalue_network, preserve_module_state=not frozen):
             return self.qvalue_network(td)[self.tensor_keys.state_action_value]  # [..., H]
 
     def _q_heads(self, td: TensorDictBase, action: torch.Tensor, params, heads: torch.Tensor | None) -> torch.Tensor:
