@@ -14,7 +14,8 @@ Usage:
    are the measured per-candidate numbers times the candidates.
 3. **This project with its defaults** (shared image prefix, caches sized from D_sub by ``fit_critic_caches``,
    racing, the score cache), once per race schedule: ``doubling`` (bound checks after 1, 2, 4, 8, 16, 32, 48 …
-   clips, the default) and ``fixed`` (every 16 clips, the schedule before it). Both runs see the same
+   clips, clips in the history order: the default), ``doubling-incumbent`` (the same checks in the incumbent's
+   order, the default before 2026-12-22) and ``fixed`` (every 16 clips, the incumbent's order). Both runs see the same
    meta-critic replies: the first run records them by query and seed and the second replays them where the
    query is the same (it is whenever the accepted prompts are), so the second pays no meta-critic time and the
    critic's numbers are compared on identical candidates.
@@ -48,7 +49,9 @@ from torchrl_d2r.vlm import SamplingParams, TransformersVLM, build_tiny_qwen3_vl
 from torchrl_d2r.vlm.base import VLMBackend
 from torchrl_d2r.vlm.score_cache import score_key
 
-SCHEDULES = {"doubling": 1, "fixed": 16}  # race_first; race_chunk stays 16
+#: name -> (race_first, race_order); race_chunk stays 16. "doubling" is the default; "doubling-incumbent" the
+#: default before 2026-12-22 (the incumbent's order, no history); "fixed" the schedule before that.
+SCHEDULES = {"doubling": (1, "history"), "doubling-incumbent": (1, "incumbent"), "fixed": (16, "incumbent")}
 #: The random model's greedy answer is almost never exactly "0" or "1", so under the default ``official`` rule every
 #: clip is an error and every prompt scores 0 (nothing is ever accepted or stopped early): decide by P("1").
 RULE = "renormalize"
@@ -124,8 +127,8 @@ class Replay(VLMBackend):
         return out
 
 
-def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_first: int, steps: int,
-                restarts: int, threshold: float, seed: int) -> dict:
+def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_first: int, race_order: str,
+                steps: int, restarts: int, threshold: float, seed: int) -> dict:
     """One optimization with the project's defaults (and the given race schedule); the critic's counters."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -134,7 +137,7 @@ def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_
     settings = OptimizerSettings(steps=steps, restarts=restarts, seed=seed,
                                  sampling=SamplingParams(max_new_tokens=24, temperature=1.3, top_p=0.97, top_k=50))
     opt = Demo2RewardOptimizer(critic, [meta], d_sub, generic_instruction(task), out, settings=settings,
-                               progress=True, race_first=race_first)
+                               progress=True, race_first=race_first, race_order=race_order)
     meta_before, meta_cpu = meta.stats.seconds, meta.cpu
     start, cpu = time.perf_counter(), time.process_time()
     result = opt.run()
@@ -178,7 +181,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threshold", type=float, default=None)
     parser.add_argument("--schedules", default="doubling,fixed",
-                        help="race schedules to run, comma-separated: doubling (1, 2, 4, 8, 16, 32, ...), fixed (16)")
+                        help="race schedules to run, comma-separated: doubling (checks after 1, 2, 4, 8, 16, "
+                             "32, ... clips, the history order), doubling-incumbent (the same checks, the "
+                             "incumbent's order), fixed (every 16, the incumbent's order)")
     parser.add_argument("--env-episodes", type=int, default=0, help="episodes per env-speed row (0: skip)")
     args = parser.parse_args()
     schedules = [x for x in args.schedules.split(",") if x]
@@ -206,8 +211,10 @@ def main() -> None:
         runs = {}
         for name in schedules:
             meta = Replay(meta_vlm, replies)
-            runs[name] = project_run(model, d_sub, task, Path(tmp) / name, meta=meta, race_first=SCHEDULES[name],
-                                     steps=args.steps, restarts=args.restarts, threshold=threshold, seed=args.seed)
+            first_check, order = SCHEDULES[name]
+            runs[name] = project_run(model, d_sub, task, Path(tmp) / name, meta=meta, race_first=first_check,
+                                     race_order=order, steps=args.steps, restarts=args.restarts,
+                                     threshold=threshold, seed=args.seed)
             replies = meta.replies
             print(f"{name}: {meta.replayed} meta-critic replies replayed from an earlier run")
         # the official loop's prefill over the run: every clip's prompt with each candidate's instruction tokens

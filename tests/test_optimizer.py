@@ -347,3 +347,62 @@ def test_race_checkpoints_double_up_to_the_chunk_and_end_at_the_split():
     assert race_checkpoints(100, first=3, chunk=10) == [3, 6, 12, 22, 32, 42, 52, 62, 72, 82, 92, 100]
     with pytest.raises(ValueError, match="first and chunk must be >= 1"):
         race_checkpoints(10, first=0)
+
+
+TIES = ["Never say 1 unless the lid is fully closed now.", "Never say 1 unless the lid is fully closed please.",
+        "Answer 1 never unless the lid is fully closed."]  # all four keywords: NEVER's decisions, a tie
+
+
+def _race_runs(tmp_path, order, run=None, racing=True, fail_after=None, count=0, proposals=None):
+    proposals = proposals or [TIES[0], TIES[1], STRICT, TIES[2]]
+    critic = VLMSuccessDetector(KeywordThresholdCritic(), image_size=8)
+    d_sub = PrefixClipDataset(progress_demos(3), camera="cam", num_demos=3)
+    meta = ListMetaCritic(proposals, fail_after=fail_after)
+    meta.count = count
+    opt = Demo2RewardOptimizer(critic, [meta], d_sub, NEVER, tmp_path / (run or order),
+                               progress=False, racing=racing, race_order=order, score_cache=False,
+                               settings=OptimizerSettings(steps=4, restarts=1))
+    return opt.run(), _steps(opt)
+
+
+def test_history_race_order_scores_the_positives_first_against_an_always_0_incumbent(tmp_path):
+    """Against NEVER (TNR 1, TPR 0) only a positive can decide a race. The incumbent's order scores every negative
+    first, so a candidate that ties is scored on all 60 clips; the history order, seeing that every candidate so
+    far missed the positives, scores them first and stops the tie at the check after its 18th clip. Both accept
+    the same prompts, with the same confusions, as scoring every candidate in full."""
+    (full, full_steps), (inc, inc_steps), (hist, hist_steps) = (
+        _race_runs(tmp_path, "incumbent", racing=False, run="full"), _race_runs(tmp_path, "incumbent"),
+        _race_runs(tmp_path, "history"))
+    for result, steps in ((inc, inc_steps), (hist, hist_steps)):
+        assert result.instruction == full.instruction == STRICT and result.confusion == full.confusion
+        assert [s["accepted"] for s in steps] == [s["accepted"] for s in full_steps]
+        assert [s.get("incumbent_objective") for s in steps] == [s.get("incumbent_objective") for s in full_steps]
+        accepted = [s for s in steps if s["step"] > 0 and s["accepted"]]
+        assert [s["confusion"] for s in accepted] == [s["confusion"] for s in full_steps if s["step"] == 3]
+    ties = [1, 2]  # against NEVER; step 4's tie races STRICT, whose false negatives end it either way
+    assert [inc_steps[i]["clips_scored"] for i in ties] == [60, 60]
+    assert [hist_steps[i]["clips_scored"] for i in ties] == [32, 32]  # 18 positives, checked at 32 clips
+    first = hist_steps[1]["race"]["scored_clips"]
+    labels = [c.label for c in PrefixClipDataset(progress_demos(3), camera="cam", num_demos=3).split("optimize")]
+    assert all(labels[i] for i in first[:18])
+    assert sum(s.get("clips_scored", 0) for s in hist_steps) < sum(s.get("clips_scored", 0) for s in inc_steps)
+
+
+def test_a_resumed_run_races_in_the_order_of_the_uninterrupted_one(tmp_path):
+    """The race order reads the run's history, which a resumed run rebuilds from its log: killed in step 3 and
+    resumed, the run writes the log of the uninterrupted one (wall times aside), race orders included."""
+    # two vague prompts (no keyword: false positives from t >= 6): the second's race starts on the negatives the
+    # first got wrong, and stops at its first clip
+    proposals = ["Evaluate the robot.", TIES[0], "Evaluate this robot arm.", STRICT]
+    _, whole = _race_runs(tmp_path, "history", run="whole", proposals=proposals)
+    assert whole[1]["race"]["clips_scored"] > 1 and whole[3]["race"]["clips_scored"] == 1
+    with pytest.raises(KeyboardInterrupt):
+        _race_runs(tmp_path, "history", run="resumed", fail_after=2, proposals=proposals)  # killed in step 3
+    _, resumed = _race_runs(tmp_path, "history", run="resumed", count=2, proposals=proposals)  # a new process
+    strip = lambda steps: [{k: v for k, v in s.items() if k != "seconds"} for s in steps]  # noqa: E731
+    assert strip(resumed) == strip(whole)
+
+
+def test_race_order_is_refused_when_unknown(tmp_path):
+    with pytest.raises(ValueError, match="race_order='random'.*history"):
+        _race_runs(tmp_path, "random")

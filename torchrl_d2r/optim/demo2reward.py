@@ -18,10 +18,13 @@ from torchrl_d2r.critics.best_json import BEST_JSON, read_best_instruction
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset
 from torchrl_d2r.optim.evaluate import (Evaluation, RaceRejection, evaluate_instruction, fit_critic_caches,
-                                        race_instruction)
+                                        RaceHistory, race_instruction)
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
+
+#: How a race orders a candidate's clips (``Demo2RewardOptimizer(race_order=...)``).
+RACE_ORDERS = ("history", "incumbent")
 
 __all__ = ["OptimizerSettings", "RunResult", "OptimizationResult", "Demo2RewardOptimizer", "BEST_JSON",
            "read_best_instruction"]
@@ -170,6 +173,9 @@ class _RunView:
 
     seen: set = field(default_factory=set)  # (instruction, split) this run has scored on every clip
     clips: int = 0  # clips this run's evaluations and races needed
+    # which clips this run's candidates got wrong: the order its races score clips in (rebuilt from the log on
+    # resume, so a resumed run races as the uninterrupted one)
+    history: RaceHistory = field(default_factory=RaceHistory)
 
 
 class _RunStopped(Exception):
@@ -207,6 +213,11 @@ class Demo2RewardOptimizer:
             (:func:`~torchrl_d2r.optim.evaluate.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …), so a hopeless
             candidate stops after a clip or two. ``race_first=race_chunk`` checks every ``race_chunk`` clips.
             Accepted prompts do not depend on it.
+        race_order: the order a race scores clips in. ``"history"`` (default): the clips this run's earlier
+            candidates got wrong first, weighted by what an error there takes off the bound
+            (:func:`~torchrl_d2r.optim.evaluate.race_order`); ``"incumbent"``: negatives first, those the
+            incumbent found most success-like first, then positives (the order before 2026-12-22). Accepted
+            prompts do not depend on it; the clips a rejected candidate costs do.
         score_cache: keep every (model, clip, instruction) score in ``run_dir/score_cache.sqlite``
             (:class:`~torchrl_d2r.vlm.CachedVLM`), so a resumed run, a repeated candidate or ``d2r evaluate
             --run`` scores nothing twice.
@@ -243,6 +254,7 @@ class Demo2RewardOptimizer:
         racing: bool = True,
         race_chunk: int = 16,
         race_first: int = 1,
+        race_order: str = "history",
         score_cache: bool = True,
         parallel_runs: int = 1,
     ) -> None:
@@ -272,6 +284,9 @@ class Demo2RewardOptimizer:
         self.racing = racing
         self.race_chunk = race_chunk
         self.race_first = race_first
+        if race_order not in RACE_ORDERS:
+            raise ValueError(f"Demo2RewardOptimizer: race_order={race_order!r}; use one of {RACE_ORDERS}.")
+        self.race_order = race_order
         self.meta_critics = list(meta_critics)
         self.d_sub = d_sub
         self.initial_instruction = initial_instruction
@@ -333,10 +348,14 @@ class Demo2RewardOptimizer:
         key = (instruction, incumbent.split)
         with self._lock:
             known = key in view.seen if view is not None else key in self._cache
+        history = view.history if view is not None and self.race_order == "history" else None
         if not self.racing or known:
-            return self.evaluate(instruction, incumbent.split, view=view)
+            ev = self.evaluate(instruction, incumbent.split, view=view)
+            if history is not None:
+                history.record_evaluation(ev)
+            return ev
         out = race_instruction(self.critic, self.d_sub, instruction, incumbent, lam=self.settings.lam,
-                               chunk=self.race_chunk, first=self.race_first)
+                               chunk=self.race_chunk, first=self.race_first, history=history)
         n = out.clips_scored if isinstance(out, RaceRejection) else len(out.clips)
         with self._lock:
             self.clips_scored += n
@@ -419,6 +438,8 @@ class Demo2RewardOptimizer:
         done = self._load_log(log_path)
         view = _RunView()
         best = self.evaluate(self.initial_instruction, view=view)
+        view.history.record_evaluation(best)
+        n_clips = len(best.clips)
         accepted, parse_failures, empty, malformed, tested = [], 0, 0, 0, None
         for entry in done:  # replay the log: the incumbent is the last accepted candidate
             if entry.get("accepted"):
@@ -431,6 +452,11 @@ class Demo2RewardOptimizer:
                 view.seen.add((entry["candidate"], "optimize"))
             if "tested_instruction" in entry:
                 view.seen.add((entry["tested_instruction"], "test"))
+            if entry["step"] > 0 and "race" in entry and "scored_clips" in entry["race"]:
+                view.history.record_logged("optimize", n_clips, entry["race"]["scored_clips"],
+                                           entry["race"]["wrong_clips"])
+            elif entry["step"] > 0 and "wrong_clips" in entry:
+                view.history.record_logged("optimize", n_clips, range(n_clips), entry["wrong_clips"])
             parse_failures += int(not entry.get("parsed", True))
             empty += int(bool(entry.get("empty_proposal")))
             malformed += int(entry.get("malformed") or 0) if entry["step"] > 0 else 0
@@ -467,9 +493,11 @@ class Demo2RewardOptimizer:
                         entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict(),
                                      malformed=cand.malformed_so_far)
                     else:
+                        labels = np.array([c.label for c in cand.clips], bool)
                         entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
                                      accepted=cand.objective(s.lam) > best.objective(s.lam),
-                                     malformed=cand.n_malformed)
+                                     malformed=cand.n_malformed,
+                                     wrong_clips=np.flatnonzero(cand.counted_decisions() != labels).tolist())
                     malformed += entry["malformed"]
                     if entry["accepted"]:
                         best = cand
