@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,6 +97,31 @@ class RewardModel(abc.ABC):
         if not instruction:
             raise ValueError(f"{type(self).__name__}: no instruction; pass one here or at construction.")
         return instruction
+
+    def _parsed_results(self, texts: Sequence[str], values: Sequence[float | None], *,
+                        p1: Callable[[float], float] = float, error: str | Callable[[int], str]) -> list[ScoreResult]:
+        """Free-text answers as scores, by the one rule every generating reward model follows: a parsed value
+        gives ``ScoreResult(p1=p1(value))``; an answer without one (``None``) is malformed — no P("1"),
+        ``format_ok=False``, ``error`` (a text, or a function of the answer's index) — and counted in
+        ``backend.stats.malformed``, never a silent 0.
+
+        Args:
+            texts: the answers.
+            values: what the model's parser read from each (``None``: nothing in the asked format).
+
+        Keyword Args:
+            p1: the parsed value mapped to [0, 1].
+            error: why an unparsed answer is malformed.
+        """
+        out = []
+        for i, (text, value) in enumerate(zip(texts, values, strict=True)):
+            if value is None:
+                self.backend.stats.malformed += 1
+                out.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
+                                       error=error(i) if callable(error) else error))
+            else:
+                out.append(ScoreResult(p1=p1(value), answer=text, format_ok=True))
+        return out
 
     def _output(self, results: list[ScoreResult], reward: torch.Tensor | None = None) -> CriticOutput:
         rule = AnswerRule.of(self.answer_rule)

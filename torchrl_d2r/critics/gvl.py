@@ -13,7 +13,7 @@ import torch
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
-from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
+from torchrl_d2r.vlm.base import Query, SamplingParams, VLMBackend
 
 __all__ = ["GVLConfig", "GVLRewardModel", "GVL_SYSTEM_PROMPT", "parse_gvl_answer", "gvl_query"]
 
@@ -141,16 +141,10 @@ class GVLRewardModel(RewardModel):
         instruction = self._instruction(instruction)
         queries, finals = self.queries(clips, instruction, subsample=subsample)
         texts = self.backend.generate(queries, SamplingParams(max_new_tokens=self.max_new_tokens, temperature=0.0))
-        results = []
-        for text, (final, n) in zip(texts, finals):
-            parsed = parse_gvl_answer(text, n)
-            if final in parsed:
-                results.append(ScoreResult(p1=parsed[final] / 100.0, answer=text, format_ok=True))
-            else:
-                self.backend.stats.malformed += 1
-                results.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
-                                           error=f"no completion percentage for frame {final} in the answer"))
-        out = self._output(results)
+        values = [parse_gvl_answer(text, n).get(final) for text, (final, n) in zip(texts, finals)]
+        out = self._output(self._parsed_results(
+            texts, values, p1=lambda percent: percent / 100.0,
+            error=lambda i: f"no completion percentage for frame {finals[i][0]} in the answer"))
         out.reward = torch.nan_to_num(out.p_success, nan=0.0) * out.scored
         return out
 

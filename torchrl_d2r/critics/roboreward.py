@@ -12,7 +12,7 @@ import torch
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames
 from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
-from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend, Video
+from torchrl_d2r.vlm.base import Query, SamplingParams, VLMBackend, Video
 
 __all__ = ["RoboRewardConfig", "RoboRewardModel", "ROBOREWARD_PROMPT", "ROBOREWARD_MODEL_ID", "parse_roboreward_answer"]
 
@@ -103,19 +103,10 @@ class RoboRewardModel(RewardModel):
         instruction = self._instruction(instruction)
         queries = [self.clip_query(c, instruction) for c in clips]  # always the full video
         texts = self.backend.generate(queries, SamplingParams(max_new_tokens=self.max_new_tokens, temperature=0.0))
-        results, scores = [], []
-        for text in texts:
-            score = parse_roboreward_answer(text)
-            if score is None:
-                self.backend.stats.malformed += 1
-                results.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
-                                           error="no 'ANSWER: <1-5>' in the reply"))
-                scores.append(float("nan"))
-            else:
-                results.append(ScoreResult(p1=(score - 1) / 4.0, answer=text, format_ok=True))
-                scores.append(float(score))
-        out = self._output(results)
-        s = torch.tensor(scores, dtype=torch.float32)
+        parsed = [parse_roboreward_answer(t) for t in texts]
+        out = self._output(self._parsed_results(texts, parsed, p1=lambda score: (score - 1) / 4.0,
+                                                error="no 'ANSWER: <1-5>' in the reply"))
+        s = torch.tensor([float("nan") if v is None else float(v) for v in parsed], dtype=torch.float32)
         if self.mode == "raw":
             reward = s
         elif self.mode == "normalized":

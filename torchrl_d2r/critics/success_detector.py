@@ -103,16 +103,8 @@ class VLMSuccessDetector(RewardModel):
         """Descr.: greedy free text; the decision is its final "0"/"1" (P = 1 or 0). An answer without one is
         malformed (no P("1"); ``format_ok=False``) and counted in ``backend.stats.malformed``."""
         texts = self.backend.generate(queries, SamplingParams(max_new_tokens=self.reasoning_tokens, temperature=0.0))
-        out = []
-        for text in texts:
-            answer = parse_final_binary(text)
-            if answer is None:
-                self.backend.stats.malformed += 1
-                out.append(ScoreResult(p1=float("nan"), answer=text, format_ok=False,
-                                       error="no final 0/1 answer in the reasoning"))
-            else:
-                out.append(ScoreResult(p1=float(answer), answer=text, format_ok=True))
-        return out
+        return self._parsed_results(texts, [parse_final_binary(t) for t in texts],
+                                    error="no final 0/1 answer in the reasoning")
 
     def score_instructions(
         self, clip: np.ndarray, instructions: Sequence[str], *, subsample: bool = True
