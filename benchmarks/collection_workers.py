@@ -10,7 +10,8 @@ MetaWorld episodes, 224 px critic camera rendered on demand at the 5 frames the 
 actions: collection only, no updates) with ``reward.source=vlm`` on the server (``OpenAIVLM``, default client
 concurrency 8), for a collector kind, a number of workers and who labels (``reward.label_in``). frames/s counts
 the labeled frames the collector yields after its first batch (worker start-up excluded; reported apart), per
-second of wall time. ``occupancy`` is the server's mean busy fraction of its slots over the same time.
+second of wall time. ``occupancy`` is the server's mean busy fraction of its slots over its busy period
+(``torchrl_d2r.testing.latency_server.LatencySlotServer``, answering with the keyword-threshold critic double).
 """
 from __future__ import annotations
 
@@ -24,10 +25,9 @@ import torchrl_d2r  # noqa: F401,I001  (sets MUJOCO_GL before anything imports m
 import torch
 from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loopback_latency_server import LatencyServer  # noqa: E402
+from torchrl_d2r.testing.latency_server import ConcurrentKeywordCritic, LatencySlotServer
 
+ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the recipes package (recipes/common: the recipes' env and collector factories)
 from recipes.common.utils import make_collector, make_environment  # noqa: E402
 
@@ -43,11 +43,11 @@ def run(cfg, server, kind: str, workers: int, label_in: str, episodes: int) -> d
     for batch in collector:
         if first is None:
             first = time.perf_counter()
-            server.reset_counts()
+            server.reset()
             continue
         frames += batch.numel()
     wall = time.perf_counter() - first
-    occupancy = server.occupancy()
+    occupancy = server.occupancy()["fraction"]
     collector.shutdown()
     env.close(raise_if_closed=False)
     return {"fps": frames / wall, "startup": first - start, "occupancy": occupancy, "frames": frames}
@@ -63,7 +63,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
-    server = LatencyServer(args.latency, args.slots)
+    # the keyword-threshold critic double answers (a deterministic P("1") from the last frame's brightness)
+    server = LatencySlotServer(ConcurrentKeywordCritic(), slots=args.slots, latency=args.latency)
     import recipes.common  # noqa: F401  (registers the recipes' config groups with hydra)
     from hydra import compose, initialize_config_dir
 
