@@ -65,12 +65,9 @@ def main() -> None:
     warnings.simplefilter("ignore")
     # the keyword-threshold critic double answers (a deterministic P("1") from the last frame's brightness)
     server = LatencySlotServer(ConcurrentKeywordCritic(), slots=args.slots, latency=args.latency)
-    import recipes.common  # noqa: F401  (registers the recipes' config groups with hydra)
-    from hydra import compose, initialize_config_dir
+    from recipes.common import compose_recipe
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "rlpd"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["demos.path=unused", "reward.source=vlm",
-                                                       f"reward.critic={server.url}"])
+    cfg = compose_recipe("rlpd", "config", ["demos.path=unused", "reward.source=vlm", f"reward.critic={server.url}"])
     rows = []
     for label_in in ("worker", "trainer"):
         for workers in args.workers:

@@ -64,10 +64,9 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
-    from hydra import compose, initialize_config_dir
+    from recipes.common import compose_recipe
 
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "ibrl"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["demos.path=unused"])  # the groups of recipes/common/conf
+    cfg = compose_recipe("ibrl", "config", ["demos.path=unused"])
     env = make_environment(cfg)
     actor, bc, qnet = make_ibrl_agent(cfg, env)
     loss, updater = make_loss_module(cfg, env, actor, bc, qnet)

@@ -48,11 +48,10 @@ def _overrides(algo, source, demo_dataset, tmp_path, extra=()) -> list[str]:
 
 
 def _compose(algo, overrides):
-    from hydra import compose, initialize_config_dir
+    from recipes.common import compose_recipe
 
     script, config = CONFIGS[algo]
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / script), version_base="1.3"):
-        return compose(config_name=config, overrides=list(overrides))
+    return compose_recipe(script, config, overrides)
 
 
 def _train(algo, overrides):
@@ -484,3 +483,17 @@ def test_recipe_with_a_baseline_reward_model(demo_dataset, tiny_vlm_path, tmp_pa
     episodes = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
     assert len(episodes) == 5 and all(e["reward"] in (0.0, 1.0) for e in episodes)
     assert COMMON_KEYS <= _logged(run)
+
+
+def test_importing_the_recipes_registers_no_hydra_config():
+    """No import side effect: hydra's ConfigStore gets the shared groups when a recipe starts (or through
+    compose_recipe), not when ``recipes.common`` or a recipe's modules are imported."""
+    code = ("import recipes.common, recipes.common.train, recipes.rlpd.utils, recipes.ibrl.utils\n"
+            "from hydra.core.config_store import ConfigStore\n"
+            "repo = ConfigStore.instance().repo\n"
+            "assert 'base.yaml' not in repo and 'env' not in repo, sorted(repo)\n"
+            "from recipes.common import compose_recipe\n"
+            "assert compose_recipe('rlpd', 'config_td3_bc', ['demos.path=x']).optim.bc_coef == 0.1\n"
+            "assert 'base.yaml' in ConfigStore.instance().repo\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]

@@ -18,6 +18,7 @@ if __package__ in (None, ""):  # run as a script: make the `recipes` package imp
 
 import hydra  # noqa: E402
 
+from recipes.common import register_configs  # noqa: E402
 from recipes.bc.utils import train_bc  # noqa: E402
 
 
@@ -27,4 +28,5 @@ def main(cfg):
 
 
 if __name__ == "__main__":
+    register_configs()  # the shared config groups, before hydra composes
     main()

@@ -107,10 +107,10 @@ def train(cfg, make_agent: Callable[..., Agent], *, name: str) -> Run:
         name: the algorithm's name in the run directory and the progress bar (``"IBRL"``, ``"RLPD"``).
 
     Examples:
-        >>> from hydra import compose, initialize_config_dir  # doctest: +SKIP
+        >>> from recipes.common import compose_recipe  # doctest: +SKIP
         >>> from recipes.rlpd.utils import make_agent  # doctest: +SKIP
-        >>> with initialize_config_dir(config_dir="recipes/rlpd", version_base="1.3"):  # doctest: +SKIP
-        ...     cfg = compose("config_td3_bc", overrides=["demos.path=outputs/demos/metaworld_drawer-open"])
+        >>> demos = "demos.path=outputs/demos/metaworld_drawer-open"
+        >>> cfg = compose_recipe("rlpd", "config_td3_bc", [demos])  # doctest: +SKIP
         >>> run = train(cfg, make_agent, name="RLPD")  # doctest: +SKIP
     """
     resume = load_checkpoint(cfg.checkpoint.resume, cfg) if cfg.checkpoint.get("resume") else None

@@ -31,12 +31,9 @@ if str(ROOT) not in sys.path:
 
 
 def _compose(demos: str, overrides: list[str], config: str):
-    from hydra import compose, initialize_config_dir
+    from recipes.common import compose_recipe
 
-    import recipes.common  # noqa: F401  (registers the shared config groups the recipe configs start from)
-
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "rlpd"), version_base="1.3"):
-        return compose(config_name=config, overrides=[f"demos.path={demos}", *overrides])
+    return compose_recipe("rlpd", config, [f"demos.path={demos}", *overrides])
 
 
 def demo_thirds(buffer_demos, horizon: int) -> list[torch.Tensor]:

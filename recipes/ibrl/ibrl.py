@@ -15,6 +15,7 @@ if __package__ in (None, ""):  # run as a script: make the `recipes` package imp
 
 import hydra  # noqa: E402
 
+from recipes.common import register_configs  # noqa: E402
 from recipes.common.train import train  # noqa: E402
 from recipes.ibrl.utils import make_agent  # noqa: E402
 
@@ -25,4 +26,5 @@ def main(cfg):
 
 
 if __name__ == "__main__":
+    register_configs()  # the shared config groups, before hydra composes
     main()
