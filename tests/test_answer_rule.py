@@ -11,7 +11,8 @@ import pytest
 from torchrl_d2r.critics import VLMSuccessDetector
 from torchrl_d2r.data import PrefixClipDataset
 from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings, evaluate_instruction
-from torchrl_d2r.optim.evaluate import RaceRejection, evaluate_reward_model, race_instruction
+from torchrl_d2r.optim.race import RaceRejection, race_instruction
+from torchrl_d2r.optim.reward_model_report import evaluate_reward_model
 from torchrl_d2r.testing import ListMetaCritic, ProseAnswerCritic, UnscoredBackend, progress_demos
 from torchrl_d2r.vlm import AnswerRule, ScoreResult, VLMError
 

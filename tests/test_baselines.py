@@ -12,7 +12,7 @@ from torchrl_d2r.critics.gvl import GVL_SYSTEM_PROMPT, GVLRewardModel, parse_gvl
 from torchrl_d2r.critics.icl import ICLSuccessDetector
 from torchrl_d2r.critics.registry import REWARD_MODELS, make_reward_model
 from torchrl_d2r.critics.roboreward import ROBOREWARD_PROMPT, RoboRewardModel, parse_roboreward_answer
-from torchrl_d2r.optim.evaluate import roc_auc
+from torchrl_d2r.optim.reward_model_report import roc_auc
 from torchrl_d2r.testing import LastFrameBrightnessBackend, ScriptedTextBackend
 from torchrl_d2r.vlm import Video
 
@@ -296,7 +296,8 @@ def test_compare_reward_models_gives_each_model_its_text_one_rule_and_every_spli
     task; every model follows the one answer rule; each model is reported on each non-empty split, and equals
     evaluating it alone."""
     from torchrl_d2r.data import PrefixClipDataset
-    from torchrl_d2r.optim.evaluate import compare_reward_models, evaluate_reward_model, format_reward_model_table
+    from torchrl_d2r.optim.reward_model_report import (compare_reward_models, evaluate_reward_model,
+                                                       format_reward_model_table)
     from torchrl_d2r.testing import progress_demos
 
     d_sub = PrefixClipDataset(progress_demos(3, T=8), camera="cam", num_demos=2, num_test=1)

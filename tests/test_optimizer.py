@@ -302,7 +302,7 @@ def test_racing_gives_the_whole_trajectory_of_full_evaluation(tmp_path):
 
 
 def test_race_order_puts_the_incumbents_hardest_negatives_first(tmp_path):
-    from torchrl_d2r.optim.evaluate import _race_order
+    from torchrl_d2r.optim.race import _race_order
 
     opt, _ = _setup(tmp_path, [GOOD])
     inc = evaluate_instruction(opt.critic, opt.d_sub, VAGUE)
@@ -339,7 +339,7 @@ def test_settings_out_of_range_are_refused(field, value):
 
 
 def test_race_checkpoints_double_up_to_the_chunk_and_end_at_the_split():
-    from torchrl_d2r.optim.evaluate import race_checkpoints
+    from torchrl_d2r.optim.race import race_checkpoints
 
     assert race_checkpoints(60) == [1, 2, 4, 8, 16, 32, 48, 60]
     assert race_checkpoints(60, first=16) == [16, 32, 48, 60]  # the fixed schedule

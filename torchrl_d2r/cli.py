@@ -549,7 +549,7 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     import json
 
     from torchrl_d2r.optim import read_best_instruction
-    from torchrl_d2r.optim.evaluate import compare_reward_models, format_reward_model_table
+    from torchrl_d2r.optim.reward_model_report import compare_reward_models, format_reward_model_table
 
     d_sub, task = _load_d_sub(args)
     instruction = args.instruction

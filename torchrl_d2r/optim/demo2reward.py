@@ -17,8 +17,8 @@ from tqdm.auto import tqdm
 from torchrl_d2r.critics.best_json import BEST_JSON, read_best_instruction
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset
-from torchrl_d2r.optim.evaluate import (Evaluation, RaceRejection, evaluate_instruction, fit_critic_caches,
-                                        RaceHistory, race_instruction)
+from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction, fit_critic_caches
+from torchrl_d2r.optim.race import RaceHistory, RaceRejection, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
@@ -205,17 +205,17 @@ class Demo2RewardOptimizer:
         settings: :class:`OptimizerSettings`.
         progress: progress bar.
         racing: score a candidate only until it can no longer beat the incumbent
-            (:func:`~torchrl_d2r.optim.evaluate.race_instruction`); accepted prompts, the final prompt and the
+            (:func:`~torchrl_d2r.optim.race.race_instruction`); accepted prompts, the final prompt and the
             incumbent's statistics are those of full evaluation. Rejected candidates are logged with their
             bound and how many clips were scored.
         race_chunk: the most clips scored between two bound checks.
         race_first: clips scored before a race's first bound check; the checks then double up to ``race_chunk``
-            (:func:`~torchrl_d2r.optim.evaluate.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …), so a hopeless
+            (:func:`~torchrl_d2r.optim.race.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …), so a hopeless
             candidate stops after a clip or two. ``race_first=race_chunk`` checks every ``race_chunk`` clips.
             Accepted prompts do not depend on it.
         race_order: the order a race scores clips in. ``"history"`` (default): the clips this run's earlier
             candidates got wrong first, weighted by what an error there takes off the bound
-            (:func:`~torchrl_d2r.optim.evaluate.race_order`); ``"incumbent"``: negatives first, those the
+            (:func:`~torchrl_d2r.optim.race.race_order`); ``"incumbent"``: negatives first, those the
             incumbent found most success-like first, then positives (the order before 2026-12-22). Accepted
             prompts do not depend on it; the clips a rejected candidate costs do.
         score_cache: keep every (model, clip, instruction) score in ``run_dir/score_cache.sqlite``
