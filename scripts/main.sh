@@ -21,8 +21,9 @@ else
   echo "reusing the demos in $DEMOS"
 fi
 if [ -z "${CRITIC:-}" ] || [ -z "${META:-}" ]; then
-  TINY=outputs/models/tiny-qwen3-vl
-  [ -f "$TINY/config.json" ] || "$D2R" tiny-vlm --out "$TINY"
+  # the tiny random-weight model, in format (it answers "0"/"1"; P("1") centred on these demos' clips)
+  TINY="outputs/models/tiny-qwen3-vl-in-format_$NAME"
+  [ -f "$TINY/config.json" ] || "$D2R" tiny-vlm --out "$TINY" --in-format --calibrate-on "$DEMOS"
   CRITIC="${CRITIC:-$TINY}"
   META="${META:-$TINY}"
   MAX_TOKENS="${MAX_TOKENS:-64}"

@@ -189,3 +189,35 @@ def test_a_missing_model_folder_says_so(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(FileNotFoundError, match="is a file, not a model folder"):
         make_backend(str(tmp_path / "file"))
+
+
+def test_the_in_format_tiny_model_answers_digits_that_move_with_the_clip_and_the_instruction(tmp_path):
+    """``build_tiny_qwen3_vl(in_format=True)``: under the official rule every critic answer is a digit (0
+    malformed); calibrated on a D_sub, P("1") of its calibration instruction falls on both sides of 0.5 over the
+    clips, another instruction moves it, and the greedy one-token generation is the digit too. (Its weights are
+    random elsewhere: the decisions mean nothing.)"""
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.data import PrefixClipDataset
+    from torchrl_d2r.testing import progress_demos
+    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+
+    d_sub = PrefixClipDataset(progress_demos(3, size=32), camera="cam", num_demos=3)
+    clips = [d_sub.frames(c) for c in d_sub.split("optimize")]
+    first = "Is the lid closed in the last frame?"
+    path = build_tiny_qwen3_vl(tmp_path / "m", in_format=True, calibration_clips=clips[::4],
+                               calibration_instruction=first)
+    assert "In format" in (path / RANDOM_WEIGHTS_MARKER).read_text()
+    vlm = TransformersVLM(path, device="cpu")
+    critic = VLMSuccessDetector(vlm, instruction=first, answer_rule="official")
+    out = critic(clips)
+    assert int(out.malformed.sum()) == 0 and all(r.answer in ("0", "1") for r in out.results)
+    p = out.p_success.numpy()
+    assert (p > 0.5).any() and (p < 0.5).any()
+    other = critic(clips, "Evaluate the behavior of this simulated robot.").p_success.numpy()
+    assert np.abs(other - p).mean() > 0.02
+    texts = vlm.generate([critic.clip_query(clips[5], first)], SamplingParams(max_new_tokens=1))
+    assert texts[0] in ("0", "1")
+    # the plain build is unchanged: its random answers are rarely digits
+    plain = VLMSuccessDetector(TransformersVLM(build_tiny_qwen3_vl(tmp_path / "plain"), device="cpu"),
+                               instruction=first)
+    assert int(plain(clips[:6]).malformed.sum()) > 0

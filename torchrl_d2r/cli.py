@@ -129,9 +129,24 @@ def _cmd_convert_robomimic(args: argparse.Namespace) -> int:
 def _cmd_tiny_vlm(args: argparse.Namespace) -> int:
     from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
 
-    path = build_tiny_qwen3_vl(args.out, seed=args.seed)
-    print(f"wrote a tiny Qwen3-VL with RANDOM WEIGHTS to {path} (real architecture and processor; its answers "
-          "are meaningless: for smoke runs and tests only)")
+    clips, instruction = None, None
+    if args.calibrate_on is not None:
+        if not args.in_format:
+            raise SystemExit("d2r tiny-vlm: --calibrate-on DEMOS calibrates the in-format readout; add --in-format.")
+        from torchrl_d2r.critics import generic_instruction
+        from torchrl_d2r.data.d_sub import load_d_sub
+
+        chosen = load_d_sub(args.calibrate_on)  # the D_sub `d2r optimize` builds from them, with its defaults
+        cut = chosen.d_sub.split("optimize")
+        clips = [chosen.d_sub.frames(c) for c in cut[:: max(1, len(cut) // 30)]]  # ~30 clips across every demo
+        instruction = generic_instruction(chosen.task)
+    path = build_tiny_qwen3_vl(args.out, seed=args.seed, head_dim=args.head_dim, in_format=args.in_format,
+                               calibration_clips=clips, calibration_instruction=instruction)
+    what = (" that answers the critic prompt with \"0\" or \"1\"" + (f" (P(\"1\") centred on {args.calibrate_on})"
+                                                                    if clips is not None else "")
+            if args.in_format else "")
+    print(f"wrote a tiny Qwen3-VL with RANDOM WEIGHTS{what} to {path} (real architecture and processor; its "
+          "decisions are meaningless: for smoke runs and tests only)")
     return 0
 
 
@@ -747,6 +762,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tiny-vlm", help="build a tiny random-weight Qwen3-VL (for smoke runs and tests)")
     p.add_argument("--out", required=True, help="model folder")
     p.add_argument("--seed", type=_NON_NEGATIVE, default=0)
+    p.add_argument("--in-format", action="store_true",
+                   help='its greedy answer to the critic prompt is always "0" or "1", P("1") moving with the clip '
+                        "and the instruction (the rest of the weights random)")
+    p.add_argument("--calibrate-on", metavar="DEMOS", default=None,
+                   help="with --in-format: centre P(\"1\") of the task's initial instruction on these demos' clips")
+    p.add_argument("--head-dim", type=int, choices=(16, 32, 64), default=16,
+                   help="attention head size (vLLM's CPU attention needs 32 or more)")
     p.set_defaults(func=_cmd_tiny_vlm)
 
     p = sub.add_parser("serve", help="serve a transformers VLM over an OpenAI-compatible API (tests, smoke runs)")
