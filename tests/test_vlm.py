@@ -221,3 +221,18 @@ def test_the_in_format_tiny_model_answers_digits_that_move_with_the_clip_and_the
     plain = VLMSuccessDetector(TransformersVLM(build_tiny_qwen3_vl(tmp_path / "plain"), device="cpu"),
                                instruction=first)
     assert int(plain(clips[:6]).malformed.sum()) > 0
+
+
+def test_a_tiny_model_with_vllms_cpu_head_size_loads_and_scores(tmp_path):
+    """``head_dim=64`` (vLLM's CPU attention takes 32, 64, 80, ...): 2 heads, 1 KV head, rotary sections 16/8/8;
+    it loads through from_pretrained and scores a clip."""
+    from transformers import AutoConfig
+
+    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+
+    path = build_tiny_qwen3_vl(tmp_path / "m64", head_dim=64)
+    text = AutoConfig.from_pretrained(path).text_config
+    assert (text.head_dim, text.num_attention_heads, text.num_key_value_heads) == (64, 2, 1)
+    assert text.rope_parameters["mrope_section"] == [16, 8, 8]
+    result = TransformersVLM(path, device="cpu").score([_query(3)])[0]
+    assert 0.0 <= result.p1 <= 1.0

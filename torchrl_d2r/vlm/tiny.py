@@ -148,7 +148,8 @@ def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600
             hidden_size=64,
             intermediate_size=128,
             num_hidden_layers=2,
-            num_attention_heads=4 if head_dim == 16 else max(1, 64 // head_dim),
+            # head_dim 16: 4 heads (2 KV); 32 or 64 (vLLM's CPU attention): 2 heads (1 KV), as vLLM was run here
+            num_attention_heads=4 if head_dim == 16 else 2,
             num_key_value_heads=2 if head_dim == 16 else 1,
             head_dim=head_dim,
             max_position_embeddings=32768,
