@@ -13,12 +13,13 @@ Usage:
    length with the candidate's instruction tokens in place of the initial one's); forwards, images and wall time
    are the measured per-candidate numbers times the candidates.
 3. **This project with its defaults** (shared image prefix, caches sized from D_sub by ``fit_critic_caches``,
-   racing, the score cache), once per race schedule: ``doubling`` (bound checks after 1, 2, 4, 8, 16, 32, 48 …
-   clips, clips in the history order: the default), ``doubling-incumbent`` (the same checks in the incumbent's
-   order, the default before 2026-12-22) and ``fixed`` (every 16 clips, the incumbent's order). Both runs see the same
-   meta-critic replies: the first run records them by query and seed and the second replays them where the
-   query is the same (it is whenever the accepted prompts are), so the second pays no meta-critic time and the
-   critic's numbers are compared on identical candidates.
+   racing, the score cache), once per race schedule: ``needed`` (the default: a bound check once the candidate
+   could first be stopped, clips in the history order), ``doubling`` (checks after 1, 2, 4, 8, 16, 32, 48 …
+   clips, the history order), ``doubling-incumbent`` (those checks in the incumbent's order: the default before
+   2026-12-22) and ``fixed`` (every 16 clips, the incumbent's order). The runs see the same meta-critic replies:
+   the first run records them by query and seed and the later ones replay them where the query is the same (it is
+   whenever the accepted prompts are), so they pay no meta-critic time and the critic's numbers are compared on
+   identical candidates.
 
 The critic and the meta-critic are the tiny RANDOM-WEIGHT Qwen3-VL (built offline into a temporary folder):
 its decisions mean nothing, its token and image counts are those of an 8B Qwen3-VL (64 tokens per 224 px
@@ -49,9 +50,11 @@ from torchrl_d2r.vlm import SamplingParams, TransformersVLM, build_tiny_qwen3_vl
 from torchrl_d2r.vlm.base import VLMBackend
 from torchrl_d2r.vlm.score_cache import score_key
 
-#: name -> (race_first, race_order); race_chunk stays 16. "doubling" is the default; "doubling-incumbent" the
-#: default before 2026-12-22 (the incumbent's order, no history); "fixed" the schedule before that.
-SCHEDULES = {"doubling": (1, "history"), "doubling-incumbent": (1, "incumbent"), "fixed": (16, "incumbent")}
+#: name -> (race_schedule, race_first, race_order); race_chunk stays 16. "needed" is the default (checks when the
+#: candidate could first be stopped, the history order); "doubling-incumbent" the default before 2026-12-22;
+#: "fixed" the schedule before that.
+SCHEDULES = {"needed": ("needed", 1, "history"), "doubling": ("doubling", 1, "history"),
+             "doubling-incumbent": ("doubling", 1, "incumbent"), "fixed": ("doubling", 16, "incumbent")}
 #: The random model's greedy answer is almost never exactly "0" or "1", so under the default ``official`` rule every
 #: clip is an error and every prompt scores 0 (nothing is ever accepted or stopped early): decide by P("1").
 RULE = "renormalize"
@@ -127,8 +130,24 @@ class Replay(VLMBackend):
         return out
 
 
-def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_first: int, race_order: str,
-                steps: int, restarts: int, threshold: float, seed: int) -> dict:
+def oracle_clips(race: dict, labels: np.ndarray, lam: float) -> tuple[int, int]:
+    """The fewest clips any order could have stopped this rejected candidate after: the fewest of its errors (found
+    by the race) whose weight in the bound (1/N_neg a negative, λ/N_pos a positive) covers the slack
+    1 + λ − incumbent objective; and the same rounded up to the race's next bound check."""
+    from torchrl_d2r.optim.race import race_checkpoints
+
+    n_neg, n_pos = int((~labels).sum()), int(labels.sum())
+    weights = sorted((lam / n_pos if labels[i] else 1 / n_neg for i in race["wrong_clips"]), reverse=True)
+    slack, k = 1 + lam - race["incumbent_objective"], 0
+    while slack > 1e-12 and k < len(weights):
+        slack -= weights[k]
+        k += 1
+    checks = race_checkpoints(len(labels))
+    return k, next(c for c in checks if c >= k)
+
+
+def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_schedule: str, race_first: int,
+                race_order: str, steps: int, restarts: int, threshold: float, seed: int) -> dict:
     """One optimization with the project's defaults (and the given race schedule); the critic's counters."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -137,7 +156,8 @@ def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_
     settings = OptimizerSettings(steps=steps, restarts=restarts, seed=seed,
                                  sampling=SamplingParams(max_new_tokens=24, temperature=1.3, top_p=0.97, top_k=50))
     opt = Demo2RewardOptimizer(critic, [meta], d_sub, generic_instruction(task), out, settings=settings,
-                               progress=True, race_first=race_first, race_order=race_order)
+                               progress=True, race_first=race_first, race_order=race_order,
+                               race_schedule=race_schedule)
     meta_before, meta_cpu = meta.stats.seconds, meta.cpu
     start, cpu = time.perf_counter(), time.process_time()
     result = opt.run()
@@ -146,8 +166,12 @@ def project_run(model: Path, d_sub, task: str, out: Path, *, meta: Replay, race_
                for x in (out / "runs" / r.run / "steps.jsonl").read_text().splitlines()]
     proposals = [e for e in entries if e["step"] > 0]
     rejected = [e["race"]["clips_scored"] for e in proposals if "race" in e]
+    labels = np.array([c.label for c in d_sub.split("optimize")], bool)
+    oracle = [oracle_clips(e["race"], labels, settings.lam) for e in proposals if "race" in e]
+    found = [len(e["race"].get("wrong_clips", [])) for e in proposals if "race" in e]
     s = critic_vlm.stats
     return {"result": result, "candidates": [e["candidate"] or "" for e in proposals], "rejected": rejected,
+            "oracle": oracle, "errors found": found,
             "prefill tokens": s.prefill_tokens, "vision-encoder images": s.vision_images,
             "clips scored": opt.clips_scored, "critic wall (s)": s.seconds,
             "optimizer wall (s)": wall, "meta-critic wall (s)": meta.stats.seconds - meta_before,
@@ -180,10 +204,11 @@ def main() -> None:
     parser.add_argument("--restarts", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threshold", type=float, default=None)
-    parser.add_argument("--schedules", default="doubling,fixed",
-                        help="race schedules to run, comma-separated: doubling (checks after 1, 2, 4, 8, 16, "
-                             "32, ... clips, the history order), doubling-incumbent (the same checks, the "
-                             "incumbent's order), fixed (every 16, the incumbent's order)")
+    parser.add_argument("--schedules", default="needed,doubling-incumbent",
+                        help="race schedules to run, comma-separated: needed (the default: a check when the "
+                             "candidate could first be stopped, the history order), doubling (checks after 1, 2, 4, "
+                             "8, 16, 32, ... clips, the history order), doubling-incumbent (the same checks, the "
+                             "incumbent's order: the default before 2026-12-22), fixed (every 16)")
     parser.add_argument("--env-episodes", type=int, default=0, help="episodes per env-speed row (0: skip)")
     args = parser.parse_args()
     schedules = [x for x in args.schedules.split(",") if x]
@@ -211,9 +236,9 @@ def main() -> None:
         runs = {}
         for name in schedules:
             meta = Replay(meta_vlm, replies)
-            first_check, order = SCHEDULES[name]
-            runs[name] = project_run(model, d_sub, task, Path(tmp) / name, meta=meta, race_first=first_check,
-                                     race_order=order, steps=args.steps, restarts=args.restarts,
+            schedule, first_check, order = SCHEDULES[name]
+            runs[name] = project_run(model, d_sub, task, Path(tmp) / name, meta=meta, race_schedule=schedule,
+                                     race_first=first_check, race_order=order, steps=args.steps, restarts=args.restarts,
                                      threshold=threshold, seed=args.seed)
             replies = meta.replies
             print(f"{name}: {meta.replayed} meta-critic replies replayed from an earlier run")
@@ -265,6 +290,13 @@ def main() -> None:
         print(f"{k}: {len(rej)} candidates stopped by the race, {mean} clips each on average ({share} after ≤ 2 "
               f"clips); {r['critic calls']} critic calls; optimizer wall {r['optimizer wall (s)']:.1f} s, of "
               f"which meta-critic {r['meta-critic wall (s)']:.1f} s")
+        if rej:
+            errors = sum(r["errors found"]) / max(sum(rej), 1)
+            best = np.mean([o[0] for o in r["oracle"]])
+            best_checked = np.mean([o[1] for o in r["oracle"]])
+            print(f"{k}: {errors:.0%} of the clips rejected candidates scored were their errors; an order that knew "
+                  f"each candidate's errors would stop it after {best:.1f} clips on average ({best_checked:.1f} at "
+                  "the doubling schedule's checks): no order can do better")
     accepted = {k: [x.accepted_steps for x in r["result"].runs] for k, r in runs.items()}
     same = len({json.dumps(a) for a in accepted.values()}) == 1 and len(
         {(r["result"].instruction, json.dumps(r["result"].confusion)) for r in runs.values()}) == 1

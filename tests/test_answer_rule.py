@@ -99,9 +99,9 @@ def test_prose_instruction_is_rejected_under_official_and_wins_under_renormalize
     step = _steps(official)[1]
     assert step["accepted"] is False and step["malformed"] > 0
     if racing:  # a malformed negative is a false positive: against VAGUE's 0.4386 the race ends once 25 negatives
-        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): at the check after 32 clips (1, 2, 4, 8, 16, 32), all
-        # of them negatives
-        assert step["race"]["clips_scored"] == 32 and step["race"]["malformed_so_far"] == 32
+        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): the "needed" schedule checks after exactly those 25 clips
+        # (no earlier check could stop it), all of them negatives
+        assert step["race"]["clips_scored"] == 25 and step["race"]["malformed_so_far"] == 25
     else:
         assert step["objective"] == 0.0 and step["malformed"] == 60
     assert _steps(renorm)[1]["accepted"] is True and _steps(renorm)[1]["malformed"] == 0
@@ -143,7 +143,7 @@ def test_a_malformed_negative_ends_a_race_like_a_false_positive():
     assert results["official"].confusion_so_far.fp == 1 and results["official"].malformed_so_far == 1
     critic = _critic("official")
     incumbent = evaluate_instruction(critic, d_sub, STRICT)
-    late = race_instruction(critic, d_sub, PROSE, incumbent, chunk=16, first=16)
+    late = race_instruction(critic, d_sub, PROSE, incumbent, chunk=16, first=16, schedule="doubling")
     assert isinstance(late, RaceRejection) and late.clips_scored == 16 and late.malformed_so_far == 16
     # renormalize: every negative is a clean 0, so it runs through all 42 negatives into the positives
     out = results["renormalize"]
@@ -212,18 +212,22 @@ def test_empty_proposals_are_skipped_and_counted_and_all_unparsed_is_flagged(tmp
 
 
 def test_the_doubling_race_stops_hopeless_candidates_after_a_clip_and_accepts_the_same_prompts(tmp_path):
-    """Against GOOD (TNR 1, TPR 1) a prose candidate errs on its first clip: the default race (checks after 1, 2,
-    4, 8, 16, then every 16 clips) stops it there, the fixed one after 16; the accepted prompts, the incumbents and
-    the result are those of the unraced evaluation under all three."""
+    """Against GOOD (TNR 1, TPR 1) a prose candidate errs on its first clip: the doubling race (checks after 1, 2,
+    4, 8, 16, then every 16 clips) and the default "needed" one stop it there, the fixed one after 16; the
+    accepted prompts, the incumbents and the result are those of the unraced evaluation under all of them, and the
+    "needed" schedule never scores more clips than the doubling one."""
     proposals = [PROSE, STRICT, "Describe the lid, then answer.", VAGUE, "Check the lid.", PROSE]
     runs = {}
-    for name, racing, first in (("full", False, 1), ("doubling", True, 1), ("fixed", True, 16)):
+    for name, racing, first, schedule in (("full", False, 1, "needed"), ("doubling", True, 1, "doubling"),
+                                          ("fixed", True, 16, "doubling"), ("needed", True, 1, "needed")):
         opt = Demo2RewardOptimizer(_critic("official"), [ListMetaCritic(proposals)], _d_sub(),
                                    GOOD, tmp_path / name, progress=False, racing=racing, race_first=first,
-                                   score_cache=False, settings=OptimizerSettings(steps=len(proposals), restarts=1))
+                                   race_schedule=schedule, score_cache=False,
+                                   settings=OptimizerSettings(steps=len(proposals), restarts=1))
         runs[name] = (opt.run(), _steps(opt))
-    (want, full), (_, doubling), (_, fixed) = runs["full"], runs["doubling"], runs["fixed"]
-    for result, steps in (runs["doubling"], runs["fixed"]):
+    (want, full), (_, doubling), (_, fixed), (_, needed) = (runs["full"], runs["doubling"], runs["fixed"],
+                                                             runs["needed"])
+    for result, steps in (runs["doubling"], runs["fixed"], runs["needed"]):
         assert result.instruction == want.instruction and result.confusion == want.confusion
         assert [r.accepted_steps for r in result.runs] == [r.accepted_steps for r in want.runs]
         assert [s["accepted"] for s in steps] == [s["accepted"] for s in full]
@@ -232,7 +236,9 @@ def test_the_doubling_race_stops_hopeless_candidates_after_a_clip_and_accepts_th
     assert len(prose) == 3
     for i in prose:
         assert doubling[i]["race"]["clips_scored"] == 1 and fixed[i]["race"]["clips_scored"] == 16
+        assert needed[i]["race"]["clips_scored"] == 1
         assert full[i]["objective"] <= doubling[i]["race"]["bound"] + 1e-12
     # every raced candidate scored no more clips than under the fixed schedule, and fewer in all
     scored = lambda steps: [s["clips_scored"] for s in steps[1:]]  # noqa: E731
     assert all(a <= b for a, b in zip(scored(doubling), scored(fixed))) and sum(scored(doubling)) < sum(scored(fixed))
+    assert all(a <= b for a, b in zip(scored(needed), scored(doubling)))

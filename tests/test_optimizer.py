@@ -368,7 +368,7 @@ def _race_runs(tmp_path, order, run=None, racing=True, fail_after=None, count=0,
 def test_history_race_order_scores_the_positives_first_against_an_always_0_incumbent(tmp_path):
     """Against NEVER (TNR 1, TPR 0) only a positive can decide a race. The incumbent's order scores every negative
     first, so a candidate that ties is scored on all 60 clips; the history order, seeing that every candidate so
-    far missed the positives, scores them first and stops the tie at the check after its 18th clip. Both accept
+    far missed the positives, scores them first and stops the tie after its 18th clip. Both accept
     the same prompts, with the same confusions, as scoring every candidate in full."""
     (full, full_steps), (inc, inc_steps), (hist, hist_steps) = (
         _race_runs(tmp_path, "incumbent", racing=False, run="full"), _race_runs(tmp_path, "incumbent"),
@@ -381,7 +381,7 @@ def test_history_race_order_scores_the_positives_first_against_an_always_0_incum
         assert [s["confusion"] for s in accepted] == [s["confusion"] for s in full_steps if s["step"] == 3]
     ties = [1, 2]  # against NEVER; step 4's tie races STRICT, whose false negatives end it either way
     assert [inc_steps[i]["clips_scored"] for i in ties] == [60, 60]
-    assert [hist_steps[i]["clips_scored"] for i in ties] == [32, 32]  # 18 positives, checked at 32 clips
+    assert [hist_steps[i]["clips_scored"] for i in ties] == [18, 18]  # its 18 positives, and not one clip more
     first = hist_steps[1]["race"]["scored_clips"]
     labels = [c.label for c in PrefixClipDataset(progress_demos(3), camera="cam", num_demos=3).split("optimize")]
     assert all(labels[i] for i in first[:18])
@@ -406,3 +406,27 @@ def test_a_resumed_run_races_in_the_order_of_the_uninterrupted_one(tmp_path):
 def test_race_order_is_refused_when_unknown(tmp_path):
     with pytest.raises(ValueError, match="race_order='random'.*history"):
         _race_runs(tmp_path, "random")
+
+
+def test_the_needed_schedule_stops_a_race_after_the_clips_a_check_after_every_clip_would(tmp_path):
+    """``schedule="needed"`` checks the bound only once the candidate could have been stopped: every race ends
+    after exactly the clips of checking after every clip (the doubling schedule with chunk 1), with the same
+    outcome."""
+    from torchrl_d2r.optim.race import RaceRejection, race_instruction
+
+    opt, _ = _setup(tmp_path, [GOOD])
+    prompts = [VAGUE, GOOD, STRICT, NEVER, "Evaluate the robot.", TIES[0]]
+    stopped = 0
+    for incumbent in prompts:
+        inc = evaluate_instruction(opt.critic, opt.d_sub, incumbent)
+        for candidate in prompts:
+            needed = race_instruction(opt.critic, opt.d_sub, candidate, inc, schedule="needed")
+            each = race_instruction(opt.critic, opt.d_sub, candidate, inc, schedule="doubling", chunk=1)
+            assert type(needed) is type(each)
+            if isinstance(each, RaceRejection):
+                stopped += 1
+                assert needed.clips_scored == each.clips_scored and needed.scored_clips == each.scored_clips
+                assert needed.confusion_so_far == each.confusion_so_far
+            else:
+                assert needed.confusion == each.confusion
+    assert stopped >= 10

@@ -18,7 +18,7 @@ from torchrl_d2r.critics.best_json import BEST_JSON, read_best_instruction
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset
 from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction, fit_critic_caches
-from torchrl_d2r.optim.race import RaceHistory, RaceRejection, race_instruction
+from torchrl_d2r.optim.race import RACE_SCHEDULES, RaceHistory, RaceRejection, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
@@ -209,10 +209,14 @@ class Demo2RewardOptimizer:
             incumbent's statistics are those of full evaluation. Rejected candidates are logged with their
             bound and how many clips were scored.
         race_chunk: the most clips scored between two bound checks.
-        race_first: clips scored before a race's first bound check; the checks then double up to ``race_chunk``
-            (:func:`~torchrl_d2r.optim.race.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …), so a hopeless
-            candidate stops after a clip or two. ``race_first=race_chunk`` checks every ``race_chunk`` clips.
-            Accepted prompts do not depend on it.
+        race_schedule: when a race checks its bound. ``"needed"`` (default): after as many clips as the
+            candidate must get wrong before it could be stopped (at most ``race_chunk``), so it stops after exactly
+            the clips a check after every clip would (:func:`~torchrl_d2r.optim.race.clips_needed`);
+            ``"doubling"``: after ``race_first`` clips, then doubling up to ``race_chunk``
+            (:func:`~torchrl_d2r.optim.race.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …; the default before
+            2026-12-22). Accepted prompts do not depend on it.
+        race_first: ``"doubling"`` only: clips scored before a race's first bound check
+            (``race_first=race_chunk`` checks every ``race_chunk`` clips).
         race_order: the order a race scores clips in. ``"history"`` (default): the clips this run's earlier
             candidates got wrong first, weighted by what an error there takes off the bound
             (:func:`~torchrl_d2r.optim.race.race_order`); ``"incumbent"``: negatives first, those the
@@ -255,6 +259,7 @@ class Demo2RewardOptimizer:
         race_chunk: int = 16,
         race_first: int = 1,
         race_order: str = "history",
+        race_schedule: str = "needed",
         score_cache: bool = True,
         parallel_runs: int = 1,
     ) -> None:
@@ -287,6 +292,9 @@ class Demo2RewardOptimizer:
         if race_order not in RACE_ORDERS:
             raise ValueError(f"Demo2RewardOptimizer: race_order={race_order!r}; use one of {RACE_ORDERS}.")
         self.race_order = race_order
+        if race_schedule not in RACE_SCHEDULES:
+            raise ValueError(f"Demo2RewardOptimizer: race_schedule={race_schedule!r}; use one of {RACE_SCHEDULES}.")
+        self.race_schedule = race_schedule
         self.meta_critics = list(meta_critics)
         self.d_sub = d_sub
         self.initial_instruction = initial_instruction
@@ -355,7 +363,8 @@ class Demo2RewardOptimizer:
                 history.record_evaluation(ev)
             return ev
         out = race_instruction(self.critic, self.d_sub, instruction, incumbent, lam=self.settings.lam,
-                               chunk=self.race_chunk, first=self.race_first, history=history)
+                               chunk=self.race_chunk, first=self.race_first, history=history,
+                               schedule=self.race_schedule)
         n = out.clips_scored if isinstance(out, RaceRejection) else len(out.clips)
         with self._lock:
             self.clips_scored += n

@@ -6,6 +6,7 @@ decide how many clips a loser costs.
 """
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -18,7 +19,8 @@ from torchrl_d2r.data.prefix_clips import PrefixClipDataset
 from torchrl_d2r.optim.evaluate import Evaluation, _counted, _rule, _score_cut_clips
 from torchrl_d2r.optim.objective import Confusion
 
-__all__ = ["RaceHistory", "RaceRejection", "race_checkpoints", "race_instruction", "race_order"]
+__all__ = ["RACE_SCHEDULES", "RaceHistory", "RaceRejection", "clips_needed", "race_checkpoints", "race_instruction",
+           "race_order"]
 
 
 @dataclass
@@ -163,6 +165,25 @@ def race_checkpoints(n: int, *, first: int = 1, chunk: int = 16) -> list[int]:
     return [*out, n] if n > 0 else []
 
 
+#: When a race checks its bound (``race_instruction(schedule=...)``).
+RACE_SCHEDULES = ("needed", "doubling")
+
+
+def clips_needed(slack: float, *, n_neg: int, n_pos: int, lam: float, negatives_left: bool = True) -> int:
+    """The fewest clips a candidate must still get wrong before its bound can fall to the incumbent's objective:
+    ``slack`` (bound − target) over the most one error takes off the bound (``1/N_neg`` while unscored negatives
+    remain, else ``λ/N_pos``); at least 1. Scoring fewer can never stop the race.
+
+    Examples:
+        >>> clips_needed(0.05, n_neg=100, n_pos=50, lam=0.01)  # 5 false positives (0.01 each) at least
+        5
+        >>> clips_needed(0.001, n_neg=100, n_pos=50, lam=0.01, negatives_left=False)  # 0.0002 per false negative
+        5
+    """
+    step = 1.0 / n_neg if (negatives_left and n_neg) else (lam / n_pos if n_pos else 1.0)
+    return max(1, math.ceil(slack / step - 1e-9))
+
+
 def race_instruction(
     critic: VLMSuccessDetector,
     d_sub: PrefixClipDataset,
@@ -173,12 +194,16 @@ def race_instruction(
     chunk: int = 16,
     first: int = 1,
     history: RaceHistory | None = None,
+    schedule: str = "needed",
 ) -> Union[Evaluation, RaceRejection]:
     """Scores ``instruction`` only as far as needed to know whether it strictly beats ``incumbent``.
 
     Clips are scored in :func:`race_order` (with ``history``; the incumbent's order, :func:`_race_order`,
-    without) and the bound is checked after each of :func:`race_checkpoints`
-    (1, 2, 4, 8, 16 clips, then every ``chunk``): the best objective the candidate can still reach is
+    without). The bound is checked, with ``schedule="needed"`` (the default), after as many clips as the
+    candidate needs to get wrong before it could be stopped (:func:`clips_needed`, at most ``chunk`` at a time):
+    since no check in between could stop it, the race stops after exactly the clips a check after every clip
+    would, in far fewer critic calls. ``"doubling"``: after each of :func:`race_checkpoints` (1, 2, 4, 8, 16 clips,
+    then every ``chunk``; the schedule before 2026-12-22). The best objective the candidate can still reach is
     ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every clip not yet scored decided right); once that is ≤ the
     incumbent's objective the candidate is rejected. The bound never rises as clips are scored, and after the
     last clip it is the objective, so checking it more often only stops a loser sooner. FP and FN follow the
@@ -197,10 +222,11 @@ def race_instruction(
     Keyword Args:
         lam: λ of the objective.
         chunk: the most clips scored between two bound checks (one critic call).
-        first: clips scored before the first check (``first=chunk``: a check every ``chunk`` clips, the schedule
-            before the doubling one). Any schedule accepts exactly the same candidates.
+        first: ``"doubling"`` only: clips scored before the first check (``first=chunk``: a check every
+            ``chunk`` clips). Any schedule accepts exactly the same candidates.
         history: the run's :class:`RaceHistory`: it orders the clips, and this race's verdicts are added to it.
             Any order accepts exactly the same candidates.
+        schedule: ``"needed"`` or ``"doubling"`` (:data:`RACE_SCHEDULES`).
 
     Examples:
         >>> out = race_instruction(critic, d_sub, "Is the lid on?", incumbent)  # doctest: +SKIP
@@ -218,8 +244,18 @@ def race_instruction(
     d = np.zeros(len(clips), bool)
     bad = np.zeros(len(clips), bool)
     answers: list[str | None] = [None] * len(clips)
+    if schedule not in RACE_SCHEDULES:
+        raise ValueError(f"race_instruction: schedule={schedule!r}; use one of {RACE_SCHEDULES}.")
+    checks = iter(race_checkpoints(len(order), first=first, chunk=chunk)) if schedule == "doubling" else None
     fp = fn = done = 0
-    for stop in race_checkpoints(len(order), first=first, chunk=chunk):
+    bound = (1.0 if n_neg else 0.0) + (lam if n_pos else 0.0)
+    while done < len(order):
+        if checks is not None:
+            stop = next(checks)
+        else:
+            unscored = labels[order[done:]]
+            stop = done + min(chunk, clips_needed(bound - target, n_neg=n_neg, n_pos=n_pos, lam=lam,
+                                                  negatives_left=bool((~unscored).any())))
         idx = order[done:stop]
         out = _score_cut_clips(critic, d_sub, [clips[i] for i in idx], instruction, "race_instruction")
         for j, i in enumerate(idx):
