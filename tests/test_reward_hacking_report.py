@@ -162,3 +162,17 @@ def test_the_reproducibility_sections_numbers_hold_in_the_logs():
     assert [v for _, v in rerun["eval"]["success_rate"]] == [0, 0.1, 1.0, 0.7, 0.6]
     assert [v for _, v in committed["eval"]["success_rate"]] == [0, 0.85, 1.0, 0.7, 0.7]
     assert (report.cell_metrics(committed)["last2"], report.cell_metrics(rerun)["last2"]) == pytest.approx((0.70, 0.65))
+
+
+def test_the_later_machines_reruns_match_as_the_page_says():
+    """docs/experiments/reward-hacking.md, "What reproduces": the RLPD+BC cell rerun on the 2026-12-22 machine is
+    identical to the 2026-12-21 rerun (episodes, evaluations, summary), and the IBRL cell
+    ibrl_drawer-open_gt_s4, rerun there at its own commit, is identical to the committed log."""
+    repro = RESULTS.parent / "reward-hacking-repro"
+    keys = ("episodes", "eval", "summary")
+    earlier = json.loads((repro / "rlpd_td3_bc_drawer-open_gt_s0.json").read_text())
+    later = json.loads((repro / "rlpd_td3_bc_drawer-open_gt_s0_at_e7acd33.json").read_text())
+    assert all(earlier[k] == later[k] for k in keys)
+    committed = json.loads((RESULTS / "ibrl_drawer-open_gt_s4.json").read_text())
+    rerun = json.loads((repro / "ibrl_drawer-open_gt_s4_at_194fa1a.json").read_text())
+    assert committed["commit"].startswith("194fa1a") and all(committed[k] == rerun[k] for k in keys)
