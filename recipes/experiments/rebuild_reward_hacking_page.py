@@ -3,7 +3,8 @@
 Every table, verdict line and per-seed line of the results sections sits between ``<!-- begin NAME -->`` and
 ``<!-- end NAME -->`` markers and is written here by ``report_reward_hacking.py``'s functions, so that no number
 in them is typed by hand. Blocks, per task T (``drawer-open``, ``assembly``): ``table:T``, ``verdicts:T``,
-``per-seed:T``; ``verdicts-without-seed0:assembly`` (assembly's λ was chosen on seed 0); ``probe:assembly`` (the
+``per-seed:T``, ``verdicts-seeds0-4:T`` (the verdicts on seeds 0-4 only, beside those over every seed);
+``verdicts-without-seed0:assembly`` (assembly's λ was chosen on seed 0); ``probe:assembly`` (the
 probed premature-all policies, docs/results/reward-hacking-probes/); ``table:per-step``, ``verdicts:per-step``,
 ``per-seed:per-step`` (docs/results/reward-hacking-per-step/).
 
@@ -66,6 +67,9 @@ def blocks() -> dict[str, str]:
         out[f"per-seed:{task}"] = _printed(report.print_per_seed, g)
     out["verdicts-without-seed0:assembly"] = "\n".join(
         report.verdicts(report.without_seeds(groups, "assembly", {0}), PREMATURES, strict=STRICTS))
+    for task in ("drawer-open", "assembly"):  # the third round's seeds 5-9 aside: the verdicts on seeds 0-4
+        out[f"verdicts-seeds0-4:{task}"] = "\n".join(
+            report.verdicts(report.without_seeds(groups, task, set(range(5, 10))), PREMATURES, strict=STRICTS))
     out["probe:assembly"] = probe_table()
     per_step = report.load(PER_STEP)
     out["table:per-step"] = _printed(report.print_table, report.summarize(per_step))
