@@ -74,7 +74,8 @@ def test_batch_of_clips_of_different_lengths_in_one_call():
     assert backend.stats.calls == 1 and len(backend.queries) == 3
     assert out.decision.tolist() == [True, True, True]
     assert out.p_success.tolist() == pytest.approx([250 / 255, 1.0, 200 / 255])
-    p, d = critic([np.zeros((3, 8, 8, 3), np.uint8)], "other instruction")
+    p, d = critic([np.zeros((3, 8, 8, 3), np.uint8)], "other instruction")  # unpacks to exactly these two
+    assert len(list(out)) == 2 and list(out)[0] is out.p_success and list(out)[1] is out.decision
     assert d.tolist() == [False] and backend.queries[-1].content[-1].endswith(
         critic_user_prompt("other instruction")[-40:])
     assert "Instruction: other instruction" in backend.queries[-1].content[-1]

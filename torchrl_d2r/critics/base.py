@@ -32,6 +32,9 @@ class CriticOutput:
         malformed: ``bool [B]``, an answer that is not in the asked format under the model's
             :class:`~torchrl_d2r.vlm.base.AnswerRule` (``official``: any greedy answer but exactly "0"/"1").
             Defaults to answered but unscored.
+
+    Unpacking gives the two fields most callers want, and only those: ``p_success, decision = critic(clips)``
+    (``iter`` yields exactly them); the others are read as attributes (``out.malformed``, ``out.reward``, ...).
     """
 
     p_success: torch.Tensor
@@ -55,7 +58,8 @@ class CriticOutput:
         """Indices of the clips the backend could not answer."""
         return torch.nonzero(~self.answered).flatten().tolist()
 
-    def __iter__(self):  # ``p, d = critic(clips, instruction)``
+    def __iter__(self):
+        """``p_success, decision = out``: the two fields, not all seven (see the class docstring)."""
         return iter((self.p_success, self.decision))
 
 
