@@ -44,6 +44,8 @@ def dummy_registered(monkeypatch):
     @register_reward_model("test-brightness", description="test double: the last frame's brightness")
     @dataclass(kw_only=True)
     class BrightnessConfig(RewardModelConfig):
+        text: ClassVar[str] = "task"
+        demos: ClassVar[str] = "none"
         needs_backend: ClassVar[bool] = False
         num_frames: int = 2
         scale: float = 1.0
@@ -137,8 +139,34 @@ def test_a_taken_name_is_refused(dummy_registered):
         @register_reward_model("vlm-sd", description="a second VLM-SD")
         @dataclass(kw_only=True)
         class Other(RewardModelConfig):
+            text, demos, needs_backend = "task", "none", True
+
             def build(self, *, backend, instruction, demo=None, demos=None):
                 raise AssertionError
+
+
+def test_a_config_that_does_not_say_what_it_reads_is_refused_when_defined():
+    """The contract is checked when the class is defined, not left to base-class defaults: each of ``text``,
+    ``demos`` and ``needs_backend`` declared (a subclass inherits its parent's), with an allowed value."""
+    with pytest.raises(TypeError, match="NoDemos: .*'demos' to one of"):
+        class NoDemos(RewardModelConfig):
+            text, needs_backend = "task", True
+
+    with pytest.raises(TypeError, match=r"Wrong.text = 'video': use one of \('instruction', 'task'\)"):
+        class Wrong(RewardModelConfig):
+            text, demos, needs_backend = "video", "none", True
+
+    with pytest.raises(TypeError, match="needs_backend = 1"):
+        class NotABool(RewardModelConfig):
+            text, demos, needs_backend = "task", "none", 1
+
+    class Base(RewardModelConfig):
+        text, demos, needs_backend = "instruction", "one", False
+
+    class Child(Base):  # inherits all three
+        pass
+
+    assert (Child.text, Child.demos, Child.needs_backend) == ("instruction", "one", False)
 
 
 def test_repr_of_every_registered_model_and_its_transform(dummy_registered):

@@ -160,7 +160,9 @@ class GVLConfig(RewardModelConfig):
         seed: the shuffles' seed.
     """
 
+    text: ClassVar[str] = "task"
     demos: ClassVar[str] = "one"
+    needs_backend: ClassVar[bool] = True
 
     seed: int = 0
 

@@ -103,7 +103,9 @@ class ICLConfig(RewardModelConfig):
         real_robot: the prompts' robot wording.
     """
 
+    text: ClassVar[str] = "task"
     demos: ClassVar[str] = "one"
+    needs_backend: ClassVar[bool] = True
 
     real_robot: bool = False
 

@@ -49,7 +49,9 @@ class RewardModelConfig(abc.ABC):
     """A reward model's options, and what it reads from whoever builds it.
 
     Subclasses are dataclasses whose fields are the model's options (read by name from a recipe's ``reward``
-    config or the CLI's flags) and which set the class attributes below.
+    config or the CLI's flags) and which declare the class attributes below: each of them, with an allowed value,
+    checked when the subclass is defined (``__init_subclass__``; a subclass of a subclass inherits its parent's).
+    No base default stands in for a model that forgot to say what it reads.
 
     Class attributes (what the model reads):
         text: ``"instruction"`` — an (optimizable) instruction, by default the paper's generic one
@@ -62,9 +64,24 @@ class RewardModelConfig(abc.ABC):
         threshold: the decision threshold (``None``: the model's own).
     """
 
-    text: ClassVar[Literal["instruction", "task"]] = "task"
-    demos: ClassVar[Literal["none", "one", "all"]] = "none"
-    needs_backend: ClassVar[bool] = True
+    text: ClassVar[Literal["instruction", "task"]]
+    demos: ClassVar[Literal["none", "one", "all"]]
+    needs_backend: ClassVar[bool]
+
+    #: the declared class attributes and their allowed values
+    CONTRACT: ClassVar[dict[str, tuple]] = {"text": ("instruction", "task"), "demos": ("none", "one", "all"),
+                                            "needs_backend": (True, False)}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        for attr, allowed in RewardModelConfig.CONTRACT.items():
+            declared = [c for c in cls.__mro__ if c is not RewardModelConfig and attr in vars(c)]
+            if not declared:
+                raise TypeError(f"{cls.__qualname__}: a reward model config declares what it reads; set the class "
+                                f"attribute {attr!r} to one of {allowed} (see RewardModelConfig).")
+            value = vars(declared[0])[attr]
+            if not any(value is a or (type(value) is type(a) and value == a) for a in allowed):
+                raise TypeError(f"{cls.__qualname__}.{attr} = {value!r}: use one of {allowed}.")
 
     name: str = field(default="", init=False)  # the registered name it was made under (set by the registry)
     threshold: float | None = None
@@ -147,7 +164,7 @@ def register_reward_model(name: str, *, description: str, **defaults: Any):
         >>> @register_reward_model("always-one", description="pays 1")  # doctest: +SKIP
         ... @dataclass(kw_only=True)
         ... class AlwaysOneConfig(RewardModelConfig):
-        ...     needs_backend = False
+        ...     text, demos, needs_backend = "task", "none", False
         ...     def build(self, *, backend, instruction, demo=None, demos=None):
         ...         return AlwaysOne()
     """

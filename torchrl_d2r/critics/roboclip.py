@@ -135,6 +135,7 @@ class RoboCLIPConfig(RewardModelConfig):
         s3d_dict: ``s3d_dict.npy`` (a local path).
     """
 
+    text: ClassVar[str] = "task"
     demos: ClassVar[str] = "all"
     needs_backend: ClassVar[bool] = False
 

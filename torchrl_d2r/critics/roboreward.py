@@ -1,6 +1,8 @@
 """RoboReward (a Qwen3-VL-8B fine-tuned as a 1–5 progress reward model) behind the critic interface."""
 from __future__ import annotations
 
+from typing import ClassVar
+
 from dataclasses import dataclass
 import re
 from collections.abc import Sequence
@@ -131,6 +133,10 @@ class RoboRewardConfig(RewardModelConfig):
         scale: the reward :class:`RoboRewardModel` pays (its ``mode``): ``"normalized"``, ``"raw"`` or
             ``"binary"`` (not named ``mode``, which a recipe's ``reward`` config uses for the reward timing).
     """
+
+    text: ClassVar[str] = "task"
+    demos: ClassVar[str] = "none"
+    needs_backend: ClassVar[bool] = True
 
     scale: Mode = "normalized"
 

@@ -133,6 +133,8 @@ class VLMSDConfig(RewardModelConfig):
     """
 
     text: ClassVar[str] = "instruction"
+    demos: ClassVar[str] = "none"
+    needs_backend: ClassVar[bool] = True
 
     num_frames: int | None = 5
     reasoning: bool = False
