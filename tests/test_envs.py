@@ -240,3 +240,33 @@ def test_policy_view_is_the_critic_view_resized_when_it_is_the_same_camera():
 
     want = cv2.resize(td["critic_pixels"].numpy(), (96, 96), interpolation=cv2.INTER_AREA)
     assert np.array_equal(td["pixels"].numpy(), want)
+
+
+def test_gt_step_reward_is_torchrls_success_reward():
+    """``reward_mode="gt_step"`` pays what TorchRL's ``SuccessReward`` pays over the same env without a reward:
+    the step's success, step by step (the env writes it itself only so that every worker and spec check sees it
+    without a transform stack; ``gt_sparse``, success at the last step, has no TorchRL counterpart)."""
+    from metaworld.policies import ENV_POLICY_MAP
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.transforms import SuccessReward
+
+    task = "metaworld/reach"
+    env = make_env(task, reward_mode="gt_step", max_steps=40, seed=3)
+    policy = ENV_POLICY_MAP[get_task_info(task).scene]()
+    low, high = env.action_spec.space.low.numpy(), env.action_spec.space.high.numpy()
+    td, actions, want = env.reset(), [], []
+    for _ in range(40):  # the scripted policy, so that the task is solved at some steps
+        td["action"] = torch.from_numpy(np.clip(policy.get_action(env.last_sim_obs), low, high).astype(np.float32))
+        actions.append(td["action"].clone())
+        td = env.step(td)["next"]
+        want.append(float(td["reward"]))
+    env.close()
+    other = TransformedEnv(make_env(task, reward_mode="none", max_steps=40, seed=3),
+                           SuccessReward(success_key="success"))
+    td, got = other.reset(), []
+    for a in actions:  # the same actions from the same seeded reset: the simulator is deterministic
+        td["action"] = a
+        td = other.step(td)["next"]
+        got.append(float(td["reward"]))
+    other.close()
+    assert got == want and sum(want) > 0

@@ -316,6 +316,11 @@ class FixedLengthSimEnv(EnvBase):
             state, success = self._sim_step(action)
         self._t += 1
         last = self._t == self.max_steps
+        # The GT reward and the step count are the env's own outputs, not TorchRL transforms: "gt_sparse" pays the
+        # success at the fixed last step, which SuccessReward (every step's success) does not express, and the
+        # fixed length is the simulator episode's contract (stepping past it is refused above), which StepCounter
+        # (a transform that truncates a longer env) would only mirror. "gt_step" is exactly
+        # SuccessReward(success_key="success") over reward_mode="none" (tests/test_envs.py).
         if self.reward_mode == "gt_step":
             reward = float(success)
         elif self.reward_mode == "gt_sparse":
