@@ -725,3 +725,67 @@ def test_actor_loss_graph_holds_no_critic_weight_and_its_gradients_are_unchanged
     assert torch.equal(old_out["loss_actor"], out["loss_actor"])
     for g_new, g_old in zip(new, _grads(loss.actor_network_params)):
         assert torch.equal(g_new, g_old)
+
+
+# ---- TorchRL's standard loss checks (test_cost.py's battery) ---------------------------------------------------
+
+@pytest.mark.parametrize("make", [_td3, _ibrl, _rlpd], ids=["td3", "ibrl", "rlpd"])
+def test_reset_parameters_recursive_redraws_every_trained_network(make):
+    """``LossModule.reset_parameters_recursive`` (TorchRL's) re-initializes the actor and the critic in place, so
+    the losses change; the frozen BC policy of IBRL has no functional parameters and keeps its weights."""
+    loss = make()
+    before = {k: v.detach().clone() for k, v in loss.named_parameters()}
+    bc = [p.detach().clone() for p in loss.bc_actor_network.parameters()] if make is _ibrl else []
+    torch.manual_seed(0)
+    out = loss(_data())
+    torch.manual_seed(123)
+    loss.reset_parameters_recursive()
+    after = dict(loss.named_parameters())
+    changed = [k for k in before if not torch.equal(before[k], after[k].detach())]
+    assert any("actor_network_params" in k for k in changed) and any("qvalue_network_params" in k for k in changed)
+    torch.manual_seed(0)
+    assert not torch.equal(loss(_data())["loss_qvalue"], out["loss_qvalue"])
+    if bc:
+        assert all(torch.equal(a, b) for a, b in zip(bc, loss.bc_actor_network.parameters()))
+
+
+@pytest.mark.parametrize("make", [_td3, _ibrl, _rlpd], ids=["td3", "ibrl", "rlpd"])
+def test_state_dict_round_trip_and_dtype_move(make):
+    """A fresh loss that loads another's ``state_dict`` gives its outputs for the same seed and batch; ``.double()``
+    moves every parameter, target and buffer (TorchRL's device/dtype move), and the loss still runs."""
+    a, b = make(), make()
+    with torch.no_grad():
+        for p in b.parameters():
+            p.add_(0.5)
+    b.load_state_dict(a.state_dict())
+    torch.manual_seed(0)
+    out_a = a(_data())
+    torch.manual_seed(0)
+    out_b = b(_data())
+    for key in out_a.keys():
+        assert torch.equal(out_a[key], out_b[key]), key
+    moved = make().double()  # moved before its first call, as TorchRL's tests and the recipes move a loss
+    assert all(t.dtype == torch.float64 for t in [*moved.parameters(), *moved.buffers()] if t.is_floating_point())
+    out = moved(_data().apply(lambda t: t.double() if t.is_floating_point() else t))
+    assert out["loss_qvalue"].dtype == torch.float64 and torch.isfinite(out["loss_qvalue"])
+
+
+@pytest.mark.parametrize("make", [_td3, _ibrl, _rlpd], ids=["td3", "ibrl", "rlpd"])
+def test_every_key_renamed_with_set_keys_gives_the_same_losses(make):
+    """``set_keys`` on the data keys that are not the networks' own (reward, done, terminated; TorchRL's
+    ``test_*_tensordict_keys``): a batch with all of them renamed gives the same losses as the original batch with
+    the default keys. (The action key is also the networks' in/out key: renaming it means building them with it.)"""
+    plain, renamed = make(), make()
+    names = {"reward": "rew", "done": "fin", "terminated": "term"}
+    renamed.set_keys(**names)
+    td = _data()
+    other = td.clone()
+    for key in ("reward", "done", "terminated"):
+        other.rename_key_(("next", key), ("next", names[key]))
+    torch.manual_seed(0)
+    want = plain(td)
+    torch.manual_seed(0)
+    got = renamed(other)
+    for key in ("loss_actor", "loss_qvalue"):
+        assert torch.equal(want[key], got[key]), key
+    assert ("next", "rew") in renamed.in_keys and ("next", "term") in renamed.in_keys

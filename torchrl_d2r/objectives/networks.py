@@ -60,7 +60,13 @@ class EnsembleLinear(nn.Module):
         super().__init__()
         self.weight = nn.Parameter(torch.empty(num_heads, in_features, out_features))
         self.bias = nn.Parameter(torch.empty(num_heads, 1, out_features))
-        bound = 1 / math.sqrt(in_features)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Each head's weight and bias uniform in ±1/√in_features (``nn.Linear``'s default range). TorchRL's
+        ``reset_parameters_recursive`` calls it, as it calls ``nn.Linear.reset_parameters``: a network built
+        with ``init="orthogonal"`` is reset to this default, as its ``nn.Linear`` layers are to theirs."""
+        bound = 1 / math.sqrt(self.weight.shape[1])
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
