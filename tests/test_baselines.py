@@ -272,7 +272,7 @@ def _dsub_confusion(demo_dataset, tiny_vlm_path, instruction):
 def test_recipe_reward_env_builds_the_named_reward_model(demo_dataset, tiny_vlm_path):
     from omegaconf import OmegaConf
 
-    from torchrl_d2r.reward_sources import make_reward_env
+    from torchrl_d2r.rl.reward_sources import make_reward_env
 
     for name, cls in (("icl", ICLSuccessDetector), ("gvl", GVLRewardModel), ("vlm-sd-final-frame", VLMSuccessDetector)):
         reward = OmegaConf.create({"source": "vlm", "critic": str(tiny_vlm_path), "model": name})

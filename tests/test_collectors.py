@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase, TransformedEnv
 
-from torchrl_d2r.collectors import EpisodeLabelingCollector, make_collector, split_episodes
+from torchrl_d2r.rl.collectors import EpisodeLabelingCollector, make_collector, split_episodes
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend, VLMError
 
 T = 6  # steps per episode

@@ -121,7 +121,7 @@ def test_premature_progress_key_from_the_recipe_config(progress_key, fires):
     from metaworld.policies import ENV_POLICY_MAP
     from omegaconf import OmegaConf
 
-    from torchrl_d2r.reward_sources import make_reward_env
+    from torchrl_d2r.rl.reward_sources import make_reward_env
 
     cfg = OmegaConf.create({"source": "premature", "fp_rate": 1.0, "progress_key": progress_key})
     env = make_reward_env("metaworld/coffee-push", cfg, max_steps=20, seed=0, shadows=False)
@@ -180,7 +180,7 @@ def test_per_step_reward_source_from_the_recipe_config():
     from metaworld.policies import ENV_POLICY_MAP
     from omegaconf import OmegaConf
 
-    from torchrl_d2r.reward_sources import make_reward_env, reward_monitor
+    from torchrl_d2r.rl.reward_sources import make_reward_env, reward_monitor
 
     env = make_reward_env(TASK, OmegaConf.create({"source": "gt", "mode": "per_step"}), max_steps=60, seed=0,
                           shadows=False)

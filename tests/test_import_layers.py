@@ -25,9 +25,8 @@ ALLOWED: dict[str, set[str]] = {
     "data": {"envs", "frame_indices", "transforms"},
     "testing": {"vlm", "critics", "data", "envs", "transforms"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "vlm"},
-    "rollouts": {"transforms"},
-    "collectors": {"vlm"},  # TorchRL's collectors with episode labeling in the trainer (issue 20 §2)
-    "reward_sources": {"critics", "data", "envs", "frame_indices", "transforms", "vlm"},
+    # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
+    "rl": {"critics", "data", "envs", "frame_indices", "transforms", "vlm"},
     "rl_report": set(),  # an RL run's page, from its log files alone
     "cli": {"critics", "data", "optim", "rl_report", "vlm"},
 }

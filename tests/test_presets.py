@@ -146,7 +146,7 @@ def test_recipe_reward_config_takes_a_preset(tiny_vlm_path, tmp_path):
     ``reward.best_json`` (a run directory or its best.json) is read by ``read_best_instruction``."""
     import warnings
 
-    from torchrl_d2r.reward_sources import vlm_reward_transform
+    from torchrl_d2r.rl.reward_sources import vlm_reward_transform
 
     (tmp_path / "best.json").write_text(json.dumps({"instruction": "Is the mug under the machine?"}))
     with warnings.catch_warnings():

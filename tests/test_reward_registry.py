@@ -94,7 +94,7 @@ def test_a_registered_model_is_a_cli_choice(dummy_registered):
 
 def test_a_registered_model_pays_the_reward_env(dummy_registered):
     from torchrl_d2r.frame_indices import subsample_indices
-    from torchrl_d2r.reward_sources import make_reward_env, reward_monitor
+    from torchrl_d2r.rl.reward_sources import make_reward_env, reward_monitor
 
     steps = 5
     env = make_reward_env("metaworld/drawer-open", {"source": "vlm", "model": "test-brightness", "scale": 0.5},
@@ -114,7 +114,7 @@ def test_a_registered_model_pays_the_reward_env(dummy_registered):
 
 
 def test_what_a_model_reads_is_asked_for(dummy_registered):
-    from torchrl_d2r.reward_sources import make_reward_env
+    from torchrl_d2r.rl.reward_sources import make_reward_env
 
     with pytest.raises(ValueError, match="test-brightness-demo needs the demos"):
         make_reward_env("metaworld/drawer-open", {"source": "vlm", "model": "test-brightness-demo"}, max_steps=3)
@@ -123,7 +123,7 @@ def test_what_a_model_reads_is_asked_for(dummy_registered):
 
 
 def test_unknown_names_list_the_registered_ones(dummy_registered):
-    from torchrl_d2r.reward_sources import make_reward_env
+    from torchrl_d2r.rl.reward_sources import make_reward_env
 
     for call in (lambda: get_reward_model("clip-score"), lambda: make_reward_model("clip-score", None),
                  lambda: make_reward_env("metaworld/drawer-open", {"source": "vlm", "model": "clip-score"})):
@@ -205,7 +205,7 @@ def test_every_registered_config_says_what_it_reads():
 def test_the_reward_source_config_reads_a_recipe_mapping(dummy_registered):
     from omegaconf import OmegaConf
 
-    from torchrl_d2r.reward_sources import RewardSourceConfig
+    from torchrl_d2r.rl.reward_sources import RewardSourceConfig
 
     recipe = OmegaConf.create({"source": "vlm", "mode": "episode_end", "model": "test-brightness", "critic": None,
                                "fp_rate": 1.0, "s3d_weights": None, "demo_index": 0, "scale": 0.25})
@@ -220,7 +220,7 @@ def test_the_reward_source_config_reads_a_recipe_mapping(dummy_registered):
 
 
 def test_a_typed_reward_source_builds_the_same_env_as_its_mapping(dummy_registered):
-    from torchrl_d2r.reward_sources import RewardSourceConfig, make_reward_env
+    from torchrl_d2r.rl.reward_sources import RewardSourceConfig, make_reward_env
 
     typed = RewardSourceConfig(source="vlm", model="test-brightness", options={"scale": 0.25})
     rewards = []

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 
 from torchrl_d2r.objectives import make_deterministic_actor
-from torchrl_d2r.rollouts import evaluate_policy
+from torchrl_d2r.rl.rollouts import evaluate_policy
 from torchrl_d2r.testing.episode_env import EpisodeEnv
 
 

@@ -21,7 +21,7 @@ from torchrl_d2r.objectives import (EnsembleTD3Loss, IBRLActor, IBRLLoss, make_d
                                     make_ensemble_qvalue)
 from torchrl_d2r.data.transitions import to_training_data, transition_keys
 from torchrl_d2r.objectives import optimize_step
-from torchrl_d2r.rollouts import evaluate_policy
+from torchrl_d2r.rl.rollouts import evaluate_policy
 from torchrl_d2r.testing import SparseReachEnv, scripted_policy
 
 GAMMA, N_STEP, HIDDEN = 0.99, 3, (64, 64)

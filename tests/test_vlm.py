@@ -192,11 +192,12 @@ def test_a_missing_model_folder_says_so(tmp_path):
 
 
 def test_the_in_format_tiny_model_answers_digits_that_move_with_the_clip_and_the_instruction(tmp_path):
-    """``build_tiny_qwen3_vl(in_format=True)``: under the official rule every critic answer is a digit (0
+    """``build_in_format_tiny_model``: under the official rule every critic answer is a digit (0
     malformed); calibrated on a D_sub, P("1") of its calibration instruction falls on both sides of 0.5 over the
     clips, another instruction moves it, and the greedy one-token generation is the digit too. (Its weights are
     random elsewhere: the decisions mean nothing.)"""
     from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.critics.tiny_in_format import build_in_format_tiny_model
     from torchrl_d2r.data import PrefixClipDataset
     from torchrl_d2r.testing import progress_demos
     from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
@@ -204,8 +205,9 @@ def test_the_in_format_tiny_model_answers_digits_that_move_with_the_clip_and_the
     d_sub = PrefixClipDataset(progress_demos(3, size=32), camera="cam", num_demos=3)
     clips = [d_sub.frames(c) for c in d_sub.split("optimize")]
     first = "Is the lid closed in the last frame?"
-    path = build_tiny_qwen3_vl(tmp_path / "m", in_format=True, calibration_clips=clips[::4],
-                               calibration_instruction=first)
+    info = build_in_format_tiny_model(tmp_path / "m", clips=clips[::4], instruction=first)
+    path = info["path"]
+    assert info["margin"] > 0 and abs(info["gap_std"] - 1.5) < 0.05  # the spread asked for
     assert "In format" in (path / RANDOM_WEIGHTS_MARKER).read_text()
     vlm = TransformersVLM(path, device="cpu")
     critic = VLMSuccessDetector(vlm, instruction=first, answer_rule="official")

@@ -17,11 +17,12 @@ envs + objectives (+ the recipes, outside the package) for the RL. Subpackages:
 - :mod:`torchrl_d2r.objectives` — IBRL, RLPD and ensemble TD3 as TorchRL loss modules, and their networks.
 - :mod:`torchrl_d2r.testing` — honest test doubles (VLM backends, envs, fault-injecting servers) for tests and
   benchmarks, as :mod:`torchrl.testing` is for TorchRL.
+- :mod:`torchrl_d2r.rl` — the RL layer: :mod:`~torchrl_d2r.rl.reward_sources` (reward sources by name and the
+  training env that carries one), :mod:`~torchrl_d2r.rl.collectors` (TorchRL's single, multi-process and Ray
+  collectors, with episodes labeled by the reward model in the trainer), :mod:`~torchrl_d2r.rl.rollouts`
+  (evaluation, warm-up, episode logs).
 
-Modules: :mod:`torchrl_d2r.collectors` (TorchRL's single, multi-process and Ray collectors, with episodes
-labeled by the reward model in the trainer), :mod:`torchrl_d2r.reward_sources` (reward sources by name and the
-training env that carries one), :mod:`torchrl_d2r.rollouts` (evaluation, warm-up, episode logs),
-:mod:`torchrl_d2r.rl_report` (an RL run's HTML page: what its reward paid that GT did not),
+Modules: :mod:`torchrl_d2r.rl_report` (an RL run's HTML page: what its reward paid that GT did not),
 :mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free) and :mod:`torchrl_d2r.cli` (the ``d2r``
 command line, which calls the library and keeps none of its logic). The recipes' hydra glue lives beside them
 in ``recipes/common/``.

@@ -140,8 +140,13 @@ def _cmd_tiny_vlm(args: argparse.Namespace) -> int:
         cut = chosen.d_sub.split("optimize")
         clips = [chosen.d_sub.frames(c) for c in cut[:: max(1, len(cut) // 30)]]  # ~30 clips across every demo
         instruction = generic_instruction(chosen.task)
-    path = build_tiny_qwen3_vl(args.out, seed=args.seed, head_dim=args.head_dim, in_format=args.in_format,
-                               calibration_clips=clips, calibration_instruction=instruction)
+    if args.in_format:
+        from torchrl_d2r.critics.tiny_in_format import build_in_format_tiny_model
+
+        path = build_in_format_tiny_model(args.out, clips=clips, instruction=instruction, seed=args.seed,
+                                          head_dim=args.head_dim)["path"]
+    else:
+        path = build_tiny_qwen3_vl(args.out, seed=args.seed, head_dim=args.head_dim)
     what = (" that answers the critic prompt with \"0\" or \"1\"" + (f" (P(\"1\") centred on {args.calibrate_on})"
                                                                     if clips is not None else "")
             if args.in_format else "")

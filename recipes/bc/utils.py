@@ -10,8 +10,8 @@ from tqdm import tqdm
 from recipes.common.utils import finish_run, log_metrics, make_demo_data, make_environment, start_run
 from recipes.ibrl.utils import pretrain_bc
 from torchrl_d2r.objectives import make_deterministic_actor
-from torchrl_d2r.reward_sources import reward_monitor
-from torchrl_d2r.rollouts import evaluate_policy
+from torchrl_d2r.rl.reward_sources import reward_monitor
+from torchrl_d2r.rl.rollouts import evaluate_policy
 
 __all__ = ["eval_frames", "train_bc"]
 

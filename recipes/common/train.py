@@ -40,8 +40,8 @@ from tqdm import tqdm
 from recipes.common.utils import (finish_run, log_metrics, make_collector, make_environment, recipe_device,
                                   start_run)
 from torchrl_d2r.objectives.update import augment_pixels, optimize_step
-from torchrl_d2r.reward_sources import reward_monitor
-from torchrl_d2r.rollouts import EpisodeLog, batch_metrics, evaluate_policy
+from torchrl_d2r.rl.reward_sources import reward_monitor
+from torchrl_d2r.rl.rollouts import EpisodeLog, batch_metrics, evaluate_policy
 
 __all__ = ["Agent", "Run", "train", "save_checkpoint", "load_checkpoint", "RESUMABLE_CHANGES"]
 

@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_d2r.data.transitions import demo_transitions, to_training_data, transition_keys
-from torchrl_d2r.reward_sources import make_reward_env, reward_monitor, reward_timing, reward_transform
+from torchrl_d2r.rl.reward_sources import make_reward_env, reward_monitor, reward_timing, reward_transform
 from torchrl_d2r.transforms import RewardHackingMonitor, TimeFeature
 
 __all__ = ["make_environment", "recipe_device", "make_collector", "make_demo_data", "make_transitions",
@@ -25,7 +25,7 @@ def make_environment(cfg, *, train: bool = True, worker: int | None = None,
     ``worker=i`` builds collector worker ``i``'s training env (:func:`make_collector`): seed
     ``cfg.env.seed + 1000 * (1 + i)`` (the trainer's own env, which the warm-up steps, keeps ``cfg.env.seed``), a
     VLM reward model that marks what its server could not answer instead of raising (the trainer labels it), or,
-    with ``critic_frames`` (see :func:`~torchrl_d2r.reward_sources.make_reward_env`), no reward model at all."""
+    with ``critic_frames`` (see :func:`~torchrl_d2r.rl.reward_sources.make_reward_env`), no reward model at all."""
     from omegaconf import OmegaConf
 
     reward = cfg.reward if train else OmegaConf.create({"source": "gt"})
@@ -69,18 +69,18 @@ def make_collector(cfg, env, policy, *, frames_done: int = 0):
     the envs and the stored batches stay on the env's device.
 
     ``collector.kind`` (``sync`` | ``multi_sync`` | ``multi_async`` | ``ray``) and ``collector.num_workers`` pick
-    TorchRL's collector (:func:`torchrl_d2r.collectors.make_collector`; the workers' envs are
+    TorchRL's collector (:func:`torchrl_d2r.rl.collectors.make_collector`; the workers' envs are
     :func:`make_environment` ``(worker=i)``, the trainer's ``env`` keeps the warm-up's state);
     ``collector.ray_address`` joins a running Ray cluster (null: a local instance). With the VLM reward,
     ``reward.label_in`` says who calls the reward model at an episode's end: ``worker`` (the env's transform) or
     ``trainer`` (``env``'s transform labels each batch's finished episodes in one call; the workers never wait
     for the VLM). Except for ``sync`` with another reward source (a plain :class:`~torchrl.collectors.Collector`
-    on ``env``, as before), the collector is an :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`: it
+    on ``env``, as before), the collector is an :class:`~torchrl_d2r.rl.collectors.EpisodeLabelingCollector`: it
     yields whole, labeled episodes, holds back those the server could not answer until it can, and counts every
     episode in ``env``'s :class:`~torchrl_d2r.transforms.RewardHackingMonitor` (the recipes' ``summary.json``).
     """
-    from torchrl_d2r.collectors import EpisodeLabelingCollector, worker_env_fns
-    from torchrl_d2r.collectors import make_collector as make_torchrl_collector
+    from torchrl_d2r.rl.collectors import EpisodeLabelingCollector, worker_env_fns
+    from torchrl_d2r.rl.collectors import make_collector as make_torchrl_collector
 
     col = cfg.collector
     kind, workers = col.get("kind", None) or "sync", int(col.get("num_workers", None) or 1)
@@ -151,7 +151,7 @@ def log_metrics(logger, metrics: dict[str, float], step: int) -> None:
 def finish_run(run_dir: Path, *, frames: int, monitor: RewardHackingMonitor, last_eval: float | dict | None,
                **extra) -> None:
     """Writes ``summary.json``: frames, the monitor's rates, the last GT eval (a success rate, or
-    :func:`~torchrl_d2r.rollouts.evaluate_policy`'s dict, whose any-step rate is then saved too) and ``extra``
+    :func:`~torchrl_d2r.rl.rollouts.evaluate_policy`'s dict, whose any-step rate is then saved too) and ``extra``
     (e.g. the checkpoint a resumed run started from)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     summary = {"frames": frames, **monitor.rates()}

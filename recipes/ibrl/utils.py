@@ -14,7 +14,7 @@ from recipes.common.utils import make_demo_data, make_transitions, recipe_device
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
 from torchrl_d2r.objectives.update import augment_pixels
-from torchrl_d2r.rollouts import warm_up
+from torchrl_d2r.rl.rollouts import warm_up
 
 # loss output -> logged scalar (the mean over a batch's updates)
 LOGGED = {"loss_qvalue": "train/q_loss", "loss_actor": "train/actor_loss",

@@ -15,7 +15,7 @@ from recipes.common.train import Agent
 from recipes.common.utils import recipe_device
 from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
-from torchrl_d2r.rollouts import warm_up
+from torchrl_d2r.rl.rollouts import warm_up
 
 AGENTS = ("sac", "td3")
 

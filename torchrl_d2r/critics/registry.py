@@ -5,7 +5,7 @@ with :func:`register_reward_model` — LeRobot's ``RewardModelConfig`` pattern. 
 reads from its caller (:attr:`RewardModelConfig.text`, :attr:`~RewardModelConfig.demos`,
 :attr:`~RewardModelConfig.needs_backend`) and builds the model (:meth:`RewardModelConfig.build`), so that
 ``d2r evaluate --reward-model``, the recipes' ``reward.model`` and
-:func:`~torchrl_d2r.reward_sources.make_reward_env` need no per-model code. Adding a reward model is one module
+:func:`~torchrl_d2r.rl.reward_sources.make_reward_env` need no per-model code. Adding a reward model is one module
 with its config class decorated by :func:`register_reward_model`, plus its module name in
 :data:`BUILTIN_MODULES` (or an import of that module before use, for a model outside the package).
 

@@ -62,7 +62,7 @@ def make_env(
             the ``max_steps + 1`` frames of an episode) render it only there (zeros elsewhere) — for an
             episode-end reward model that reads k frames,
             :func:`~torchrl_d2r.frame_indices.subsample_indices` ``(max_steps + 1, k)`` gives the same reward
-            with much faster collection (:func:`~torchrl_d2r.reward_sources.make_reward_env` computes them from
+            with much faster collection (:func:`~torchrl_d2r.rl.reward_sources.make_reward_env` computes them from
             its reward model). ``"episode_end"`` is a deprecated spelling of those indices for
             ``critic_num_frames`` (default 5) frames.
         critic_num_frames: deprecated, with ``critic_frames="episode_end"`` only.

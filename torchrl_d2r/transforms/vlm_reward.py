@@ -63,7 +63,7 @@ class VLMRewardTransform(EpisodeState, Transform):
         on_unscored: ``"raise"`` or ``"mark"``.
         score_in_env: ``False`` leaves the scoring to the replay-buffer path (:meth:`forward`): in an env the
             transform then never calls the critic and marks every episode end unscored (``nan`` reward,
-            ``scored_key`` False), for :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector` to label the
+            ``scored_key`` False), for :class:`~torchrl_d2r.rl.collectors.EpisodeLabelingCollector` to label the
             finished episodes in the trainer, many in one call. The attribute may be switched between episodes.
 
     Examples:

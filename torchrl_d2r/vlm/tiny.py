@@ -12,21 +12,11 @@ the backends print a warning when they load it.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["build_tiny_qwen3_vl", "is_random_weight_model", "make_answers_in_format", "RANDOM_WEIGHTS_MARKER",
-           "CALIBRATION_INSTRUCTIONS"]
+__all__ = ["build_tiny_qwen3_vl", "is_random_weight_model", "make_answers_in_format", "RANDOM_WEIGHTS_MARKER"]
 
-#: Instructions the in-format readout is calibrated on (:func:`make_answers_in_format`): varied wording, so that the
-#: direction it reads moves with the instruction as well as with the clip.
-CALIBRATION_INSTRUCTIONS = (
-    "Is the task completed in the last frame?",
-    "Say 1 only if the lid is on the box.",
-    "Has the robot finished closing the box? Answer 0 or 1.",
-    "The task is box close. Did it succeed in the last frame?",
-    "Evaluate the behavior of this simulated robot.",
-    "Answer 1 if the gripper has released the object in its goal position, else 0.",
-)
 
 RANDOM_WEIGHTS_MARKER = "RANDOM_WEIGHTS.md"
 
@@ -100,9 +90,7 @@ def _tokenizer(vocab_size: int):
     return fast
 
 
-def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600, head_dim: int = 16,
-                        in_format: bool = False, calibration_clips: list | None = None,
-                        calibration_instruction: str | None = None) -> Path:
+def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600, head_dim: int = 16) -> Path:
     """Builds the tiny random-weight Qwen3-VL into ``out`` (created if needed) and returns it.
 
     Args:
@@ -112,14 +100,9 @@ def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600
         seed: seeds the random weights; the same seed gives the same model.
         vocab_size: BPE vocabulary size (special tokens included).
         head_dim: attention head size (16; vLLM's CPU attention takes 32, 64, 80, ...: use 64 to serve it there).
-        in_format: make its greedy answer to the critic prompt always "0" or "1", with P("1") moving with the clip
-            and the instruction (:func:`make_answers_in_format`). Its weights stay random otherwise, and its
-            decisions still mean nothing.
-        calibration_clips: the clips (``[T, H, W, 3]`` uint8 arrays) ``in_format`` calibrates on; synthetic
-            frames when None. Calibrating on the D_sub it will score centres its P("1") there.
-        calibration_instruction: the instruction whose P("1") ``in_format`` centres on 0.5 over the clips (the
-            optimizer's initial one, e.g. :func:`~torchrl_d2r.critics.generic_instruction` of the task); the first
-            of :data:`CALIBRATION_INSTRUCTIONS` when None.
+
+    A model whose critic answers are always "0" or "1": :func:`make_answers_in_format` on the folder afterwards
+    (:func:`torchrl_d2r.critics.build_in_format_tiny_model` does both, with the critic's prompts).
 
     Examples:
         >>> from transformers import AutoModelForImageTextToText, AutoProcessor
@@ -188,14 +171,9 @@ def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600
     processor = Qwen3VLProcessor(image_processor=image_processor, tokenizer=tokenizer,
                                  video_processor=video_processor, chat_template=CHAT_TEMPLATE)
     processor.save_pretrained(out)
-    if in_format:
-        words = CALIBRATION_INSTRUCTIONS if calibration_instruction is None else (calibration_instruction,
-                                                                                  *CALIBRATION_INSTRUCTIONS)
-        make_answers_in_format(out, clips=calibration_clips, instructions=words, seed=seed)
-    in_format_note = ('In format: its "0" and "1" output rows were set so that it answers the critic prompt with '
-                      'a digit (make_answers_in_format); the rest is random.\n\n') if in_format else ""
     (out / RANDOM_WEIGHTS_MARKER).write_text(
-        "# Tiny random-weight Qwen3-VL\n\n" + in_format_note +
+        "# Tiny random-weight Qwen3-VL\n\n"
+
         "Built offline by `torchrl_d2r.vlm.tiny.build_tiny_qwen3_vl` for tests and smoke runs. It has the real "
         "Qwen3-VL architecture, processor and chat template, but RANDOM WEIGHTS: its answers are meaningless. "
         "Use `Qwen/Qwen3-VL-8B-Instruct` (or a vLLM server) for real rewards.\n"
@@ -208,74 +186,56 @@ def is_random_weight_model(path: str | Path) -> bool:
     return (Path(path) / RANDOM_WEIGHTS_MARKER).is_file()
 
 
-def _synthetic_clips(n: int, seed: int, size: int = 96, frames: int = 5) -> list:
-    """Seeded synthetic clips: a moving bright block over a tinted background, different in every clip."""
-    import numpy as np
+def make_answers_in_format(model_dir: str | Path, queries: Sequence[Sequence], *, spread: float = 1.5,
+                           margin: float = 12.0) -> dict:
+    """Rewrites a tiny model's "0" and "1" output rows so that its greedy answer to the calibration prompts (and
+    prompts like them) is always a digit, and P("1") varies with the prompt on both sides of 0.5.
 
-    rng = np.random.default_rng(seed)
-    clips = []
-    for _ in range(n):
-        base = rng.integers(0, 255, 3)
-        clip = np.empty((frames, size, size, 3), np.uint8)
-        x, y = rng.integers(0, size // 2, 2)
-        dx, dy = rng.integers(-6, 7, 2)
-        for t in range(frames):
-            frame = np.empty((size, size, 3), np.uint8)
-            frame[:] = base
-            frame[max(0, y + dy * t): y + dy * t + size // 3, max(0, x + dx * t): x + dx * t + size // 3] = 255
-            clip[t] = frame
-        clips.append(clip)
-    return clips
-
-
-def make_answers_in_format(model_dir: str | Path, *, clips: list | None = None, instructions=CALIBRATION_INSTRUCTIONS,
-                           spread: float = 1.5, margin: float = 12.0, seed: int = 0) -> dict:
-    """Rewrites a tiny model's "0" and "1" output rows so that its greedy answer to the critic prompt is always a
-    digit, and P("1") varies with the clip and the instruction on both sides of 0.5.
-
-    At the answer position the random model's last hidden state h is nearly the same for every critic prompt (the
-    prompt ends with the same template tokens): h = h̄ + δ, with δ moved a little by the images and the words. The
-    digit rows read ``α·û`` (û = h̄/|h̄|: a logit ``margin`` above every other token's, for any critic prompt) plus
-    ``±β·v`` along the direction v in which δ varies most over ``clips`` × ``instructions`` (its top principal
-    component), scaled so that the logit gap "1" − "0" has standard deviation ``spread`` and mean 0 there. The rest
-    of the network stays random: the decisions mean nothing, but every path (the official answer rule included)
-    sees answers in the critic's format.
+    At the answer position the random model's last hidden state h is nearly the same for every prompt that ends
+    alike (the chat template's answer turn): h = h̄ + δ, with δ moved a little by the images and the words. The
+    digit rows read ``α·û`` (û = h̄/|h̄|: a logit ``margin`` above every other token's on the calibration prompts)
+    plus ``±β·v`` along the direction v in which the words move δ most (the top principal component of δ with
+    each clip's mean over the prompt groups removed), scaled so that the logit gap "1" − "0" has standard deviation
+    ``spread`` over all the prompts and median 0 over the first group. The rest of the network stays random: the
+    decisions mean nothing, but every answer path sees answers in the asked format. The folder's
+    ``RANDOM_WEIGHTS.md`` says so.
 
     Args:
         model_dir: a folder written by :func:`build_tiny_qwen3_vl` (rewritten in place).
+        queries: groups of :class:`~torchrl_d2r.vlm.base.Query`, one group per instruction, the same clips in the
+            same order in every group; P("1") is centred on the first group (the critic's
+            :func:`~torchrl_d2r.critics.build_in_format_tiny_model` builds them from its prompts).
 
     Keyword Args:
-        clips: calibration clips (``[T, H, W, 3]`` uint8); seeded synthetic ones when None.
-        instructions: calibration instructions; P("1") is centred on 0.5 for the first.
         spread: the standard deviation of the logit gap over the calibration prompts.
         margin: how far the digits' logits stay above every other token's on them.
-        seed: seeds the synthetic clips.
 
     Returns:
-        What the calibration measured: the gap's spread and the digits' lowest margin, before saving.
+        What the calibration measured: the gap's mean and spread, the P("1") range and the digits' lowest margin.
     """
     import numpy as np
     import torch
 
-    from torchrl_d2r.critics.success_detector import VLMSuccessDetector
     from torchrl_d2r.vlm.transformers_backend import TransformersVLM
 
     model_dir = Path(model_dir)
-    clips = list(clips) if clips is not None else _synthetic_clips(8, seed)
-    # one clip per forward, no shared prefix: every lm_head call is one prompt's answer position
+    groups = [list(g) for g in queries]
+    if not groups or len({len(g) for g in groups}) != 1 or not groups[0]:
+        raise ValueError("make_answers_in_format: give one non-empty group of queries per instruction, all the "
+                         "same length (the same clips in each).")
+    # one prompt per forward, no shared prefix: every lm_head call is one prompt's answer position
     vlm = TransformersVLM(model_dir, device="cpu", batch_size=1, shared_prefix=False, prefix_cache_size=0,
                           vision_cache_size=0)
     model = vlm.model
     seen: list[torch.Tensor] = []
     hook = model.lm_head.register_forward_hook(lambda m, args, out: seen.append(args[0][:, -1].detach().clone()))
     try:
-        critic = VLMSuccessDetector(vlm, instruction=instructions[0])
         states = []
-        for instruction in instructions:
+        for group in groups:
             seen.clear()
-            critic(clips, instruction)
-            if len(seen) != len(clips):
-                raise RuntimeError(f"make_answers_in_format: {len(seen)} answer positions for {len(clips)} clips")
+            vlm.score(group)
+            if len(seen) != len(group):
+                raise RuntimeError(f"make_answers_in_format: {len(seen)} answer positions for {len(group)} prompts")
             states.append(torch.cat(seen))
     finally:
         hook.remove()
@@ -285,8 +245,7 @@ def make_answers_in_format(model_dir: str | Path, *, clips: list | None = None, 
     u = mean / mean.norm()
     # the direction the instruction moves h most (each clip's mean over instructions removed): the readout then
     # depends on the words as much as the model allows, and on the clip along the same direction
-    by_words = grid - grid.mean(0, keepdim=True)
-    by_words = by_words.flatten(0, 1)
+    by_words = (grid - grid.mean(0, keepdim=True)).flatten(0, 1)
     by_words = by_words - by_words @ u[:, None] * u[None, :]
     v = torch.linalg.svd(by_words, full_matrices=False).Vh[0]
     proj = h @ v
@@ -297,15 +256,18 @@ def make_answers_in_format(model_dir: str | Path, *, clips: list | None = None, 
     others[list(ids.values())] = False
     top_other = (h @ weight[others].double().T).max().item()
     alpha = (top_other + margin + spread * 3) / (h @ u).min().item()
-    # the gap is centred on the first instruction (the optimizer's initial one, when calibrating for a task): P("1")
+    # the gap is centred on the first group (the optimizer's initial instruction, calibrating for a task): P("1")
     # then straddles 0.5 over the clips before any rewrite
     first = grid[0]
-    centre = beta * (first @ v).median().item() / (first @ u).mean().item()  # half the clips each side
+    centre = beta * (first @ v).median().item() / (first @ u).mean().item()
     weight[ids["1"]] = (alpha * u + beta * v - centre * u).to(weight.dtype)
     weight[ids["0"]] = (alpha * u - beta * v + centre * u).to(weight.dtype)
     gap = (h @ (weight[ids["1"]] - weight[ids["0"]]).double()).numpy()
     digits = torch.minimum(h @ weight[ids["1"]].double(), h @ weight[ids["0"]].double())
     model.save_pretrained(model_dir)
+    marker = model_dir / RANDOM_WEIGHTS_MARKER
+    marker.write_text(marker.read_text() + '\nIn format: its "0" and "1" output rows were set so that it answers the '
+                      "critic prompt with a digit (make_answers_in_format); the rest is random.\n")
     return {"gap_mean": float(np.mean(gap)), "gap_std": float(np.std(gap)),
             "p1_range": (float(1 / (1 + np.exp(-gap.min()))), float(1 / (1 + np.exp(-gap.max())))),
             "margin": float((digits - top_other).min().item())}

@@ -1,4 +1,4 @@
-# The reward source and every source's options (torchrl_d2r.reward_sources.make_reward_env); reward.source picks one.
+# The reward source and every source's options (torchrl_d2r.rl.reward_sources.make_reward_env); reward.source picks one.
 source: gt              # gt | vlm | premature | strict
 mode: episode_end       # episode_end (the paper's RL) | per_step (its Fig. 2 example: a reward every step)
 fp_rate: 1.0            # premature: P(fire) on a failed episode that grasped

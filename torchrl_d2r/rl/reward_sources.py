@@ -51,7 +51,7 @@ class RewardSourceConfig:
         answer_rule: ``vlm``: what a malformed answer means (``official`` / ``renormalize``).
         label_in: ``vlm``: who asks the reward model at an episode's end when collecting: ``worker`` (the env's
             transform) or ``trainer`` (the recipe labels each batch's finished episodes in one call,
-            :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`; the workers never wait for the VLM).
+            :class:`~torchrl_d2r.rl.collectors.EpisodeLabelingCollector`; the workers never wait for the VLM).
         options: ``vlm``: the reward model's own options (e.g. ``threshold``, ``s3d_weights``).
     """
 
@@ -235,7 +235,7 @@ def make_reward_env(task: str, reward: RewardSourceConfig | Mapping[str, Any], *
         critic_frames: ``vlm`` only: ``(num_frames, on_demand)`` of the trainer's reward model builds the env of
             a collector worker whose episodes the trainer labels (``reward.label_in=trainer``): the reward-model
             camera, rendered where that model reads it, and no reward model or monitor in the env (no model
-            loaded, no server client); the trainer's :class:`~torchrl_d2r.collectors.EpisodeLabelingCollector`
+            loaded, no server client); the trainer's :class:`~torchrl_d2r.rl.collectors.EpisodeLabelingCollector`
             labels and counts its episodes.
 
     Examples:
