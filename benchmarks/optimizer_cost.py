@@ -13,9 +13,9 @@ Usage:
    length with the candidate's instruction tokens in place of the initial one's); forwards, images and wall time
    are the measured per-candidate numbers times the candidates.
 3. **This project with its defaults** (shared image prefix, caches sized from D_sub by ``fit_critic_caches``,
-   racing, the score cache), once per race schedule: ``needed`` (the default: a bound check once the candidate
-   could first be stopped, clips in the history order), ``doubling`` (checks after 1, 2, 4, 8, 16, 32, 48 …
-   clips, the history order), ``doubling-incumbent`` (those checks in the incumbent's order: the default before
+   racing, the score cache), once per race schedule: ``doubling`` (the default: checks after 1, 2, 4, 8, 16, 32,
+   48 … clips, the history order), ``needed`` (a bound check once the candidate could first be stopped, the
+   history order), ``doubling-incumbent`` (those checks in the incumbent's order: the default before
    2026-12-22) and ``fixed`` (every 16 clips, the incumbent's order). The runs see the same meta-critic replies:
    the first run records them by query and seed and the later ones replay them where the query is the same (it is
    whenever the accepted prompts are), so they pay no meta-critic time and the critic's numbers are compared on
@@ -50,9 +50,9 @@ from torchrl_d2r.vlm import SamplingParams, TransformersVLM, build_tiny_qwen3_vl
 from torchrl_d2r.vlm.base import VLMBackend
 from torchrl_d2r.vlm.score_cache import score_key
 
-#: name -> (race_schedule, race_first, race_order); race_chunk stays 16. "needed" is the default (checks when the
-#: candidate could first be stopped, the history order); "doubling-incumbent" the default before 2026-12-22;
-#: "fixed" the schedule before that.
+#: name -> (race_schedule, race_first, race_order); race_chunk stays 16. "doubling" is the default (checks after
+#: 1, 2, 4, ... clips, the history order); "needed" checks when the candidate could first be stopped;
+#: "doubling-incumbent" the default before 2026-12-22; "fixed" the schedule before that.
 SCHEDULES = {"needed": ("needed", 1, "history"), "doubling": ("doubling", 1, "history"),
              "doubling-incumbent": ("doubling", 1, "incumbent"), "fixed": ("doubling", 16, "incumbent")}
 #: The random model's greedy answer is almost never exactly "0" or "1", so under the default ``official`` rule every
@@ -204,10 +204,10 @@ def main() -> None:
     parser.add_argument("--restarts", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threshold", type=float, default=None)
-    parser.add_argument("--schedules", default="needed,doubling-incumbent",
-                        help="race schedules to run, comma-separated: needed (the default: a check when the "
-                             "candidate could first be stopped, the history order), doubling (checks after 1, 2, 4, "
-                             "8, 16, 32, ... clips, the history order), doubling-incumbent (the same checks, the "
+    parser.add_argument("--schedules", default="doubling,needed",
+                        help="race schedules to run, comma-separated: doubling (the default: checks after 1, 2, "
+                             "4, 8, 16, 32, ... clips, the history order), needed (a check when the candidate could "
+                             "first be stopped, the history order), doubling-incumbent (the same checks, the "
                              "incumbent's order: the default before 2026-12-22), fixed (every 16)")
     parser.add_argument("--env-episodes", type=int, default=0, help="episodes per env-speed row (0: skip)")
     args = parser.parse_args()

@@ -99,9 +99,9 @@ def test_prose_instruction_is_rejected_under_official_and_wins_under_renormalize
     step = _steps(official)[1]
     assert step["accepted"] is False and step["malformed"] > 0
     if racing:  # a malformed negative is a false positive: against VAGUE's 0.4386 the race ends once 25 negatives
-        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): the "needed" schedule checks after exactly those 25 clips
-        # (no earlier check could stop it), all of them negatives
-        assert step["race"]["clips_scored"] == 25 and step["race"]["malformed_so_far"] == 25
+        # are malformed (bound 1 - 25/42 + 0.01 < 0.4386): at the check after 32 clips (1, 2, 4, 8, 16, 32), all
+        # of them negatives
+        assert step["race"]["clips_scored"] == 32 and step["race"]["malformed_so_far"] == 32
     else:
         assert step["objective"] == 0.0 and step["malformed"] == 60
     assert _steps(renorm)[1]["accepted"] is True and _steps(renorm)[1]["malformed"] == 0
@@ -143,7 +143,7 @@ def test_a_malformed_negative_ends_a_race_like_a_false_positive():
     assert results["official"].confusion_so_far.fp == 1 and results["official"].malformed_so_far == 1
     critic = _critic("official")
     incumbent = evaluate_instruction(critic, d_sub, STRICT)
-    late = race_instruction(critic, d_sub, PROSE, incumbent, chunk=16, first=16, schedule="doubling")
+    late = race_instruction(critic, d_sub, PROSE, incumbent, chunk=16, first=16)
     assert isinstance(late, RaceRejection) and late.clips_scored == 16 and late.malformed_so_far == 16
     # renormalize: every negative is a clean 0, so it runs through all 42 negatives into the positives
     out = results["renormalize"]

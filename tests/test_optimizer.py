@@ -368,7 +368,7 @@ def _race_runs(tmp_path, order, run=None, racing=True, fail_after=None, count=0,
 def test_history_race_order_scores_the_positives_first_against_an_always_0_incumbent(tmp_path):
     """Against NEVER (TNR 1, TPR 0) only a positive can decide a race. The incumbent's order scores every negative
     first, so a candidate that ties is scored on all 60 clips; the history order, seeing that every candidate so
-    far missed the positives, scores them first and stops the tie after its 18th clip. Both accept
+    far missed the positives, scores them first and stops the tie at the check after its 18th clip. Both accept
     the same prompts, with the same confusions, as scoring every candidate in full."""
     (full, full_steps), (inc, inc_steps), (hist, hist_steps) = (
         _race_runs(tmp_path, "incumbent", racing=False, run="full"), _race_runs(tmp_path, "incumbent"),
@@ -381,7 +381,7 @@ def test_history_race_order_scores_the_positives_first_against_an_always_0_incum
         assert [s["confusion"] for s in accepted] == [s["confusion"] for s in full_steps if s["step"] == 3]
     ties = [1, 2]  # against NEVER; step 4's tie races STRICT, whose false negatives end it either way
     assert [inc_steps[i]["clips_scored"] for i in ties] == [60, 60]
-    assert [hist_steps[i]["clips_scored"] for i in ties] == [18, 18]  # its 18 positives, and not one clip more
+    assert [hist_steps[i]["clips_scored"] for i in ties] == [32, 32]  # 18 positives, checked at 32 clips
     first = hist_steps[1]["race"]["scored_clips"]
     labels = [c.label for c in PrefixClipDataset(progress_demos(3), camera="cam", num_demos=3).split("optimize")]
     assert all(labels[i] for i in first[:18])

@@ -209,12 +209,12 @@ class Demo2RewardOptimizer:
             incumbent's statistics are those of full evaluation. Rejected candidates are logged with their
             bound and how many clips were scored.
         race_chunk: the most clips scored between two bound checks.
-        race_schedule: when a race checks its bound. ``"needed"`` (default): after as many clips as the
-            candidate must get wrong before it could be stopped (at most ``race_chunk``), so it stops after exactly
-            the clips a check after every clip would (:func:`~torchrl_d2r.optim.race.clips_needed`);
-            ``"doubling"``: after ``race_first`` clips, then doubling up to ``race_chunk``
-            (:func:`~torchrl_d2r.optim.race.race_checkpoints`: 1, 2, 4, 8, 16, 32, 48, …; the default before
-            2026-12-22). Accepted prompts do not depend on it.
+        race_schedule: when a race checks its bound. ``"doubling"`` (default): after ``race_first`` clips, then
+            doubling up to ``race_chunk`` (:func:`~torchrl_d2r.optim.race.race_checkpoints`: 1, 2, 4, 8, 16, 32,
+            48, …); ``"needed"``: after as many clips as the candidate must get wrong before it could be stopped
+            (at most ``race_chunk``), so it stops after exactly the clips a check after every clip would
+            (:func:`~torchrl_d2r.optim.race.clips_needed`) — 3 % fewer clips over 5 × 100 box-close steps, but 3×
+            the critic calls (docs/performance.md). Accepted prompts do not depend on it.
         race_first: ``"doubling"`` only: clips scored before a race's first bound check
             (``race_first=race_chunk`` checks every ``race_chunk`` clips).
         race_order: the order a race scores clips in. ``"history"`` (default): the clips this run's earlier
@@ -259,7 +259,7 @@ class Demo2RewardOptimizer:
         race_chunk: int = 16,
         race_first: int = 1,
         race_order: str = "history",
-        race_schedule: str = "needed",
+        race_schedule: str = "doubling",
         score_cache: bool = True,
         parallel_runs: int = 1,
     ) -> None:

@@ -194,17 +194,18 @@ def race_instruction(
     chunk: int = 16,
     first: int = 1,
     history: RaceHistory | None = None,
-    schedule: str = "needed",
+    schedule: str = "doubling",
 ) -> Union[Evaluation, RaceRejection]:
     """Scores ``instruction`` only as far as needed to know whether it strictly beats ``incumbent``.
 
     Clips are scored in :func:`race_order` (with ``history``; the incumbent's order, :func:`_race_order`,
-    without). The bound is checked, with ``schedule="needed"`` (the default), after as many clips as the
-    candidate needs to get wrong before it could be stopped (:func:`clips_needed`, at most ``chunk`` at a time):
-    since no check in between could stop it, the race stops after exactly the clips a check after every clip
-    would, in far fewer critic calls. ``"doubling"``: after each of :func:`race_checkpoints` (1, 2, 4, 8, 16 clips,
-    then every ``chunk``; the schedule before 2026-12-22). The best objective the candidate can still reach is
-    ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every clip not yet scored decided right); once that is ≤ the
+    without). The bound is checked, with ``schedule="doubling"`` (the default), after each of
+    :func:`race_checkpoints` (1, 2, 4, 8, 16 clips, then every ``chunk``); with ``"needed"``, after as many clips
+    as the candidate needs to get wrong before it could be stopped (:func:`clips_needed`, at most ``chunk`` at
+    a time): since no check in between could stop it, the race stops after exactly the clips a check after
+    every clip would, in more (smaller) critic calls than the doubling checks. The best objective the
+    candidate can still reach is ``(N_neg - FP)/N_neg + λ (N_pos - FN)/N_pos`` (every clip not yet scored
+    decided right); once that is ≤ the
     incumbent's objective the candidate is rejected. The bound never rises as clips are scored, and after the
     last clip it is the objective, so checking it more often only stops a loser sooner. FP and FN follow the
     critic's answer rule, as in :func:`evaluate_instruction`: under ``official`` a malformed answer on a negative
