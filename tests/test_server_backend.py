@@ -120,7 +120,7 @@ def test_an_answer_without_either_digit_is_one_malformed_answer_not_a_fault(faul
         assert out.answered.all() and out.unanswered == []
 
 
-def test_top_logprobs_without_digits_in_an_evaluation_count_by_the_rule(faults):
+def test_top_logprobs_without_digits_are_errors_under_both_rules(faults):
     from torchrl_d2r.testing import progress_demos
 
     from torchrl_d2r.data import PrefixClipDataset
@@ -135,9 +135,11 @@ def test_top_logprobs_without_digits_in_an_evaluation_count_by_the_rule(faults):
         got[rule] = evaluate_instruction(VLMSuccessDetector(vlm, image_size=8, answer_rule=rule), d_sub, "x")
         assert got[rule].n_malformed == 10 and vlm.stats.retries == 0 and len(srv.requests) == 10
     c, r = got["official"].confusion, got["renormalize"].confusion
-    assert (c.tp, c.fp, c.tn, c.fn) == (0, labels.count(False), 0, labels.count(True))  # all errors
-    assert (r.tp, r.fp, r.tn, r.fn) == (0, 0, labels.count(False), labels.count(True))  # the stoch fallback: 0
-    assert got["official"].shown_answer(0) == "Yes" and got["renormalize"].shown_answer(0) == "0"
+    # all errors under both rules: never a score from answers without digits (issue 26: decided 0, they once gave
+    # TNR 1.0 and a perfect-looking objective)
+    assert (c.tp, c.fp, c.tn, c.fn) == (0, labels.count(False), 0, labels.count(True))
+    assert (r.tp, r.fp, r.tn, r.fn) == (c.tp, c.fp, c.tn, c.fn)
+    assert got["official"].shown_answer(0) == "Yes" and got["renormalize"].shown_answer(0) == "Yes"
 
 
 def test_an_empty_answer_is_malformed_whatever_finish_reason_says(faults):

@@ -170,8 +170,9 @@ class AnswerRule:
       answer was (this library's behaviour before the official rule was adopted), as an explicit opt-in.
 
     Under both rules an answer that holds no P("1") at all (free text without the expected answer, a server
-    answer whose top logprobs hold neither digit) is malformed; under ``"renormalize"`` it is decided 0 (the
-    official ``stoch`` mode's fallback when the top token is neither digit), under ``"official"`` it is an error.
+    answer whose top logprobs hold neither digit) is malformed and, with the official rule's outcome, an
+    **error** for both classes (never a score from answers without digits: a "0" read into it would make every
+    negative look right). In RL it is "no success" under both.
 
     Args:
         mode: ``"official"`` or ``"renormalize"``.
@@ -208,8 +209,10 @@ class AnswerRule:
 
     @property
     def errors_count_against(self) -> bool:
-        """Malformed answers are errors for both classes (``"official"``), not decisions."""
-        return self.mode == "official"
+        """Malformed answers are errors for both classes, not decisions: under ``"official"`` every answer but
+        exactly "0"/"1"; under ``"renormalize"`` the answers with no P("1") (or below ``min_mass``), the only ones
+        it calls malformed. True under both rules (before 2026-12-22, ``"renormalize"`` decided them 0)."""
+        return True
 
     def malformed(self, result: ScoreResult) -> bool:
         """Whether an answered result is malformed under this rule (an unanswered one is neither: it must be
