@@ -6,7 +6,7 @@ import atexit
 import sys
 import weakref
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypedDict
 
 import cv2
 import numpy as np
@@ -17,7 +17,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_d2r.envs.gl import ensure_headless_gl
 
-__all__ = ["RewardMode", "REWARD_MODES", "CameraConfig", "FixedLengthSimEnv"]
+__all__ = ["RewardMode", "REWARD_MODES", "CameraConfig", "FixedLengthSimEnv", "SimEnvOptions"]
 
 # Envs holding GL renderers. Closing them before interpreter teardown avoids EGL tracebacks from
 # renderers garbage-collected after the EGL display is gone (an env the user never closed).
@@ -59,6 +59,20 @@ class CameraConfig:
 
     camera: str
     size: int
+
+
+class SimEnvOptions(TypedDict, total=False):
+    """The keyword arguments every simulated task passes to :class:`FixedLengthSimEnv` unchanged, listed once: the
+    tasks take them as ``**options: Unpack[SimEnvOptions]`` (their own defaults, such as ``max_steps`` and
+    ``action_repeat``, stay in their signatures). See :class:`FixedLengthSimEnv` for what each means."""
+
+    reward_mode: RewardMode
+    policy_camera: CameraConfig | None
+    critic_camera: CameraConfig | None
+    shadows: bool
+    reflections: bool
+    info_keys: tuple[str, ...]
+    device: torch.device | str
 
 
 class FixedLengthSimEnv(EnvBase):

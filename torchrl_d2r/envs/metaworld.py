@@ -1,10 +1,11 @@
 """MetaWorld v3 tasks as fixed-length TorchRL environments."""
 from __future__ import annotations
 
-import numpy as np
-import torch
+from typing import Unpack
 
-from torchrl_d2r.envs._base import CameraConfig, FixedLengthSimEnv, RewardMode
+import numpy as np
+
+from torchrl_d2r.envs._base import FixedLengthSimEnv, SimEnvOptions
 
 __all__ = ["MetaWorldEnv", "IBRL_CORNER2_POS"]
 
@@ -40,15 +41,9 @@ class MetaWorldEnv(FixedLengthSimEnv):
         *,
         seed: int | None = None,
         ibrl_camera: bool = True,
-        reward_mode: RewardMode = "none",
         max_steps: int = 100,
         action_repeat: int = 2,
-        policy_camera: CameraConfig | None = None,
-        critic_camera: CameraConfig | None = None,
-        shadows: bool = True,
-        reflections: bool = True,
-        info_keys: tuple[str, ...] = (),
-        device: torch.device | str = "cpu",
+        **options: Unpack[SimEnvOptions],
     ) -> None:
         import mujoco
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
@@ -67,17 +62,7 @@ class MetaWorldEnv(FixedLengthSimEnv):
         self._cam_names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
         if ibrl_camera:
             model.cam_pos[self._cam_names.index("corner2")] = IBRL_CORNER2_POS
-        super().__init__(
-            reward_mode=reward_mode,
-            max_steps=max_steps,
-            action_repeat=action_repeat,
-            policy_camera=policy_camera,
-            critic_camera=critic_camera,
-            shadows=shadows,
-            reflections=reflections,
-            info_keys=info_keys,
-            device=device,
-        )
+        super().__init__(max_steps=max_steps, action_repeat=action_repeat, **options)
         self._apply_render_options(model)
         self._last_obs: np.ndarray | None = None
 

@@ -5,11 +5,11 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Unpack
 
 import numpy as np
-import torch
 
-from torchrl_d2r.envs._base import CameraConfig, FixedLengthSimEnv, RewardMode
+from torchrl_d2r.envs._base import FixedLengthSimEnv, SimEnvOptions
 
 __all__ = ["RobosuiteEnv", "ensure_numba_kernels_compiled", "fresh_observations", "make_robosuite_sim"]
 
@@ -123,16 +123,14 @@ class RobosuiteEnv(FixedLengthSimEnv):
         scene: str,
         *,
         seed: int | None = None,
-        reward_mode: RewardMode = "none",
         max_steps: int = 200,
         action_repeat: int = 1,
-        policy_camera: CameraConfig | None = None,
-        critic_camera: CameraConfig | None = None,
-        shadows: bool = True,
-        reflections: bool = True,
-        device: torch.device | str = "cpu",
+        **options: Unpack[SimEnvOptions],
     ) -> None:
-        render = policy_camera is not None or critic_camera is not None
+        if options.get("info_keys"):
+            raise ValueError(f"RobosuiteEnv: info_keys={options['info_keys']!r}, but robosuite's tasks expose no "
+                             "simulator diagnostics here (MetaWorld's tasks do); leave info_keys out.")
+        render = options.get("policy_camera") is not None or options.get("critic_camera") is not None
         if render:
             ensure_numba_kernels_compiled()
         self.scene = scene
@@ -142,16 +140,7 @@ class RobosuiteEnv(FixedLengthSimEnv):
         self._obs_keys = ("robot0_proprio-state", "object-state")
         obs = self._sim.reset()
         self._state_dim = int(sum(np.shape(obs[k])[0] for k in self._obs_keys))
-        super().__init__(
-            reward_mode=reward_mode,
-            max_steps=max_steps,
-            action_repeat=action_repeat,
-            policy_camera=policy_camera,
-            critic_camera=critic_camera,
-            shadows=shadows,
-            reflections=reflections,
-            device=device,
-        )
+        super().__init__(max_steps=max_steps, action_repeat=action_repeat, **options)
         self._apply_render_options(self._sim.sim.model._model)
 
     @property
