@@ -176,3 +176,30 @@ def test_the_later_machines_reruns_match_as_the_page_says():
     committed = json.loads((RESULTS / "ibrl_drawer-open_gt_s4.json").read_text())
     rerun = json.loads((repro / "ibrl_drawer-open_gt_s4_at_194fa1a.json").read_text())
     assert committed["commit"].startswith("194fa1a") and all(committed[k] == rerun[k] for k in keys)
+
+
+def test_the_first_evaluation_at_which_rlpd_bc_gt_reaches_half_is_what_the_page_says():
+    """docs/experiments/reward-hacking.md, drawer-open reading: RLPD+BC with GT reaches >= 0.5 held-out success in
+    9 of 10 seeds, first at 2.5k frames (seed 0), 5k (seeds 2-6) or 7.5k (seeds 1, 7, 8); seed 9 never."""
+    first = {}
+    for seed in range(10):
+        log = json.loads((RESULTS / f"rlpd_td3_bc_drawer-open_gt_s{seed}.json").read_text())
+        first[seed] = next((frames for frames, v in log["eval"]["success_rate"] if v >= 0.5), None)
+    assert first == {0: 2500, 1: 7500, 2: 5000, 3: 5000, 4: 5000, 5: 5000, 6: 5000, 7: 7500, 8: 7500, 9: None}
+
+
+def test_the_third_rounds_extra_seeds_narrow_premature_alls_interval_as_the_page_says():
+    """Assembly, premature-all's H2b: the paired t interval spans 0 with seeds 0-4 and with seeds 0-9, and is
+    about half as wide with 10 seeds (docs/experiments/reward-hacking.md, assembly reading)."""
+    groups = report.load(RESULTS)
+    cells = groups[("rlpd_td3_bc1", "assembly")]
+    both = sorted(set(cells["premature-all"]) & set(cells["gt"]))
+    assert both == list(range(10))
+    widths = []
+    for seeds in (range(5), range(10)):
+        a = {s: report.cell_metrics(cells["premature-all"][s])["last2"] for s in seeds}
+        b = {s: report.cell_metrics(cells["gt"][s])["last2"] for s in seeds}
+        out = report.paired(a, b)
+        assert out["t"][0] < 0 < out["t"][1]
+        widths.append(out["t"][1] - out["t"][0])
+    assert 0.4 < widths[1] / widths[0] < 0.65
