@@ -502,11 +502,10 @@ class Demo2RewardOptimizer:
                         entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict(),
                                      malformed=cand.malformed_so_far)
                     else:
-                        labels = np.array([c.label for c in cand.clips], bool)
                         entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
                                      accepted=cand.objective(s.lam) > best.objective(s.lam),
                                      malformed=cand.n_malformed,
-                                     wrong_clips=np.flatnonzero(cand.counted_decisions() != labels).tolist())
+                                     wrong_clips=sorted(cand.failure_indices()))
                     malformed += entry["malformed"]
                     if entry["accepted"]:
                         best = cand

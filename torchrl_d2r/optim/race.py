@@ -7,7 +7,6 @@ decide how many clips a loser costs.
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Union
@@ -68,8 +67,8 @@ def _race_order(incumbent: Evaluation) -> list[int]:
 
 class RaceHistory:
     """How often the candidates scored so far were wrong on each clip of a split (errors as the answer rule counts
-    them), for :func:`race_order`. One per optimization, shared by its parallel runs (thread-safe); it decides
-    only the order in which a race scores clips, never what is accepted.
+    them), for :func:`race_order`. One per run (``_RunView``, so parallel runs race as they would one after
+    another); it decides only the order in which a race scores clips, never what is accepted.
 
     Examples:
         >>> import numpy as np
@@ -80,22 +79,19 @@ class RaceHistory:
     """
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
         self._wrong: dict[str, np.ndarray] = {}
         self._seen: dict[str, np.ndarray] = {}
 
     def record(self, split: str, n: int, idx: np.ndarray, wrong: np.ndarray) -> None:
         """Adds the candidate's verdicts on the clips ``idx`` (of ``n``): ``wrong`` where it erred."""
-        with self._lock:
-            w = self._wrong.setdefault(split, np.zeros(n))
-            seen = self._seen.setdefault(split, np.zeros(n))
-            np.add.at(w, np.asarray(idx, int), np.asarray(wrong, float))
-            np.add.at(seen, np.asarray(idx, int), 1.0)
+        w = self._wrong.setdefault(split, np.zeros(n))
+        seen = self._seen.setdefault(split, np.zeros(n))
+        np.add.at(w, np.asarray(idx, int), np.asarray(wrong, float))
+        np.add.at(seen, np.asarray(idx, int), 1.0)
 
     def record_evaluation(self, ev: "Evaluation") -> None:
         """Adds a full evaluation's verdicts on every clip."""
-        labels = np.array([c.label for c in ev.clips], bool)
-        self.record(ev.split, len(ev.clips), np.arange(len(ev.clips)), ev.counted_decisions() != labels)
+        self.record_logged(ev.split, len(ev.clips), range(len(ev.clips)), ev.failure_indices())
 
     def record_logged(self, split: str, n: int, scored: Sequence[int], wrong: Sequence[int]) -> None:
         """Adds verdicts as a run's log keeps them: the clips scored and those it got wrong."""
@@ -104,8 +100,7 @@ class RaceHistory:
 
     def counts(self, split: str, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Per clip: how many candidates erred there, and how many were scored there."""
-        with self._lock:
-            return (self._wrong.get(split, np.zeros(n)).copy(), self._seen.get(split, np.zeros(n)).copy())
+        return self._wrong.get(split, np.zeros(n)).copy(), self._seen.get(split, np.zeros(n)).copy()
 
 
 def race_order(incumbent: Evaluation, *, lam: float = 0.01, history: RaceHistory | None = None) -> list[int]:
