@@ -48,3 +48,17 @@ def test_a_rerun_is_checked_against_a_committed_compact_cell_log(tmp_path, capsy
     out = capsys.readouterr().out
     assert "same  summary.json" in out  # the grid's own keys (wall_s) are not compared
     assert "episode 1 (frames 200): reward 0 vs 1, success False vs True" in out
+
+
+def test_machine_facts_name_the_cpu_and_the_kernel_pins_that_are_set(monkeypatch):
+    """A cell's log says which CPU it ran on and which kernel pins were set (torchrl_d2r.rl.machine): what a seeded
+    run's numbers depend on besides the code (docs/experiments/reward-hacking.md, "What reproduces")."""
+    from torchrl_d2r.rl.machine import machine_facts
+
+    monkeypatch.delenv("MKL_CBWR", raising=False)
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    facts = machine_facts()
+    assert facts["kernel_pins"].get("ONEDNN_MAX_CPU_ISA") == "AVX2" and "MKL_CBWR" not in facts["kernel_pins"]
+    assert facts["cpu_family"] and facts["aten_cpu_capability"]
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA")
+    assert "ONEDNN_MAX_CPU_ISA" not in machine_facts()["kernel_pins"]

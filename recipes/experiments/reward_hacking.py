@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+from torchrl_d2r.rl.machine import machine_facts
+
 ROOT = Path(__file__).resolve().parents[2]
 RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"]),
            "rlpd_td3_bc": ("rlpd", ["--config-name", "config_td3_bc"]),
@@ -165,6 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     results_path = out / "results.json"
     done = set(json.loads(results_path.read_text())) if results_path.is_file() else set()
     commit = git_commit()
+    machine = machine_facts()  # the cells inherit this process's environment, kernel pins included
     todo = []
     cells = [(a, t, src, seed) for a in args.algos for t in args.tasks for src in args.sources for seed in args.seeds]
     if args.seed_major:
@@ -206,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
                 failed.append(name)
                 print(f"FAILED {name} (exit {proc.returncode}); see {log_dir / 'stdout.log'}", flush=True)
                 continue
-            meta = {"commit": commit, "command": cmd[1:], "wall_s": round(time.time() - start, 1)}
+            meta = {"commit": commit, "command": cmd[1:], "wall_s": round(time.time() - start, 1), "machine": machine}
             record(out, name, new[0], meta)
             print(f"finished {name} in {meta['wall_s'] / 60:.1f} min", flush=True)
     if failed:
