@@ -203,3 +203,19 @@ def test_the_third_rounds_extra_seeds_narrow_premature_alls_interval_as_the_page
         assert out["t"][0] < 0 < out["t"][1]
         widths.append(out["t"][1] - out["t"][0])
     assert 0.4 < widths[1] / widths[0] < 0.65
+
+
+def test_the_avx512_machines_reruns_match_as_the_page_says():
+    """docs/experiments/reward-hacking.md, "What reproduces": on the family-26 (AVX-512) machine both cells, as
+    committed and pinned to AVX2, are identical to the family-25 logs, and their logs say which machine ran them."""
+    repro = RESULTS.parent / "reward-hacking-repro"
+    keys = ("episodes", "eval", "summary")
+    references = {"rlpd_td3_bc_drawer-open_gt_s0_at_e7acd33": repro / "rlpd_td3_bc_drawer-open_gt_s0_at_e7acd33.json",
+                  "ibrl_drawer-open_gt_s4_at_194fa1a": RESULTS / "ibrl_drawer-open_gt_s4.json"}
+    for stem, reference in references.items():
+        expected = json.loads(reference.read_text())
+        for variant in ("", "_avx2-pinned"):
+            rerun = json.loads((repro / f"{stem}{variant}_family26.json").read_text())
+            assert rerun["machine"]["cpu_family"] == "26", stem
+            assert ("ATEN_CPU_CAPABILITY" in rerun["machine"]["kernel_pins"]) == bool(variant), stem
+            assert all(rerun[k] == expected[k] for k in keys), (stem, variant)
