@@ -11,6 +11,7 @@ import pytest
 from torchrl_d2r.critics import VLMSuccessDetector
 from torchrl_d2r.testing import FaultServer
 from torchrl_d2r.vlm import INSTRUCTION_SLOT, OpenAIVLM, Query, SamplingParams, VLMError
+from torchrl_d2r.vlm.openai_backend import TransientError
 
 rng = np.random.default_rng(1)
 
@@ -322,3 +323,19 @@ def test_generation_has_its_own_longer_timeout(faults):
     with pytest.raises(VLMError, match=r"generation failed: no answer within 0.3 s"):
         vlm.generate([_query()], SamplingParams(max_new_tokens=8))
     assert time.perf_counter() - start < 2.0
+
+
+def test_a_server_that_stops_after_answering_is_named_as_stopped_or_crashed(faults):
+    """A refused connection after answers (a crashed vLLM engine takes its port with it) says so, and where the
+    log is; before any answer it stays a plain connection error."""
+    srv, vlm = faults(["ok:0.9"])
+    assert vlm.score([_query(0)])[0].scored
+    srv.close()
+    with pytest.raises(TransientError, match=r"answered 1 request\(s\) before and now refuses connections: the "
+                                             r"server has stopped or crashed, see its log"):
+        vlm._post({"messages": []}, lambda choice: choice)
+    srv2, never_answered = faults(["ok:0.9"])
+    srv2.close()
+    with pytest.raises(TransientError) as err:
+        never_answered._post({"messages": []}, lambda choice: choice)
+    assert "Connect" in str(err.value) and "stopped or crashed" not in str(err.value)

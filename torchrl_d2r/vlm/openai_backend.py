@@ -218,6 +218,7 @@ class OpenAIVLM(VLMBackend):
         self._client = httpx.Client(headers=headers, timeout=self.timeout,
                                     limits=httpx.Limits(max_connections=self.concurrency))
         self._lock = threading.Lock()
+        self._answered = 0  # requests the server answered (HTTP 200): a refused connection after one is a crash
         # the client's request slots, shared by every thread that calls it: ``concurrency`` bounds the requests in
         # flight for all callers together (each call's own worker pool only feeds them)
         self._slots = threading.BoundedSemaphore(self.concurrency)
@@ -289,7 +290,13 @@ class OpenAIVLM(VLMBackend):
             raise _TimedOut(f"no answer within {self.timeout if timeout is None else timeout:g} s from "
                             f"{self.base_url} ({type(err).__name__})") from err
         except httpx.TransportError as err:
-            raise TransientError(f"{type(err).__name__} talking to {self.base_url}: {err}") from err
+            hint = ""
+            if isinstance(err, httpx.ConnectError) and self._answered:
+                # it answered before: nothing listens on the port any more, so the server stopped or crashed
+                hint = (f"; it answered {self._answered} request(s) before and now refuses connections: the "
+                        "server has stopped or crashed, see its log (scripts/vllm_server.sh writes "
+                        "outputs/vllm/server-PORT.log)")
+            raise TransientError(f"{type(err).__name__} talking to {self.base_url}: {err}{hint}") from err
         if resp.status_code == 429 or resp.status_code >= 500:
             raise TransientError(f"HTTP {resp.status_code} from {self.base_url}")
         if resp.status_code in (401, 403):
@@ -304,6 +311,8 @@ class OpenAIVLM(VLMBackend):
             raise TransientError(f"a broken or incomplete answer from {self.base_url}: {resp.text[:120]!r}") from err
         tokens = int((body.get("usage") or {}).get("completion_tokens") or 0)
         self._add(tokens_generated=tokens)
+        with self._lock:
+            self._answered += 1
         return choice, tokens
 
     # ---- time limits ----------------------------------------------------------------------------
