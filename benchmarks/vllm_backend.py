@@ -2,7 +2,8 @@
 
     bash scripts/vllm_server.sh MODEL 8011 -- --dtype float32      # in another shell (docs/vllm.md)
     .venv/bin/python benchmarks/vllm_backend.py --url http://127.0.0.1:8011/v1 --model MODEL \\
-        [--demos outputs/demos/metaworld_box-close] [--task metaworld/box-close] [--candidates 5] [--json out.json]
+        [--demos outputs/demos/metaworld_box-close] [--task metaworld/box-close] [--candidates 5] \\
+        [--from-run RUN] [--json out.json]
 
 MODEL is the folder the server serves (on a CPU: ``d2r tiny-vlm --in-format --head-dim 64 --out MODEL``; its
 RANDOM weights make the decisions meaningless, the token counts are a Qwen3-VL's). Each of ``--candidates``
@@ -44,6 +45,19 @@ def candidates(task: str, n: int) -> list[str]:
     return out[:n]
 
 
+def run_candidates(run: Path, n: int) -> list[str]:
+    """The first ``n`` distinct candidates of an optimization run (its runs' ``steps.jsonl``, run by run)."""
+    seen: list[str] = []
+    for steps in sorted(run.glob("runs/*/steps.jsonl")):
+        for line in steps.read_text().splitlines():
+            text = json.loads(line)["candidate"]
+            if text and text not in seen:
+                seen.append(text)
+    if len(seen) < n:
+        raise SystemExit(f"{run} holds {len(seen)} distinct candidates; ask for --candidates {len(seen)} or fewer")
+    return seen[:n]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--url", required=True, help="the vLLM server, http://127.0.0.1:PORT/v1")
@@ -51,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demos", default=str(ROOT / "outputs" / "demos" / "metaworld_box-close"))
     parser.add_argument("--task", default="metaworld/box-close", help="the presets of this task come first")
     parser.add_argument("--candidates", type=int, default=5)
+    parser.add_argument("--from-run", type=Path, default=None,
+                        help="a `d2r optimize` run folder: score its candidates (every run's steps, in order, "
+                             "distinct) instead of the presets")
     parser.add_argument("--json", type=Path, default=None, help="write the rows here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -63,13 +80,15 @@ def main(argv: list[str] | None = None) -> int:
 
     selection = load_d_sub(args.demos, progress=False)
     d_sub, clips = selection.d_sub, len(selection.d_sub.split("optimize"))
-    instructions = candidates(args.task, args.candidates)
+    instructions = (run_candidates(args.from_run, args.candidates) if args.from_run
+                    else candidates(args.task, args.candidates))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         local = VLMSuccessDetector(TransformersVLM(args.model, device="cpu"))
     server = VLMSuccessDetector(OpenAIVLM(args.url))
     rows = []
     print(f"{clips} clips of {args.demos}; {len(instructions)} candidates; server {args.url}")
+    totals = {"prompt": 0, "computed": 0, "local": 0}
     print("| candidate | backend | clips/s | prompt tokens | prefill computed | prefix-cache hits | ideal | "
           "image-cache hits | decisions differ |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -93,11 +112,21 @@ def main(argv: list[str] | None = None) -> int:
                               "mm_queries": delta.mm_queries, "mm_hit_rate": delta.mm_hit_rate},
                      "ideal_prefix_hit_rate": ideal, "decisions_differ": differ,
                      "max_abs_p_difference": float(np.abs(ev_local.p_success - ev_server.p_success).max())})
+        if k > 0:
+            totals["prompt"] += delta.prompt_tokens
+            totals["computed"] += delta.computed_tokens
+            totals["local"] += local_prefill
         print(f"| {k} | in-process | {clips / local_s:.1f} | – | {local_prefill:,} | – | – | – | {differ} |")
         ideal_s = f"{ideal:.1%}" if ideal is not None else "–"
         print(f"| {k} | vLLM | {clips / server_s:.1f} | {delta.prompt_tokens:,} | {delta.computed_tokens:,} | "
               f"{delta.prefix_hit_rate:.1%} | {ideal_s} | {delta.mm_hit_rate:.1%} of {delta.mm_queries} | "
               f"{differ} |", flush=True)
+    if totals["prompt"]:
+        hit = 1 - totals["computed"] / totals["prompt"]
+        ideal = 1 - totals["local"] / totals["prompt"]
+        extra = (totals["computed"] - totals["local"]) / ((len(instructions) - 1) * clips)
+        print(f"candidates after the first: prefix-cache hits {hit:.1%}, ideal {ideal:.1%} ({ideal - hit:.1%} "
+              f"short: {extra:.1f} prefix tokens per clip recomputed)")
     if args.json:
         args.json.write_text(json.dumps({"url": args.url, "model": args.model, "demos": args.demos,
                                          "instructions": instructions, "rows": rows}, indent=2))

@@ -200,6 +200,18 @@ def test_trainer_labeling_in_a_collector_gives_the_in_process_labels(vllm, in_pr
     assert all(abs(got[k] - want[k]) <= P_TOLERANCE for k in want)
 
 
+def test_the_rlpd_recipe_labels_in_the_trainer_through_vllm(vllm, demo_dataset, tmp_path):
+    """reward.critic=URL with reward.label_in=trainer and 2 multi_sync MetaWorld workers: the trainer's critic,
+    served by vLLM, labels every finished episode; all are logged and counted, none is left unlabeled."""
+    from test_collectors import _check_counts, _recipe
+
+    episodes, summary = _recipe(demo_dataset, tmp_path, [
+        "reward.source=vlm", f"reward.critic={vllm['url']}", "reward.label_in=trainer",
+        "collector.kind=multi_sync", "collector.num_workers=2"])
+    _check_counts(episodes, summary, 5)
+    assert all(e["reward"] in (0.0, 1.0) for e in episodes)
+
+
 class _PacedBatches:
     """The wrapped collector's batches, 3 s apart while ``restart`` (a thread, once set) runs; the last batch only
     after it ended, so that episodes finish both while the server is down and after it is back."""
