@@ -176,9 +176,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _load_d_sub(args: argparse.Namespace):
-    """D_sub and the task instruction from ``--demos`` and the D_sub flags (:func:`torchrl_d2r.data.load_d_sub`);
-    keeps what ``d2r optimize`` writes to RUN/data.json."""
+    """D_sub and the task instruction from ``--demos`` and the D_sub flags (:func:`torchrl_d2r.data.load_d_sub`),
+    and what ``d2r optimize`` records of them (:class:`~torchrl_d2r.optim.run_data.RunData`)."""
     from torchrl_d2r.data import load_d_sub
+    from torchrl_d2r.optim.run_data import RunData
 
     sel = load_d_sub(args.demos, camera=args.camera, episodes=args.episodes, first_demo=args.first_demo,
                      num_demos=args.num_demos, num_test=args.num_test, task_description=args.task_description,
@@ -189,112 +190,39 @@ def _load_d_sub(args: argparse.Namespace):
     for note in sel.notes:
         print(note)
     print(sel.summary)
-    args._demo_task = sel.dataset_task
-    args._run_data = {  # what `d2r optimize` writes to RUN/data.json (_RUN_DATA), and `evaluate --run` reuses
-        "demos": _resolved_demos(args.demos), "camera": sel.camera, "episodes": sel.episodes,
-        "optimize_episodes": sel.optimize_episodes, "test_episodes": sel.test_episodes,
-        "num_demos": sel.num_demos, "num_test": sel.num_test, "task_description": sel.task,
-        **{key: getattr(args, key) for key in _RUN_DATA_FLAGS},
-    }
-    return sel.d_sub, sel.task
-
-
-# ---- the run's D_sub and decision settings (RUN/data.json): written by optimize, reused by evaluate --run ----
-_RUN_DATA = "data.json"
-# flags kept as given (their argparse dest names); the split (episodes, counts), camera and task are resolved
-_RUN_DATA_FLAGS = ("label_alignment", "raw_labels", "frame_size", "frame_stride", "success_key", "success_last_k",
-                   "success_reward_above", "threshold", "lam", "answer_rule", "min_answer_mass", "real_robot")
-
-
-def _resolved_demos(demos: str) -> str:
-    """A local dataset as its absolute path; a hub repo id as given."""
-    path = Path(demos)
-    return str(path.resolve()) if path.exists() else demos
+    return sel, RunData.from_selection(args.demos, sel, vars(args))
 
 
 def _dsub_defaults() -> dict:
-    """The defaults of the flags in ``_RUN_DATA_FLAGS``, from the parser's own definitions (:func:`_add_dsub_args`):
-    ``evaluate --run`` counts a flag whose value is its default as not given (so ``--frame-size 224``, the default,
-    reuses the run's frame size without a word)."""
+    """The defaults of the run's recorded settings (:data:`~torchrl_d2r.optim.run_data.RUN_SETTINGS`), from the
+    parser's own definitions (:func:`_add_dsub_args`): ``evaluate --run`` counts a flag whose value is its default
+    as not given (so ``--frame-size 224``, the default, reuses the run's frame size without a word)."""
+    from torchrl_d2r.optim.run_data import RUN_SETTINGS
+
     p = argparse.ArgumentParser(add_help=False)
     _add_dsub_args(p)
-    return {dest: p.get_default(dest) for dest in _RUN_DATA_FLAGS}
-
-
-def _write_run_data(args: argparse.Namespace, *, check_only: bool = False) -> None:
-    """``d2r optimize``: RUN/data.json holds the D_sub and decision settings the run used; a resumed run must
-    match it. ``check_only``: compare with an existing file, write nothing."""
-    import json
-
-    path = Path(args.out) / _RUN_DATA
-    if path.is_file():
-        old = json.loads(path.read_text())
-        diff = [k for k in sorted(set(old) | set(args._run_data)) if old.get(k) != args._run_data.get(k)]
-        if diff:
-            raise ValueError(f"{args.out} holds a run on other demos or settings ({path}: "
-                             + ", ".join(f"{k} {old.get(k)!r}, now {args._run_data.get(k)!r}" for k in diff)
-                             + "); use a new --out.")
-    elif not check_only:
-        path.write_text(json.dumps(args._run_data, indent=2))
-
-
-def _flag(dest: str) -> str:
-    return "--" + dest.replace("_", "-")
+    return {dest: p.get_default(dest) for dest in RUN_SETTINGS}
 
 
 def _reuse_run_data(args: argparse.Namespace) -> None:
     """``d2r evaluate --run RUN``: every D_sub and decision setting not given comes from RUN/data.json; one
     given with another value, or other ``--demos``, is an error naming the flag. A run written before data.json
     existed: the command's own flags, with a NOTE."""
-    import json
+    from torchrl_d2r.optim.run_data import DATA_JSON, RunData
 
-    from torchrl_d2r.data.demos import parse_episodes, resolve_camera
-
-    run = Path(args.run)
-    path = run / _RUN_DATA
-    if not path.is_file():
-        print(f"NOTE: {run} has no {_RUN_DATA} (a run from before d2r recorded its split): D_sub and the decision "
-              "settings come from this command's flags, which must match the run's (its settings.json lists its "
-              "demo_episodes).")
+    data = RunData.load(args.run)
+    if data is None:
+        print(f"NOTE: {args.run} has no {DATA_JSON} (a run from before d2r recorded its split): D_sub and the "
+              "decision settings come from this command's flags, which must match the run's (its settings.json "
+              "lists its demo_episodes).")
         return
-    data = json.loads(path.read_text())
-    fix = "or evaluate without --run."
-
-    def conflict(flag: str, given, theirs) -> ValueError:
-        return ValueError(f"{flag} {given} differs from the run's {theirs} ({path}): drop {flag} to reuse the run's "
-                          f"split and settings, {fix}")
-
-    if _resolved_demos(args.demos) != data["demos"]:
-        raise ValueError(f"--demos {args.demos} is not the run's dataset {data['demos']} ({path}): pass --demos "
-                         f"{data['demos']}, {fix}")
-    defaults = _dsub_defaults()
-    n, eps = data["num_demos"] + data["num_test"], data["episodes"]
-    for dest in ("num_demos", "num_test"):
-        if getattr(args, dest) is not None and getattr(args, dest) != data[dest]:
-            raise conflict(_flag(dest), getattr(args, dest), data[dest])
-    if args.episodes and parse_episodes(args.episodes)[:n] != eps:
-        raise conflict("--episodes", args.episodes, ",".join(map(str, eps)))
-    if args.first_demo is not None and list(range(args.first_demo, args.first_demo + n)) != eps:
-        raise conflict("--first-demo", args.first_demo, f"episodes {','.join(map(str, eps))}")
-    if args.camera is not None and resolve_camera(args.demos, args.camera) != data["camera"]:
-        raise conflict("--camera", args.camera, data["camera"])
-    if args.task_description is not None and args.task_description.strip().rstrip(".") != data["task_description"]:
-        raise conflict("--task-description", repr(args.task_description), repr(data["task_description"]))
-    for dest in _RUN_DATA_FLAGS:
-        given = getattr(args, dest)
-        if given != defaults[dest] and given != data[dest]:
-            raise conflict(_flag(dest), given, "(not set)" if data[dest] is None else data[dest])
-    args.episodes, args.first_demo = ",".join(map(str, eps)), None
-    args.num_demos, args.num_test = data["num_demos"], data["num_test"]
-    args.camera, args.task_description = data["camera"], data["task_description"]
-    for dest in _RUN_DATA_FLAGS:
-        setattr(args, dest, data[dest])
-    print(f"split and settings from the run ({path}): demos {data['demos']}, camera {data['camera']!r}, "
-          f"optimization episodes {data['optimize_episodes']}, test episodes {data['test_episodes']}, "
-          + ", ".join(f"{_flag(k)[2:]} {data[k]}" for k in _RUN_DATA_FLAGS if data[k] is not None))
+    source = Path(args.run) / DATA_JSON
+    vars(args).update(data.settings_for(vars(args), _dsub_defaults(), source=source))
+    print(data.describe(source))
 
 
-def _instruction(text: str | None, task: str, args: argparse.Namespace) -> str | None:
+def _instruction(text: str | None, task: str, args: argparse.Namespace, *,
+                 dataset_task: str | None = None) -> str | None:
     """An instruction argument: ``generic`` (the paper's initial one), ``preset:NAME`` or the text itself."""
     from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.critics.presets import PRESET_PREFIX, get_preset
@@ -303,9 +231,8 @@ def _instruction(text: str | None, task: str, args: argparse.Namespace) -> str |
         return generic_instruction(task, real_robot=args.real_robot)
     if text is not None and text.startswith(PRESET_PREFIX):
         p = get_preset(text)
-        side_task = getattr(args, "_demo_task", None)
-        if side_task and side_task != p.task:
-            print(f"NOTE: preset {p.name!r} was discovered for {p.task}, but these demos are {side_task}.")
+        if dataset_task and dataset_task != p.task:
+            print(f"NOTE: preset {p.name!r} was discovered for {p.task}, but these demos are {dataset_task}.")
         return p.text
     return text
 
@@ -395,8 +322,9 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams
 
-    d_sub, task = _load_d_sub(args)
-    _write_run_data(args, check_only=True)  # a resumed run on other demos or settings stops before any work
+    sel, run_data = _load_d_sub(args)
+    d_sub, task = sel.d_sub, sel.task
+    run_data.save(args.out, check_only=True)  # a resumed run on other demos or settings stops before any work
     critic = _critic(args)
     metas = [critic.backend if m == args.critic else _backend(args, m) for m in args.meta]
     _random_weights_notice(critic.backend, *metas)
@@ -406,13 +334,13 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         reference=args.reference, real_robot=args.real_robot,
         sampling=SamplingParams(max_new_tokens=args.max_new_tokens, temperature=1.3, top_p=0.97, top_k=50),
     )
-    initial = _instruction(args.initial_instruction or "generic", task, args)
+    initial = _instruction(args.initial_instruction or "generic", task, args, dataset_task=sel.dataset_task)
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache,
                                parallel_runs=args.parallel_runs)
     with _warnings_to(Path(args.out) / "warnings.txt"):
         result = opt.run()
-    _write_run_data(args)  # after run(): settings.json has accepted this directory (a new or a matching run)
+    run_data.save(args.out)  # after run(): settings.json has accepted this directory (a new or a matching run)
     plots = write_run_plots(opt, result)
     _write_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
                        result.initial["instruction"], result.instruction)
@@ -513,11 +441,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return _evaluate_reward_models(args)
     if (args.instruction is None) == (args.run is None):
         raise ValueError("give exactly one of --instruction TEXT or --run RUN_DIR (got both or neither).")
-    d_sub, task = _load_d_sub(args)
+    sel, _ = _load_d_sub(args)
+    d_sub, task = sel.d_sub, sel.task
     instruction = args.instruction
     if args.run is not None:
         instruction = read_best_instruction(args.run)
-    instruction = _instruction(instruction, task, args)
+    instruction = _instruction(instruction, task, args, dataset_task=sel.dataset_task)
     critic = _critic(args)
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name,
@@ -571,11 +500,12 @@ def _evaluate_reward_models(args: argparse.Namespace) -> int:
     from torchrl_d2r.optim import read_best_instruction
     from torchrl_d2r.optim.reward_model_report import compare_reward_models, format_reward_model_table
 
-    d_sub, task = _load_d_sub(args)
+    sel, _ = _load_d_sub(args)
+    d_sub, task = sel.d_sub, sel.task
     instruction = args.instruction
     if args.run is not None:
         instruction = read_best_instruction(args.run)
-    instruction = _instruction(instruction or "generic", task, args)
+    instruction = _instruction(instruction or "generic", task, args, dataset_task=sel.dataset_task)
     critic = _critic(args)  # the backend (and its thread/prefix settings)
     _random_weights_notice(critic.backend)
     s3d = (args.s3d_weights, args.s3d_dict) if args.s3d_weights else None

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_d2r.critics.best_json import BEST_JSON, read_best
+from torchrl_d2r.optim.run_data import RunData
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 
 __all__ = ["CLIP_SCORES", "FRAMES_DIR", "ReportError", "write_clip_scores", "build_report", "word_diff"]
@@ -291,7 +292,8 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
     files = out.parent / (out.stem + "_files")
     files.mkdir(exist_ok=True)
     settings = _read_json(run_dir / "settings.json")
-    data = _read_json(run_dir / "data.json") if (run_dir / "data.json").is_file() else {}
+    run_data = RunData.load(run_dir)  # a run from before runs recorded their split has none
+    data = run_data.as_json() if run_data is not None else {}
     steps = _steps(run_dir)
     finished = (run_dir / BEST_JSON).is_file()
     best = read_best(run_dir) if finished else None
