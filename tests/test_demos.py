@@ -84,7 +84,7 @@ def test_demo_buffer_holds_ted_transitions(demo_dataset, demo_episodes):
     assert len(rb) == 3 * T
     from torchrl.data.datasets import LeRobotExperienceReplay
 
-    from torchrl_d2r.data.demos import DemoReplayBuffer
+    from torchrl_d2r.data.demo_buffer import DemoReplayBuffer
 
     assert isinstance(rb, DemoReplayBuffer) and isinstance(rb, LeRobotExperienceReplay)
     torch.manual_seed(0)

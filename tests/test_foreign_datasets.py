@@ -14,7 +14,7 @@ import torch
 from torchrl_d2r.cli import main
 from torchrl_d2r.critics import preset, resize_frames
 from torchrl_d2r.data import PrefixClipDataset, clip_frame_indices, load_demo_buffer, read_demo_episodes
-from torchrl_d2r.data.demos import parse_episodes
+from torchrl_d2r.data.episode_lists import parse_episodes
 
 LENGTHS = (17, 29, 23)
 H, W, FPS = 240, 320, 15
@@ -125,11 +125,12 @@ def test_reward_threshold_rule_and_camera_choice(two_camera_dataset):
 
 
 def main_or_raise(dsub_args):
-    """_load_d_sub as the CLI calls it, raising its errors (to match them)."""
+    """_load_d_sub as the CLI calls it, raising its errors (to match them): D_sub and the task text."""
     from torchrl_d2r.cli import _load_d_sub, build_parser
 
     args = build_parser().parse_args(["evaluate", "--critic", "unused", *dsub_args])
-    return _load_d_sub(args)
+    selection, _ = _load_d_sub(args)
+    return selection.d_sub, selection.task
 
 
 @pytest.mark.slow

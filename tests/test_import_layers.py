@@ -143,4 +143,4 @@ def test_reading_demos_imports_no_vlm():
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     heavy = [m for m in loaded if m.split(".")[1:2] and m.split(".")[1] in ("vlm", "critics", "optim", "objectives")]
     assert heavy == [] and "torchrl_d2r.transforms.vlm_reward" not in loaded, loaded
-    assert len(loaded) <= 12, loaded
+    assert len(loaded) <= 14, loaded  # the package, the data layer (9), frame_indices, transforms and 2 light ones

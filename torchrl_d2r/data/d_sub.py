@@ -101,8 +101,8 @@ def load_d_sub(
         >>> sel = load_d_sub("outputs/demos/box-close", num_demos=3, num_test=2)  # doctest: +SKIP
         >>> sel.d_sub.split("test"), sel.task, sel.notes  # doctest: +SKIP
     """
-    from torchrl_d2r.data.demos import (parse_episodes, read_demo_episodes, resolve_camera,
-                                        success_rule_description)
+    from torchrl_d2r.data.demos import read_demo_episodes, resolve_camera, success_rule_description
+    from torchrl_d2r.data.episode_lists import parse_episodes
     from torchrl_d2r.data.lerobot_io import check_demos_source, open_lerobot_dataset, read_sidecar
 
     try:  # a missing, empty or damaged folder is named before anything else

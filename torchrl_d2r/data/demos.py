@@ -1,14 +1,14 @@
-"""Demonstrations read from a LeRobot v3 dataset: decoded episodes and a TorchRL demo replay buffer."""
+"""Demonstrations read from a LeRobot v3 dataset: decoded episodes (:class:`DemoEpisode`), their cameras and
+success labels. The TorchRL demo replay buffer built from them is in :mod:`torchrl_d2r.data.demo_buffer`; episode
+lists as a user writes them (``0-2,5``) in :mod:`torchrl_d2r.data.episode_lists`."""
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from torchrl_d2r.data.lerobot_io import (
@@ -21,10 +21,9 @@ from torchrl_d2r.data.lerobot_io import (
     read_sidecar,
 )
 
-# DemoReplayBuffer is defined lazily by the module's __getattr__ (importing torchrl.data.datasets is slow)
-__all__ = ["DemoEpisode", "DemoReplayBuffer", "read_demo_episodes", "load_demo_buffer",  # noqa: F822
-           "read_demo_transitions", "DEFAULT_BUFFER_KEY_MAP",
-           "camera_name", "resolve_camera", "parse_episodes", "success_rule_description"]
+from torchrl_d2r.data.episode_lists import episode_ranges
+
+__all__ = ["DemoEpisode", "read_demo_episodes", "camera_name", "resolve_camera", "success_rule_description"]
 
 
 @dataclass
@@ -237,7 +236,7 @@ def read_demo_episodes(
     missing = [e for e in wanted if e not in episode_rows]
     if missing:
         raise ValueError(f"{source}: episode(s) {missing} do not exist; the dataset has episodes "
-                         f"{_ranges(present.tolist())} (--episodes).")
+                         f"{episode_ranges(present.tolist())} (--episodes).")
     instruction = read_sidecar(ds.root).get("instruction")
     out: list[DemoEpisode] = []
     total = sum(-(-len(episode_rows[e]) // frame_stride) for e in wanted) if cams else 0
@@ -320,248 +319,3 @@ def _decode_frames(ds, source, episode: int, feature: str, rows: np.ndarray, col
             f"{int(frames[-1])} were read together; {type(err).__name__}: {str(err)[:200]}). The video file is "
             "damaged or truncated; re-record the dataset (`d2r collect`) or copy it again."
         ) from err
-
-
-def _ranges(values: Sequence[int]) -> str:
-    """``[0, 1, 2, 5]`` -> ``"0-2, 5"``."""
-    parts, run = [], []
-    for v in sorted(values):
-        if run and v == run[-1] + 1:
-            run.append(v)
-            continue
-        if run:
-            parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
-        run = [v]
-    if run:
-        parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
-    return ", ".join(parts)
-
-
-def parse_episodes(text: str) -> list[int]:
-    """``"0-2,5"`` -> ``[0, 1, 2, 5]``: episode indices as a user writes them (``--episodes``).
-
-    Examples:
-        >>> parse_episodes("0-2,5")
-        [0, 1, 2, 5]
-    """
-    out: list[int] = []
-    for part in text.replace(" ", "").split(","):
-        if not part:
-            continue
-        lo, sep, hi = part.partition("-")
-        try:
-            out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
-        except ValueError:
-            raise ValueError(f"--episodes: {part!r} is not an episode index or a range like 0-4 (got {text!r}).")
-    if not out:
-        raise ValueError(f"--episodes: no episode indices in {text!r}; write e.g. 0,2,5 or 0-9.")
-    if len(set(out)) != len(out):
-        raise ValueError(f"--episodes: an episode is listed twice in {text!r}.")
-    return out
-
-
-# LeRobot feature -> the key our envs (torchrl_d2r.envs) write, so demo samples and online samples
-# share one layout.
-DEFAULT_BUFFER_KEY_MAP = {"state": "observation", "critic": "critic_pixels", "policy": "pixels"}
-
-
-@functools.cache  # one class, so isinstance checks hold across calls
-def _demo_buffer_class():
-    from torchrl.data.datasets import LeRobotExperienceReplay
-
-    class DemoReplayBuffer(LeRobotExperienceReplay):
-        """:class:`~torchrl.data.datasets.LeRobotExperienceReplay` whose samples carry no ``"index"`` entry.
-
-        ``TensorDictReplayBuffer`` writes the sampled storage indices into every sample, while the
-        online half of :class:`~torchrl.data.OfflineToOnlineReplayBuffer` is a plain
-        ``ReplayBuffer`` that does not, so the two batches could not be concatenated. The indices
-        stay available through ``sample(return_info=True)``.
-        """
-
-        def sample(self, batch_size: int | None = None, return_info: bool = False, include_info=None):
-            out = super().sample(batch_size, return_info=return_info, include_info=include_info)
-            data = out[0] if return_info else out
-            data.pop("index", None)
-            return out
-
-    return DemoReplayBuffer
-
-
-def __getattr__(name: str):  # DemoReplayBuffer is built lazily: importing torchrl.data.datasets is slow
-    if name == "DemoReplayBuffer":
-        return _demo_buffer_class()
-    raise AttributeError(name)
-
-
-def load_demo_buffer(
-    source: str | Path,
-    *,
-    batch_size: int | None = None,
-    slice_len: int | None = None,
-    critic_camera: str | None = None,
-    policy_camera: str | None = None,
-    episodes: Sequence[int] | None = None,
-    transform=None,
-    progress: bool = True,
-    frame_size: int | None = None,
-    success_key: str = SUCCESS_KEY,
-    success_last_k: int | None = None,
-    success_reward_above: float | None = None,
-):
-    """A LeRobot demo dataset as a TorchRL replay buffer of TED transitions.
-
-    Built with torchrl's :class:`~torchrl.data.datasets.LeRobotExperienceReplay` (``from_columns``)
-    on frames read by lerobot's own reader. Keys match :func:`~torchrl_d2r.envs.make_env`:
-    ``observation``, ``action``, ``success``, ``pixels`` / ``critic_pixels`` (HWC ``uint8``) at the
-    root with ``step_count`` and ``done``/``terminated``/``truncated`` (``False``), and
-    ``("next", ...)`` for the same observations at ``t + 1`` plus ``reward``, ``success``, ``done``,
-    ``terminated`` (always ``False``: episodes are fixed length) and ``truncated``. The
-    last step of an episode has no recorded next observation: its ``next`` observation repeats the
-    last one and ``("next", "truncated")`` is set — never bootstrap from it. ``episode`` and
-    ``frame`` make the buffer episode-aware (``SliceSampler(traj_key="episode")`` when
-    ``slice_len`` is given; torchrl's slice sampler then also marks slice ends ``done``/``truncated``).
-    It serves as the offline half of :class:`~torchrl.data.OfflineToOnlineReplayBuffer` once both
-    halves have the same keys (drop ``episode``, ``frame`` and ``language_instruction`` with
-    ``transform=ExcludeTransform(...)`` when the online data comes straight from the env).
-
-    Datasets recorded elsewhere (e.g. with LeRobot on a real robot) work too: cameras by full or short name,
-    any resolution (``frame_size`` resizes), episodes of different lengths, and a label rule where there is no
-    ``next.success`` (as in :func:`read_demo_episodes`). Without ``next.reward`` the reward is derived from the
-    labels the way ``d2r collect`` records it and the paper's critic pays it: 1 at an episode's last step if
-    the episode ends in success, else 0.
-
-    Args:
-        source: a LeRobot dataset folder or hub repo id.
-
-    Keyword Args:
-        batch_size: sampling batch size.
-        slice_len: sample whole slices of this many consecutive steps of one episode.
-        critic_camera: image feature to load as ``critic_pixels`` (e.g. ``"corner2"`` or
-            ``"observation.images.corner2"``).
-        policy_camera: image feature to load as ``pixels`` (e.g. ``"corner2_84"``).
-        episodes: which episodes (default all).
-        transform: a transform applied to every sample.
-        progress: progress bar while decoding video.
-        frame_size: resize decoded frames to this square size.
-        success_key, success_last_k, success_reward_above: the success labels (:func:`read_demo_episodes`).
-
-    Returns:
-        a :class:`DemoReplayBuffer`.
-    """
-    columns, key_map = _demo_columns(
-        source, critic_camera=critic_camera, policy_camera=policy_camera, episodes=episodes, progress=progress,
-        frame_size=frame_size, success_key=success_key, success_last_k=success_last_k,
-        success_reward_above=success_reward_above)
-    return _demo_buffer_class().from_columns(
-        columns, repo_id=str(source), key_map=key_map, batch_size=batch_size, slice_len=slice_len, transform=transform
-    )
-
-
-def read_demo_transitions(
-    source: str | Path,
-    *,
-    critic_camera: str | None = None,
-    policy_camera: str | None = None,
-    episodes: Sequence[int] | None = None,
-    progress: bool = True,
-    frame_size: int | None = None,
-    success_key: str = SUCCESS_KEY,
-    success_last_k: int | None = None,
-    success_reward_above: float | None = None,
-) -> TensorDictBase:
-    """The TED transitions of :func:`load_demo_buffer` as one flat ``[N]`` TensorDict, without a replay buffer.
-
-    The same entries, in the same (episode, frame) order, as ``load_demo_buffer(source, ...)[:]``, built by
-    torchrl's :func:`~torchrl.data.datasets.lerobot.lerobot_columns_to_tensordict` (what the buffer's
-    ``from_columns`` stores). For code that post-processes the demos and stores them in a buffer of its own
-    (the recipes: n-step returns, then the offline half of their 50/50 buffer), so that the demos are not
-    stored in a buffer, read back and copied again.
-
-    Args:
-        source: a LeRobot dataset folder or hub repo id.
-
-    Keyword Args:
-        critic_camera, policy_camera, episodes, progress, frame_size, success_key, success_last_k,
-        success_reward_above: as in :func:`load_demo_buffer`.
-
-    Examples:
-        >>> from torchrl.data import ReplayBuffer, TensorStorage
-        >>> demos = read_demo_transitions("outputs/demos/box-close", policy_camera="corner2_84")  # doctest: +SKIP
-        >>> rb = ReplayBuffer(storage=TensorStorage(demos), batch_size=256)  # doctest: +SKIP
-    """
-    from torchrl.data.datasets.lerobot import lerobot_columns_to_tensordict
-
-    columns, key_map = _demo_columns(
-        source, critic_camera=critic_camera, policy_camera=policy_camera, episodes=episodes, progress=progress,
-        frame_size=frame_size, success_key=success_key, success_last_k=success_last_k,
-        success_reward_above=success_reward_above)
-    return lerobot_columns_to_tensordict(columns, key_map=key_map)
-
-
-def _demo_columns(source, *, critic_camera, policy_camera, episodes, progress, frame_size, success_key,
-                  success_last_k, success_reward_above) -> tuple[dict, dict]:
-    """The LeRobot-style columns of the demo transitions and their TorchRL keys (see :func:`load_demo_buffer`)."""
-    cams = {k: camera_name(v) for k, v in (("critic", critic_camera), ("policy", policy_camera)) if v is not None}
-    demos = read_demo_episodes(source, cameras=list(dict.fromkeys(cams.values())), episodes=episodes,
-                               progress=progress, frame_size=frame_size, success_key=success_key,
-                               success_last_k=success_last_k, success_reward_above=success_reward_above)
-    for d in demos:
-        if d.state is None or d.action is None:
-            raise ValueError(
-                f"{source}: a demo buffer needs {STATE_KEY!r} and 'action' in every frame; episode "
-                f"{d.episode_index} lacks one (a policy learns from them). Record demos with `d2r collect`, or with "
-                "LeRobot's recorder, which writes both."
-            )
-        if d.reward is None:  # the sparse episode-end reward the critic pays, from the labels
-            d.reward = np.zeros(len(d), np.float32)
-            d.reward[-1] = float(d.success[-1])
-
-    def shifted(x: np.ndarray) -> np.ndarray:  # row t -> row t+1 within the episode, last row repeated
-        return np.concatenate([x[1:], x[-1:]], axis=0)
-
-    cols: dict[str, list] = {}
-
-    def add(name: str, value) -> None:
-        cols.setdefault(name, []).append(value)
-
-    for d in demos:
-        T = len(d)
-        last = np.zeros(T, dtype=bool)
-        last[-1] = True
-        prev_success = np.concatenate([[False], d.success[:-1]])
-        add("observation", d.state)
-        add("next.observation", shifted(d.state))
-        add("action", d.action)
-        add("success", prev_success)
-        add("step_count", np.arange(T))
-        add("next.step_count", np.arange(1, T + 1))
-        for flag in ("done", "terminated", "truncated"):
-            add(flag, np.zeros(T, dtype=bool))
-        add("next.success", d.success)
-        add("next.reward", d.reward)
-        add("next.done", last)
-        add("next.truncated", last)
-        add("next.terminated", np.zeros(T, dtype=bool))
-        add("episode_index", np.full(T, d.episode_index))
-        add("frame_index", np.arange(T))
-        for role, cam in cams.items():
-            key = DEFAULT_BUFFER_KEY_MAP[role]
-            add(key, d.images[cam])
-            add(f"next.{key}", shifted(d.images[cam]))
-        cols.setdefault("task", []).extend([d.task] * T)
-
-    columns: dict = {}
-    for name, parts in cols.items():
-        if name == "task":
-            columns[name] = parts
-            continue
-        arr = torch.as_tensor(np.concatenate(parts))
-        flags = ("success", "done", "terminated", "truncated")
-        if name.removeprefix("next.") in flags:
-            arr = arr.bool()
-        if name.removeprefix("next.") in flags + ("reward", "step_count"):
-            arr = arr.reshape(-1, 1)
-        columns[name] = arr
-    key_map = {name: tuple(name.split(".")) if name.startswith("next.") else name for name in columns}
-    key_map.update({"episode_index": "episode", "frame_index": "frame", "task": "language_instruction"})
-    return columns, key_map

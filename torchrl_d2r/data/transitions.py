@@ -6,7 +6,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_d2r.data.demos import read_demo_transitions
+from torchrl_d2r.data.demo_buffer import read_demo_transitions
 from torchrl_d2r.data.lerobot_io import IMAGE_PREFIX, dataset_features, read_sidecar
 from torchrl_d2r.transforms._episode import REWARD_TIMINGS
 from torchrl_d2r.transforms.time_feature import TimeFeature

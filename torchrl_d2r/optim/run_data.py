@@ -141,7 +141,8 @@ class RunData:
         Raises:
             ValueError: a given setting with another value than the run's (named, with how to fix it).
         """
-        from torchrl_d2r.data.demos import parse_episodes, resolve_camera
+        from torchrl_d2r.data.demos import resolve_camera
+        from torchrl_d2r.data.episode_lists import parse_episodes
 
         fix = "or evaluate without --run."
 

@@ -1,0 +1,49 @@
+"""Episode lists as a user writes them on the command line (``--episodes 0-2,5``), and back."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+__all__ = ["episode_ranges", "parse_episodes"]
+
+
+def episode_ranges(values: Sequence[int]) -> str:
+    """``[0, 1, 2, 5]`` -> ``"0-2, 5"``.
+
+    Examples:
+        >>> episode_ranges([5, 0, 1, 2])
+        '0-2, 5'
+    """
+    parts, run = [], []
+    for v in sorted(values):
+        if run and v == run[-1] + 1:
+            run.append(v)
+            continue
+        if run:
+            parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [v]
+    if run:
+        parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ", ".join(parts)
+
+
+def parse_episodes(text: str) -> list[int]:
+    """``"0-2,5"`` -> ``[0, 1, 2, 5]``: episode indices as a user writes them (``--episodes``).
+
+    Examples:
+        >>> parse_episodes("0-2,5")
+        [0, 1, 2, 5]
+    """
+    out: list[int] = []
+    for part in text.replace(" ", "").split(","):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+        except ValueError:
+            raise ValueError(f"--episodes: {part!r} is not an episode index or a range like 0-4 (got {text!r}).")
+    if not out:
+        raise ValueError(f"--episodes: no episode indices in {text!r}; write e.g. 0,2,5 or 0-9.")
+    if len(set(out)) != len(out):
+        raise ValueError(f"--episodes: an episode is listed twice in {text!r}.")
+    return out
