@@ -192,6 +192,15 @@ def test_ibrl_actor_takes_the_higher_valued_proposal():
     assert 0.3 < frac < 0.7  # β = 0: a coin flip
     with pytest.raises(ValueError, match="mode must be"):
         IBRLActor(loss, mode="greedy")
+    # the online Q-network instead of the target; "critic" was its old name (it names the VLM reward model)
+    online = IBRLActor(loss, use_target_qvalue=False)
+    with loss.qvalue_network_params.to_module(loss.qvalue_network):
+        q_online = torch.stack([loss.qvalue_network(td.clone().set("action", a))["state_action_value"].min(-1).values
+                                for a in (a_rl, a_il)], -1)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert torch.equal(online(td.clone())["ibrl_bc_chosen"].squeeze(-1), q_online[:, 1] > q_online[:, 0])
+    with pytest.warns(DeprecationWarning, match="use_target_qvalue"):
+        assert IBRLActor(loss, use_target_critic=False).use_target_qvalue is False
 
 
 def test_ibrl_actor_in_a_collector():

@@ -1,13 +1,13 @@
 # IBRL on a MetaWorld task with a chosen reward source. Defaults are CPU-sized (256-wide nets; IBRL's state
-# critic: 10 heads, min over a random pair); IBRL's reference sizes for GPU users: network.hidden=[1024,1024],
-# and network.num_heads=2 network.num_min_heads=null for its pixel critic (min(Q1, Q2)).
+# Q-network: 10 heads, min over a random pair); IBRL's reference sizes for GPU users: network.hidden=[1024,1024],
+# and network.num_heads=2 network.num_min_heads=null for its pixel Q-network (min(Q1, Q2)).
 defaults:
   - base                  # recipes/common/conf/base.yaml: the env, reward and logger groups, demos, eval, checkpoint, device
   - _self_
 network:
   hidden: [256, 256]
   latent: 50              # pixels: the encoder's output features (DrQ trunk)
-  num_heads: 10            # IBRL's state critic (MultiFcQ); 2 heads did not learn in 13k frames (docs/objectives.md)
+  num_heads: 10            # IBRL's state Q-network (MultiFcQ); 2 heads did not learn in 13k frames (docs/objectives.md)
   num_min_heads: 2        # target: min over a random pair of heads; null: min over all heads
 bc:
   warmup_episodes: 50     # IBRL: episodes rolled out with the BC policy into the buffer before RL starts

@@ -90,11 +90,11 @@ def make_policy(cfg, loss):
 
 
 def make_optimizer(cfg, loss):
-    """One Adam over the critic's and the actor's parameters, a param group each
+    """One Adam over the Q-network's and the actor's parameters, a param group each
     (``torchrl.objectives.group_optimizers``)."""
-    critic = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.optim.lr)
+    qvalue = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.optim.lr)
     actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.optim.lr)
-    return group_optimizers(critic, actor)
+    return group_optimizers(qvalue, actor)
 
 
 # ====================================================================

@@ -2,9 +2,9 @@
 # IBRL repository's baseline (release/cfgs/metaworld/rlpd.yaml) — IBRL's TD3 agent without the BC policy
 # (act_method "rl", use_bc 0), half of every batch from the demos (mix_rl_rate 0.5), n-step 3, one update
 # every 2 env steps, constant exploration noise 0.1, 50 uniform-random warm-up episodes, and its MetaWorld
-# critic: 2 heads, min of both in the target, the actor loss and acting; orthogonal weights, zero biases; a
+# Q-network: 2 heads, min of both in the target, the actor loss and acting; orthogonal weights, zero biases; a
 # straight-through clamp of the actor loss's noisy action. Networks CPU-sized (256 wide; the repo: 1024).
-# Runs before 2026-12-16 used IBRL's 10-head state critic and torch's init: network.num_heads=10
+# Runs before 2026-12-16 used IBRL's 10-head state Q-network and torch's init: network.num_heads=10
 # network.num_min_heads=2 network.init=uniform optim.actor_clamp=hard.
 # config_td3_bc.yaml adds the imitation term that makes it learn in the paper's episode-end setting.
 #   python recipes/rlpd/rlpd.py --config-name config_td3 demos.path=outputs/demos/metaworld_box-close
@@ -15,7 +15,7 @@ agent: td3
 network:
   hidden: [256, 256]
   latent: 50
-  num_heads: 2            # IBRL repo, MetaWorld critic (rl/critic.py): 2 heads, min of both
+  num_heads: 2            # IBRL repo, MetaWorld Q-network (rl/critic.py): 2 heads, min of both
   num_min_heads: null     # null: min over all heads
   init: orthogonal        # orthogonal (IBRL's orth_weight_init, zero biases) | uniform (torch's default)
 collector:

@@ -53,7 +53,7 @@ def make_agent(cfg, env, episode_log, *, fresh: bool = True) -> Agent:
 def make_rlpd_agent(cfg, env):
     """The actor (SAC: tanh-normal; td3: deterministic) and the Q ensemble on the state vector, or
     (``env.pixels``) each behind its own DrQ encoder of the policy camera (RLPD's pixel agent shares the
-    critic's encoder with the actor under stop-gradient and uses a D4PG CNN; here each network owns a DrQ
+    Q-network's encoder with the actor under stop-gradient and uses a D4PG CNN; here each network owns a DrQ
     encoder, as in the IBRL recipe). Both on :func:`~recipes.common.utils.recipe_device`."""
     device = recipe_device(cfg)
     actor, qnet = _rlpd_networks(cfg, env)

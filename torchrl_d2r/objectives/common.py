@@ -34,7 +34,7 @@ def action_bounds(action_spec, bounds) -> tuple[torch.Tensor, torch.Tensor]:
 def _ensemble_head_params(network) -> tuple[list[tuple[str, ...]] | None, int | None]:
     """The parameter keys that hold one slice per Q head (the weights and biases of every
     :class:`~torchrl_d2r.objectives.networks.EnsembleLinear` of an ``EnsembleQMLP``), and the number of heads;
-    ``(None, None)`` for any other critic, or one whose ensemble layers live outside an ``EnsembleQMLP``."""
+    ``(None, None)`` for any other Q-network, or one whose ensemble layers live outside an ``EnsembleQMLP``."""
     from torchrl_d2r.objectives.networks import EnsembleLinear, EnsembleQMLP
 
     modules = dict(network.named_modules())
@@ -53,7 +53,7 @@ def _ensemble_head_params(network) -> tuple[list[tuple[str, ...]] | None, int | 
 class EnsembleCriticLoss(LossModule):
     """Base of the actor / Q-ensemble losses: ``qvalue_network`` writes ``state_action_value`` ``[..., H]``.
 
-    It holds what the subclasses' constructors share (the ``gamma`` refusal, the functional actor and critic
+    It holds what the subclasses' constructors share (the ``gamma`` refusal, the functional actor and Q-network
     with their optional target parameters, the action bounds as ``min_action``/``max_action`` buffers, the
     loss function and the reduction), the accepted keys, the Q-ensemble call, the priority write and the
     value estimator.
@@ -64,7 +64,7 @@ class EnsembleCriticLoss(LossModule):
 
     Keyword Args:
         action_spec / bounds: the action bounds (one of the two).
-        delay_actor, delay_qvalue: keep target parameters for the actor / the critic.
+        delay_actor, delay_qvalue: keep target parameters for the actor / the Q-network.
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
         gamma: refused (``TypeError``): pass it to :meth:`make_value_estimator`.
         reduction: ``"mean"``, ``"sum"`` or ``"none"``.
@@ -76,7 +76,7 @@ class EnsembleCriticLoss(LossModule):
 
         Attributes:
             action: the action. Defaults to ``"action"``.
-            state_action_value: the critic's output. Defaults to ``"state_action_value"``.
+            state_action_value: the Q-network's output. Defaults to ``"state_action_value"``.
             priority: where the TD error is written. Defaults to ``"td_error"``.
             reward: the reward. Defaults to ``"reward"``.
             done: episode end. Defaults to ``"done"``.
@@ -144,29 +144,29 @@ class EnsembleCriticLoss(LossModule):
 
     def qvalues(self, td: TensorDictBase, action: torch.Tensor, *, target: bool = False) -> torch.Tensor:
         """Every Q head's value of ``action`` in ``td``'s states, ``[..., H]``, with the trained (or, ``target``,
-        the target) critic parameters: the public path for acting rules (IBRL's actor) and diagnostics."""
+        the target) Q-network parameters: the public path for acting rules (IBRL's actor) and diagnostics."""
         params = getattr(self, "target_qvalue_network_params", None) if target else None
         return self._q(td, action, params if params is not None else self.qvalue_network_params)
 
     def _q(self, td: TensorDictBase, action: torch.Tensor, params) -> torch.Tensor:
         td = td.select(*self.qvalue_network.in_keys, strict=False).set(self.tensor_keys.action, action)
-        # Detached parameters (a plain TensorDict: the actor loss's frozen critic, a target's sliced heads) go in
+        # Detached parameters (a plain TensorDict: the actor loss's frozen Q-network, a target's sliced heads) go in
         # as plain tensors. tensordict's default (preserve_module_state) wraps each in a fresh Parameter that
         # requires grad, and the actor loss's backward then computes, and drops, a weight gradient for every
-        # critic layer: a third of an IBRL update's matmuls at 3 x 512 (docs/benchmarks.md).
+        # Q layer: a third of an IBRL update's matmuls at 3 x 512 (docs/benchmarks.md).
         frozen = not isinstance(params, TensorDictParams)
         with params.to_module(self.qvalue_network, preserve_module_state=not frozen):
             return self.qvalue_network(td)[self.tensor_keys.state_action_value]  # [..., H]
 
     def _q_heads(self, td: TensorDictBase, action: torch.Tensor, params, heads: torch.Tensor | None) -> torch.Tensor:
         """The values of the heads ``heads`` only (``[..., len(heads)]``; all heads when None). With an
-        :class:`~torchrl_d2r.objectives.EnsembleQMLP` critic only those heads run: a target that takes the min
+        :class:`~torchrl_d2r.objectives.EnsembleQMLP` Q-network only those heads run: a target that takes the min
         over a random pair of 10 heads costs a fifth of the full ensemble's forward, with the same values (each
         head is its own slice of one batched matmul). Gradients do not flow through the sliced parameters: this
         is for targets, under ``no_grad``."""
         if heads is None:
             return self._q(td, action, params)
-        if self._head_param_keys is None:  # another critic: run all heads, keep those asked for
+        if self._head_param_keys is None:  # another Q-network: run all heads, keep those asked for
             return self._q(td, action, params)[..., heads]
         sub = params.data.clone(recurse=False)
         for key in self._head_param_keys:

@@ -1,6 +1,8 @@
 """IBRL (Imitation Bootstrapped RL, Hu et al. 2024) as a TorchRL loss module and acting rule."""
 from __future__ import annotations
 
+import warnings
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -15,21 +17,21 @@ class IBRLLoss(EnsembleTD3Loss):
     """IBRL's TD3-style loss with a frozen imitation (BC) policy.
 
     Acting and bootstrapping both choose between two proposals — the RL actor's action and the BC
-    policy's — by the critic's value, the higher one winning. The Q target at ``s'`` is
+    policy's — by the Q-network's value, the higher one winning. The Q target at ``s'`` is
 
         y = r + γ (1 - terminated) · max( Q̄(s', ā_RL), Q̄(s', a_IL) ),
 
     where ā_RL = clamp(π̄(s') + clip(ε, ±noise_clip)), ε ~ N(0, policy_noise²), π̄ and Q̄ are the target
     networks, a_IL is the BC policy's action, and Q̄ is the minimum over ``num_min_qvalue_nets`` randomly
-    chosen heads of the target ensemble (all heads by default: min(Q1, Q2) for IBRL's pixel critic; IBRL's
-    state critic uses 10 heads and a random pair; both proposals use the same subset). The actor minimizes
-    ``-min_h Q_h(s, π(s) + clipped noise)`` with the critic frozen; the BC policy never trains here
+    chosen heads of the target ensemble (all heads by default: min(Q1, Q2) for IBRL's pixel Q-network; IBRL's
+    state Q-network uses 10 heads and a random pair; both proposals use the same subset). The actor minimizes
+    ``-min_h Q_h(s, π(s) + clipped noise)`` with the Q-network frozen; the BC policy never trains here
     (pre-train it with :class:`torchrl.objectives.BCLoss`). IBRL's defaults: noise 0.1 (``stddev_max``),
     clip 0.3 (``stddev_clip``), n-step 3 and γ 0.99 through :meth:`make_value_estimator`, Polyak τ = 0.01
     with :class:`torchrl.objectives.SoftUpdate`. Without the BC proposal this is
     :class:`~torchrl_d2r.objectives.EnsembleTD3Loss`, which it extends.
 
-    The critic is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
+    The Q-network is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
     it writes ``state_action_value`` of shape ``[..., num_heads]``.
 
     Deviation from IBRL: IBRL's target uses the actor in train mode (dropout on); dropout modules here
@@ -74,10 +76,10 @@ class IBRLLoss(EnsembleTD3Loss):
 
 
 class IBRLActor(TensorDictModuleBase):
-    """IBRL's acting rule, usable as a collector's policy: the BC or the RL action, whichever the critic
+    """IBRL's acting rule, usable as a collector's policy: the BC or the RL action, whichever the Q-network
     values more.
 
-    Both proposals are scored by the (target) critic, min over heads. Greedy (``"ibrl"``): the higher Q wins;
+    Both proposals are scored by the (target) Q-network, min over heads. Greedy (``"ibrl"``): the higher Q wins;
     soft (``"ibrl_soft"``): sample from softmax(β·Q). Under exploration (``ExplorationType.RANDOM``, the
     collector default) the RL proposal gets Gaussian noise of std ``exploration_noise`` (IBRL: a constant
     0.1); under ``DETERMINISTIC`` it is the actor's mean. Writes ``action`` and ``ibrl_bc_chosen``.
@@ -89,19 +91,25 @@ class IBRLActor(TensorDictModuleBase):
         mode: ``"ibrl"`` or ``"ibrl_soft"``.
         beta: the soft variant's inverse temperature (IBRL: 10).
         exploration_noise: std of the RL proposal's noise when exploring.
-        use_target_critic: score with the target critic (IBRL) or the online one.
+        use_target_qvalue: score with the target Q-network (IBRL) or the online one.
+        use_target_critic: the deprecated name of ``use_target_qvalue`` ("critic" names the VLM reward model
+            in this project).
     """
 
     def __init__(self, loss: IBRLLoss, *, mode: str = "ibrl", beta: float = 10.0, exploration_noise: float = 0.1,
-                 use_target_critic: bool = True) -> None:
+                 use_target_qvalue: bool = True, use_target_critic: bool | None = None) -> None:
         super().__init__()
+        if use_target_critic is not None:
+            warnings.warn("IBRLActor(use_target_critic=...) is deprecated: pass use_target_qvalue=...",
+                          DeprecationWarning, stacklevel=2)
+            use_target_qvalue = use_target_critic
         if mode not in ("ibrl", "ibrl_soft"):
             raise ValueError(f"IBRLActor: mode must be 'ibrl' or 'ibrl_soft', got {mode!r}.")
         self.loss = loss
         self.mode = mode
         self.beta = beta
         self.exploration_noise = exploration_noise
-        self.use_target_critic = use_target_critic
+        self.use_target_qvalue = use_target_qvalue
         self.in_keys = list(dict.fromkeys([*loss.actor_network.in_keys, *loss.bc_actor_network.in_keys]))
         self.out_keys = [loss.tensor_keys.action, "ibrl_bc_chosen"]
 
@@ -113,7 +121,7 @@ class IBRLActor(TensorDictModuleBase):
             a_rl = (a_rl + torch.randn_like(a_rl) * self.exploration_noise).clamp(loss.min_action, loss.max_action)
         a_il = loss.bc_actor_network(tensordict.select(*loss.bc_actor_network.in_keys, strict=False).clone())[
             loss.tensor_keys.action]
-        q = torch.stack([loss.qvalues(tensordict, a, target=self.use_target_critic).min(-1).values
+        q = torch.stack([loss.qvalues(tensordict, a, target=self.use_target_qvalue).min(-1).values
                          for a in (a_rl, a_il)], -1)  # [..., 2]
         if self.mode == "ibrl":
             choose_bc = q[..., 1] > q[..., 0]

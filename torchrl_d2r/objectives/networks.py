@@ -78,14 +78,14 @@ class EnsembleQMLP(nn.Module):
     """An ensemble of Q-functions Q_h(s, a), h = 1..H, as one module: ``[..., obs] x [..., act] -> [..., H]``.
 
     Each head is an MLP with LayerNorm after every hidden linear layer and before the ReLU (RLPD's
-    ``critic_layer_norm``; IBRL's critics are LayerNorm MLPs too).
+    ``critic_layer_norm``; IBRL's Q-networks are LayerNorm MLPs too).
 
     Args:
         obs_dim: observation (or embedding) size.
         action_dim: action size.
 
     Keyword Args:
-        num_heads: ensemble size (RLPD 10; IBRL pixel critics 2).
+        num_heads: ensemble size (RLPD 10; IBRL's pixel Q-networks 2).
         hidden: hidden layer sizes.
         layer_norm: LayerNorm in the hidden layers.
         init: ``"uniform"`` (torch's default) or ``"orthogonal"`` (IBRL's; see :data:`INITS`).
@@ -222,7 +222,7 @@ def make_pixel_encoder(image_size: int = 84, *, latent: int = 50, in_key="pixels
 
 def with_pixel_encoder(module: TensorDictModule, image_size: int = 84, *, latent: int = 50) -> TensorDictSequential:
     """``module`` (reading ``"embedding"``) behind its own pixel encoder, as one network whose input is
-    ``"pixels"``. Each network (actor, critic, BC policy) gets its own encoder, trained by its own loss
-    (IBRL shares the critic's encoder with the actor under stop-gradient; a TorchRL loss owns one parameter
+    ``"pixels"``. Each network (actor, Q-network, BC policy) gets its own encoder, trained by its own loss
+    (IBRL shares the Q-network's encoder with the actor under stop-gradient; a TorchRL loss owns one parameter
     set per network, so here the actor's encoder is its own)."""
     return TensorDictSequential(make_pixel_encoder(image_size, latent=latent), module)

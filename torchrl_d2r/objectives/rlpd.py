@@ -23,15 +23,15 @@ class RLPDLoss(EnsembleCriticLoss):
         y = r + γ (1 - terminated) · ( min_{h ∈ S} Q̄_h(s', a') - α log π(a'|s') · [backup_entropy] ),
 
       with a' ~ π(·|s') and S a random subset of ``num_min_qvalue_nets`` (2) target heads, drawn per update.
-    - Actor: minimizes ``α log π(a|s) - mean_h Q_h(s, a)``, a ~ π(·|s) (reparametrized), critic frozen.
+    - Actor: minimizes ``α log π(a|s) - mean_h Q_h(s, a)``, a ~ π(·|s) (reparametrized), Q-network frozen.
     - Temperature: ``log α`` is learned towards ``target_entropy`` (RLPD: -|A|/2), from ``alpha_init`` (1.0).
 
     The 50/50 demo/online batch comes from :class:`torchrl.data.OfflineToOnlineReplayBuffer`, and the high
-    update-to-data ratio (20) from the training loop (several critic updates per env step), as in RLPD.
+    update-to-data ratio (20) from the training loop (several Q updates per env step), as in RLPD.
     γ (0.99) goes through :meth:`make_value_estimator`; targets through :class:`~torchrl.objectives.SoftUpdate`
     (τ = 0.005).
 
-    Deviation from RLPD: RLPD updates the actor and temperature once per block of UTD critic updates; here
+    Deviation from RLPD: RLPD updates the actor and temperature once per block of UTD Q updates; here
     each loss call returns all three losses and the training loop decides which to step.
 
     Args:

@@ -1,4 +1,4 @@
-"""TD3 with a Q ensemble: IBRL's actor-critic without the imitation policy."""
+"""TD3 with a Q ensemble: IBRL's actor and Q ensemble without the imitation policy."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -36,8 +36,8 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
 
     with π̄, Q̄ the target networks and Q̄ the minimum over ``num_min_qvalue_nets`` randomly chosen heads of
     the target ensemble (all heads by default). The actor minimizes ``-min_h Q_h(s, π(s) + clipped noise)``
-    with the critic frozen. :class:`torchrl.objectives.TD3Loss` takes the min over all its critic copies; the
-    random-subset min of IBRL's 10-head state critic is why this class exists.
+    with the Q-network frozen. :class:`torchrl.objectives.TD3Loss` takes the min over all its Q copies; the
+    random-subset min of IBRL's 10-head state Q-network is why this class exists.
 
     With ``bc_coef`` λ > 0 the actor also imitates the demonstrations in the batch (the IBRL repo's
     ``add_bc_loss``, its RFT regulariser, and TD3+BC's idea): ``loss_actor_bc = λ · mean over demo rows of
@@ -50,7 +50,7 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
     (Fujimoto & Gu, 2021, α = 2.5 with λ = 1): the imitation term then keeps its weight against a Q whose scale
     grows with the returns, as it does under a reward paid at every step.
 
-    The critic is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
+    The Q-network is one module for the whole ensemble (:func:`~torchrl_d2r.objectives.make_ensemble_qvalue`):
     it writes ``state_action_value`` of shape ``[..., num_heads]``.
 
     Args:
@@ -181,7 +181,7 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
 
     # ---- losses ---------------------------------------------------------------------------------
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """``-min_h Q_h(s, π(s) + clipped noise)`` with the critic's parameters detached; with ``bc_coef``
+        """``-min_h Q_h(s, π(s) + clipped noise)`` with the Q-network's parameters detached; with ``bc_coef``
         also the imitation term on demo rows (``loss_actor_bc`` in the extra outputs); with ``actor_q_norm`` the Q
         term is divided by the batch's mean |Q| (detached) and multiplied by α."""
         policy_action = self._act(tensordict, self.actor_network_params)
@@ -196,7 +196,7 @@ class EnsembleTD3Loss(EnsembleCriticLoss):
         q_min = q.min(-1).values
         loss = self._reduce_loss(-q_min, tensordict)
         if self.actor_q_norm is not None:
-            # a batch whose Q is exactly 0 (an untrained critic on zero rewards) keeps a finite scale
+            # a batch whose Q is exactly 0 (an untrained Q-network on zero rewards) keeps a finite scale
             loss = loss * (self.actor_q_norm / q_min.detach().abs().mean().clamp_min(1e-6))
         extra = {"state_action_value_actor": q.detach()}
         if self.bc_coef > 0:
