@@ -48,7 +48,7 @@ def recipe_device(cfg) -> torch.device:
     storage stay on the CPU (as in the IBRL repo, whose replay lives in host memory and whose batches are sent
     to the GPU), and the collector and evaluation rollouts move each step between the two.
     """
-    name = cfg.get("device", None)
+    name = cfg.get("device")  # base.yaml: cpu; auto, empty or no key: CUDA where there is one
     if name in (None, "", "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
@@ -83,8 +83,7 @@ def make_collector(cfg, env, policy, *, frames_done: int = 0):
     from torchrl_d2r.rl.collectors import make_collector as make_torchrl_collector
 
     col = cfg.collector
-    kind, workers = col.get("kind", None) or "sync", int(col.get("num_workers", None) or 1)
-    label_in = cfg.reward.get("label_in", None) or "worker"
+    kind, workers, label_in = col.kind, int(col.num_workers), cfg.reward.label_in  # defaults: base.yaml, sources.yaml
     if label_in not in ("worker", "trainer"):
         raise ValueError(f"reward.label_in must be 'worker' or 'trainer', got {label_in!r}.")
     opts = dict(frames_per_batch=col.frames_per_batch, total_frames=col.total_frames - frames_done,
@@ -100,9 +99,9 @@ def make_collector(cfg, env, policy, *, frames_done: int = 0):
         frames = None
         if labeler is not None and label_in == "trainer":
             k = labeler.critic.num_frames
-            frames = (k, bool(cfg.reward.get("render_on_demand", True)) and labeler.mode == "episode_end"
+            frames = (k, bool(cfg.reward.render_on_demand) and labeler.mode == "episode_end"
                       and k is not None)
-        ray = {"address": col.ray_address} if col.get("ray_address", None) else None
+        ray = {"address": col.ray_address} if col.ray_address else None
         fns = worker_env_fns(make_environment, workers, cfg=cfg, critic_frames=frames)
         inner = make_torchrl_collector(fns, policy, kind=kind, num_workers=workers, ray_init_config=ray, **opts)
         count = "all"
