@@ -269,6 +269,17 @@ def _backend(args: argparse.Namespace, spec: str, **in_process):
     return make_backend(spec, **in_process)
 
 
+def _meta_backend(args: argparse.Namespace, spec: str, critic, dataset_task: str | None):
+    """A ``--meta``: the critic's own backend when it names the critic's model, ``preset-edits`` (the no-LLM
+    ablation, :class:`~torchrl_d2r.optim.preset_edits.PresetEditProposer`, with the demos' task's presets), or a
+    model or server of its own."""
+    from torchrl_d2r.optim.preset_edits import PRESET_EDITS, PresetEditProposer
+
+    if spec == PRESET_EDITS:
+        return PresetEditProposer(task=dataset_task)
+    return critic.backend if spec == args.critic else _backend(args, spec)
+
+
 def _critic(args: argparse.Namespace):
     import torch
 
@@ -326,7 +337,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     d_sub, task = sel.d_sub, sel.task
     run_data.save(args.out, check_only=True)  # a resumed run on other demos or settings stops before any work
     critic = _critic(args)
-    metas = [critic.backend if m == args.critic else _backend(args, m) for m in args.meta]
+    metas = [_meta_backend(args, m, critic, sel.dataset_task) for m in args.meta]
     _random_weights_notice(critic.backend, *metas)
     print(d_sub)
     settings = OptimizerSettings(
@@ -640,7 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("optimize", help="optimize the critic's instruction on demos (Demo2Reward)")
     _add_dsub_args(p)
-    p.add_argument("--meta", action="append", required=True, help="meta-critic model or URL (repeatable)")
+    p.add_argument("--meta", action="append", required=True,
+                   help="meta-critic model or URL (repeatable); preset-edits: the no-LLM ablation (random edits "
+                        "with the paper's prompts' sentences)")
     p.add_argument("--steps", type=_POSITIVE, default=100,
                    help="refinement steps per run (default 100)")
     p.add_argument("--restarts", type=_POSITIVE, default=5,
