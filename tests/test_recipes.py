@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from omegaconf import OmegaConf
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -188,7 +189,8 @@ def test_reward_hacking_cells_compose():
             assert cfg.demos.path == "/tmp/demos" and cfg.demos.num_demos == 7 and cfg.env.time_feature is True
             for override in grid.SOURCES[source]:
                 key, value = override.split("=")
-                assert str(OmegaConf.select(cfg, key)) == value, (algo, source, key)
+                # typed by the recipe schema: reward.progress_below=1000 is the float 1000.0
+                assert OmegaConf.select(cfg, key) == yaml.safe_load(value), (algo, source, key)
 
 
 def _check_bc_cell(grid, algo, args):
@@ -497,3 +499,47 @@ def test_importing_the_recipes_registers_no_hydra_config():
             "assert 'base.yaml' in ConfigStore.instance().repo\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+SCHEMA_OF = {("ibrl", "config"): "ibrl_schema", ("rlpd", "config"): "rlpd_sac_schema",
+             ("rlpd", "config_sac_sparse"): "rlpd_sac_schema", ("rlpd", "config_td3"): "rlpd_td3_schema",
+             ("rlpd", "config_td3_bc"): "rlpd_td3_schema", ("bc", "config"): "bc_schema",
+             ("bc", "config_rlpd_actor"): "bc_schema"}
+
+
+@pytest.mark.parametrize("recipe,config", sorted(SCHEMA_OF))
+def test_every_recipe_config_is_typed_by_its_schema(recipe, config):
+    """Each recipe config composes onto its dataclass (recipes/common/schema.py); the recipes' own configs
+    (config.yaml, config_td3.yaml, bc's config.yaml) set no value their schema does not already default to, so the
+    schema documents them (the run's name and the demos aside)."""
+    from recipes.common import compose_recipe
+    from recipes.common.schema import SCHEMAS
+
+    schema = SCHEMAS[SCHEMA_OF[(recipe, config)]]
+    cfg = compose_recipe(recipe, config, ["demos.path=/tmp/demos"])
+    assert OmegaConf.get_type(cfg) is schema
+    typed = OmegaConf.to_object(cfg)
+    assert isinstance(typed, schema) and isinstance(typed.env.max_steps, int)
+    if config in ("config", "config_td3"):
+        defaults = OmegaConf.to_container(OmegaConf.structured(schema))
+        got = OmegaConf.to_container(cfg)
+        for block in defaults:
+            if isinstance(defaults[block], dict):
+                for key, value in defaults[block].items():
+                    if (block, key) not in (("logger", "exp_name"), ("demos", "path")):
+                        assert got[block][key] == value, (recipe, config, block, key)
+
+
+@pytest.mark.parametrize("override,message", [
+    ("eval.episodes=five", "eval.episodes"),            # a wrong type, named
+    ("collector.warmup_episodes=2", "warmup_episodes"),  # IBRL has no random warm-up: not a key of its schema
+    ("optim.bc_coef=0.1", "bc_coef"),                    # nor RLPD+BC's imitation weight
+])
+def test_a_wrong_type_or_a_key_the_recipe_does_not_have_is_an_error(override, message):
+    from hydra.errors import ConfigCompositionException
+
+    from recipes.common import compose_recipe
+
+    with pytest.raises(ConfigCompositionException) as err:
+        compose_recipe("ibrl", "config", ["demos.path=/tmp/demos", override])
+    assert message in str(err.value) + str(err.value.__cause__)

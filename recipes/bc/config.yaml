@@ -6,6 +6,7 @@
 # env the RL recipes use (env.seed + 10000): round i is logged at frame eval.frames[i], the frame of the RL
 # cells' i-th evaluation, and sees the same initial states, so "the last two evaluations" compare like for like.
 defaults:
+  - bc_schema           # recipes/common/schema.py: every key typed; an unknown key or a wrong type is an error
   - base                  # recipes/common/conf/base.yaml: the env, reward and logger groups, demos, eval, device
   - _self_
 network:

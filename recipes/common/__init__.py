@@ -16,15 +16,20 @@ CONF = Path(__file__).parent / "conf"
 
 
 def register_configs() -> None:
-    """Stores ``conf/base.yaml`` as ``base`` and ``conf/<group>/<option>.yaml`` as ``<group>/<option>`` in
-    hydra's ``ConfigStore`` (idempotent)."""
+    """Stores ``conf/base.yaml`` as ``base``, ``conf/<group>/<option>.yaml`` as ``<group>/<option>`` and the
+    typed schemas (:mod:`recipes.common.schema`: ``ibrl_schema``, ``rlpd_sac_schema``, ``rlpd_td3_schema``,
+    ``bc_schema``) in hydra's ``ConfigStore`` (idempotent)."""
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
+
+    from recipes.common.schema import SCHEMAS
 
     store = ConfigStore.instance()
     for path in sorted(CONF.rglob("*.yaml")):
         group = path.parent.relative_to(CONF).as_posix()
         store.store(name=path.stem, node=OmegaConf.load(path), group=None if group == "." else group)
+    for name, schema in SCHEMAS.items():  # each recipe config's first default: its typed schema
+        store.store(name=name, node=schema)
 
 
 

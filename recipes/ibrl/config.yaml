@@ -2,6 +2,7 @@
 # Q-network: 10 heads, min over a random pair); IBRL's reference sizes for GPU users: network.hidden=[1024,1024],
 # and network.num_heads=2 network.num_min_heads=null for its pixel Q-network (min(Q1, Q2)).
 defaults:
+  - ibrl_schema           # recipes/common/schema.py: every key typed; an unknown key or a wrong type is an error
   - base                  # recipes/common/conf/base.yaml: the env, reward and logger groups, demos, eval, checkpoint, device
   - _self_
 network:

@@ -2,6 +2,7 @@
 # a random pair) are small enough for a CPU; its UTD of 20 is optim.updates_per_batch = 20 x frames_per_batch.
 # config_td3.yaml: the RLPD the Demo2Reward paper ran in simulation (the IBRL repo's TD3 baseline).
 defaults:
+  - rlpd_sac_schema           # recipes/common/schema.py: every key typed; an unknown key or a wrong type is an error
   - base                  # recipes/common/conf/base.yaml: the env, reward and logger groups, demos, eval, checkpoint, device
   - _self_
 agent: sac                # sac: RLPD's SAC | td3: the IBRL repo's RLPD baseline (see config_td3.yaml)

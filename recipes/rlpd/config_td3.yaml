@@ -9,6 +9,7 @@
 # config_td3_bc.yaml adds the imitation term that makes it learn in the paper's episode-end setting.
 #   python recipes/rlpd/rlpd.py --config-name config_td3 demos.path=outputs/demos/metaworld_box-close
 defaults:
+  - rlpd_td3_schema           # recipes/common/schema.py: every key typed; an unknown key or a wrong type is an error
   - base                  # recipes/common/conf/base.yaml: the env, reward and logger groups, demos, eval, checkpoint, device
   - _self_
 agent: td3
