@@ -219,3 +219,25 @@ def test_the_avx512_machines_reruns_match_as_the_page_says():
             assert rerun["machine"]["cpu_family"] == "26", stem
             assert ("ATEN_CPU_CAPABILITY" in rerun["machine"]["kernel_pins"]) == bool(variant), stem
             assert all(rerun[k] == expected[k] for k in keys), (stem, variant)
+
+
+def test_the_fourth_rounds_prose_holds_in_the_logs():
+    """docs/experiments/reward-hacking.md, fourth round: IBRL per step stays below the protocol's 0.2 headline on
+    per-step GT (so Fig. 2 is no test); IBRL's BC policy alone is above every IBRL assembly cell in the mean; and
+    every new cell's log but one names the family-26 machine it ran on."""
+    import statistics
+
+    def headline(folder, cell):
+        return statistics.mean(report.cell_metrics(json.loads((folder / f"{cell}_s{s}.json").read_text()))["last2"]
+                               for s in range(5))
+
+    per_step = RESULTS.parent / "reward-hacking-per-step"
+    assert headline(per_step, "ibrl_assembly_gt-step") < 0.2
+    bc = headline(RESULTS, "bc_ibrl_assembly_demos")
+    assert all(headline(RESULTS, f"ibrl_assembly_{src}") < bc for src in ("gt", "strict", "premature-all"))
+    new = [*RESULTS.glob("ibrl_assembly_*.json"), *per_step.glob("ibrl_assembly_*.json"),
+           *(RESULTS / f"rlpd_td3_bc1_assembly_{c}_s{s}.json" for c in ("strict", "strict-fnr59", "strict-fnr85")
+             for s in (5, 6, 7))]
+    without = sorted(p.stem for p in new if "machine" not in json.loads(p.read_text()))
+    assert len(new) == 34 and without == ["ibrl_assembly_gt_s3"]
+    assert all(json.loads(p.read_text())["machine"]["cpu_family"] == "26" for p in new if p.stem not in without)
