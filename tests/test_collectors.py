@@ -94,14 +94,16 @@ def make_clip_env(url: str | None = None, *, worker: int = 0, score_in_env: bool
     return TransformedEnv(env, VLMRewardTransform(critic, on_unscored="mark", score_in_env=score_in_env))
 
 
-def trainer_transform(backend_or_url, **kw):
+def trainer_transform(backend_or_url, *, image_size: int = 8, **client):
+    """The trainer's VLM reward transform on a backend, or on a client of a server URL (``client``: its settings,
+    over a fast backoff and a 5 s timeout)."""
     from torchrl_d2r.critics import VLMSuccessDetector
     from torchrl_d2r.transforms import VLMRewardTransform
     from torchrl_d2r.vlm import OpenAIVLM
 
-    backend = OpenAIVLM(backend_or_url, backoff=0.01, timeout=5.0, **kw) if isinstance(backend_or_url, str) \
-        else backend_or_url
-    return VLMRewardTransform(VLMSuccessDetector(backend, instruction="is it bright?", image_size=8),
+    backend = OpenAIVLM(backend_or_url, **{"backoff": 0.01, "timeout": 5.0, **client}) \
+        if isinstance(backend_or_url, str) else backend_or_url
+    return VLMRewardTransform(VLMSuccessDetector(backend, instruction="is it bright?", image_size=image_size),
                               on_unscored="mark")
 
 

@@ -157,13 +157,10 @@ def _labels_by_episode(batches) -> dict[tuple[int, int], float]:
 
 def _labeler(backend_or_url, **client):
     """The trainer's VLM reward transform; frames at 64 px (Qwen3-VL's processor wants 32 or more)."""
-    from torchrl_d2r.critics import VLMSuccessDetector
-    from torchrl_d2r.transforms import VLMRewardTransform
-    from torchrl_d2r.vlm import OpenAIVLM
+    from test_collectors import trainer_transform
 
-    backend = OpenAIVLM(backend_or_url, **client) if isinstance(backend_or_url, str) else backend_or_url
-    return VLMRewardTransform(VLMSuccessDetector(backend, instruction="is it bright?", image_size=64),
-                              on_unscored="mark")
+    # the client's own defaults (backoff 0.5 s, 20 s per try), not the scripted-server tests' fast ones
+    return trainer_transform(backend_or_url, image_size=64, **{"backoff": 0.5, "timeout": 20.0, **client})
 
 
 def _reference_labels(batches, in_process) -> dict[tuple[int, int], float]:

@@ -135,8 +135,9 @@ class NetworkConfig:
 
 
 @dataclass
-class TD3OptimConfig:
-    """The TD3-style update shared by IBRL and RLPD's TD3 agent."""
+class UpdateConfig:
+    """What every RL agent's update takes: the optimizer, the batch, the update-to-data ratio, the n-step targets
+    and the target networks' rate (these defaults: IBRL's)."""
 
     lr: float = 1.0e-4
     batch_size: int = 256
@@ -144,6 +145,12 @@ class TD3OptimConfig:
     gamma: float = 0.99
     n_steps: int = 3
     tau: float = 0.01
+
+
+@dataclass
+class TD3OptimConfig(UpdateConfig):
+    """The TD3-style update shared by IBRL and RLPD's TD3 agent."""
+
     policy_noise: float = 0.1
     noise_clip: float = 0.3
     exploration_noise: float = 0.1
@@ -188,13 +195,11 @@ class RLPDNetworkConfig(NetworkConfig):
 
 
 @dataclass
-class RLPDSACOptimConfig:
-    """RLPD's SAC (``recipes/rlpd/config.yaml``)."""
+class RLPDSACOptimConfig(UpdateConfig):
+    """RLPD's SAC (``recipes/rlpd/config.yaml``): UTD 20, 1-step targets."""
 
     lr: float = 3.0e-4
-    batch_size: int = 256
     updates_per_batch: int = 2000
-    gamma: float = 0.99
     n_steps: int = 1
     tau: float = 0.005
     backup_entropy: bool = True

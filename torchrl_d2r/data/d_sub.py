@@ -10,13 +10,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from torchrl_d2r.data.episode_lists import EpisodeSplit
 from torchrl_d2r.data.prefix_clips import LabelAlignment, PrefixClipDataset
 
 __all__ = ["DSubSelection", "load_d_sub"]
 
 
 @dataclass
-class DSubSelection:
+class DSubSelection(EpisodeSplit):
     """What :func:`load_d_sub` chose and built.
 
     Attributes:
@@ -42,13 +43,6 @@ class DSubSelection:
     summary: str = ""
     notes: list[str] = field(default_factory=list)
 
-    @property
-    def optimize_episodes(self) -> list[int]:
-        return self.episodes[:self.num_demos]
-
-    @property
-    def test_episodes(self) -> list[int]:
-        return self.episodes[self.num_demos:]
 
 
 def load_d_sub(

@@ -1,9 +1,27 @@
-"""Episode lists as a user writes them on the command line (``--episodes 0-2,5``), and back."""
+"""Episode lists as a user writes them on the command line (``--episodes 0-2,5``), and back; the optimization /
+held-out split of such a list."""
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-__all__ = ["episode_ranges", "parse_episodes"]
+__all__ = ["EpisodeSplit", "episode_ranges", "parse_episodes"]
+
+
+class EpisodeSplit:
+    """The split of ``self.episodes`` (in order) whose first ``self.num_demos`` optimize and the rest are held
+    out, for the classes that keep both (:class:`~torchrl_d2r.data.DSubSelection`,
+    :class:`~torchrl_d2r.optim.run_data.RunData`)."""
+
+    episodes: list[int]
+    num_demos: int
+
+    @property
+    def optimize_episodes(self) -> list[int]:
+        return self.episodes[:self.num_demos]
+
+    @property
+    def test_episodes(self) -> list[int]:
+        return self.episodes[self.num_demos:]
 
 
 def episode_ranges(values: Sequence[int]) -> str:

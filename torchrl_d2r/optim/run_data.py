@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from torchrl_d2r.data.episode_lists import EpisodeSplit, parse_episodes
+
 __all__ = ["DATA_JSON", "RUN_SETTINGS", "RunData", "resolved_demos"]
 
 DATA_JSON = "data.json"
@@ -46,7 +48,7 @@ def _flag(name: str) -> str:
 
 
 @dataclass(frozen=True)
-class RunData:
+class RunData(EpisodeSplit):
     """What a run was optimized on.
 
     Args:
@@ -67,13 +69,6 @@ class RunData:
     task_description: str
     settings: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def optimize_episodes(self) -> list[int]:
-        return self.episodes[:self.num_demos]
-
-    @property
-    def test_episodes(self) -> list[int]:
-        return self.episodes[self.num_demos:]
 
     @classmethod
     def from_selection(cls, demos: str | Path, selection, settings: Mapping[str, Any]) -> RunData:
@@ -142,7 +137,6 @@ class RunData:
             ValueError: a given setting with another value than the run's (named, with how to fix it).
         """
         from torchrl_d2r.data.demos import resolve_camera
-        from torchrl_d2r.data.episode_lists import parse_episodes
 
         fix = "or evaluate without --run."
 
