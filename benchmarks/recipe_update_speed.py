@@ -10,7 +10,8 @@ Each agent is built by its recipe's ``make_agent`` from the recipe config (RLPD+
 recipe fills it (demos, warm-up episodes), and both variants update on the same sampled batches: one update is
 ``optimize_step`` (the recipes' loss, one backward, Adam, soft update). "Before" puts back what the losses did
 before 2026-12-22 (every target head run, the actor loss's critic wrapped in fresh Parameters; see
-``ibrl_update_speed.py``). Best round of ``--rounds``. Needs the scripted demos of both tasks
+``ibrl_update_speed.py``). "bf16" is today's loss with the recipes' ``optim.autocast=bfloat16`` (the forward under
+``torch.autocast``: other numbers, so an option). Best round of ``--rounds``. Needs the scripted demos of both tasks
 (``d2r collect --task metaworld/<task> --episodes 3 --out <demos>/metaworld_<task> --no-shadows``).
 """
 from __future__ import annotations
@@ -66,19 +67,25 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--demos", type=Path, default=ROOT / "outputs" / "demos")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    print(f"{'agent':<32} {'now':>9} {'before':>9} {'ratio':>6}   (updates/s, best of {args.rounds} rounds)")
+    print(f"{torch.backends.cpu.get_cpu_capability()} kernels; native bfloat16 matrix products: "
+          f"{torch.ops.mkldnn._is_mkldnn_bf16_supported()}")
+    print(f"{'agent':<32} {'now':>9} {'before':>9} {'ratio':>6} {'bf16':>9} {'ratio':>6}   "
+          f"(updates/s, best of {args.rounds} rounds; ratios against 'now')")
+    variants = {"now": (False, None), "before": (True, None), "bf16": (False, torch.bfloat16)}
     for name in ("RLPD+BC (assembly, 2 heads)", "IBRL (drawer-open, 10 heads)"):
-        agents = {before: build(name, args.demos, before) for before in (False, True)}
-        batches = [agents[False].replay_buffer.sample() for _ in range(args.updates)]
+        agents = {v: build(name, args.demos, before) for v, (before, _) in variants.items()}
+        batches = [agents["now"].replay_buffer.sample() for _ in range(args.updates)]
         best = dict.fromkeys(agents, 0.0)
         for _ in range(args.rounds):
-            for before, agent in agents.items():
-                optimize_step(agent.loss, batches[0], (agent.optimizer,), agent.updater)  # warm-up
+            for v, agent in agents.items():
+                autocast = variants[v][1]
+                optimize_step(agent.loss, batches[0], (agent.optimizer,), agent.updater, autocast=autocast)  # warm-up
                 start = time.perf_counter()
                 for batch in batches:
-                    optimize_step(agent.loss, batch, (agent.optimizer,), agent.updater)
-                best[before] = max(best[before], len(batches) / (time.perf_counter() - start))
-        print(f"{name:<32} {best[False]:>9.1f} {best[True]:>9.1f} {best[False] / best[True]:>6.2f}", flush=True)
+                    optimize_step(agent.loss, batch, (agent.optimizer,), agent.updater, autocast=autocast)
+                best[v] = max(best[v], len(batches) / (time.perf_counter() - start))
+        print(f"{name:<32} {best['now']:>9.1f} {best['before']:>9.1f} {best['now'] / best['before']:>6.2f} "
+              f"{best['bf16']:>9.1f} {best['bf16'] / best['now']:>6.2f}", flush=True)
 
 
 if __name__ == "__main__":

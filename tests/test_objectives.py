@@ -798,3 +798,35 @@ def test_every_key_renamed_with_set_keys_gives_the_same_losses(make):
     for key in ("loss_actor", "loss_qvalue"):
         assert torch.equal(want[key], got[key]), key
     assert ("next", "rew") in renamed.in_keys and ("next", "term") in renamed.in_keys
+
+
+@pytest.mark.parametrize("make", [_ibrl, _td3, _rlpd])
+def test_optimize_step_under_bfloat16_autocast_keeps_float32_parameters(make):
+    """optim.autocast=bfloat16: the loss's forward runs its matrix products in bfloat16 (its values move off the
+    float32 ones, but not far), while parameters, gradients, optimizer state and targets stay float32; without
+    autocast the step is the float32 one, bit for bit."""
+    from torchrl_d2r.objectives import optimize_step
+    from torchrl_d2r.objectives.update import autocast_dtype
+
+    steps = {}
+    for dtype in (None, torch.bfloat16, None):
+        loss = make()
+        opt = torch.optim.Adam(loss.parameters(), lr=1e-3)
+        updater = SoftUpdate(loss, tau=0.1)
+        torch.manual_seed(1)  # the same random heads and noise in both variants
+        out = optimize_step(loss, _data(), (opt,), updater, autocast=dtype)
+        params = [p.detach().clone() for p in loss.parameters()]
+        assert all(p.dtype == torch.float32 for p in params)
+        assert all(v.dtype == torch.float32 for s in opt.state.values() for v in s.values() if v.is_floating_point())
+        steps.setdefault(dtype, []).append((out, params))
+    (fp32, fp32_params), (again, again_params) = steps[None]
+    (bf16, bf16_params), = steps[torch.bfloat16]
+    keys = [k for k in fp32.keys() if k.startswith("loss_")]
+    assert keys and all(torch.equal(fp32[k], again[k]) for k in keys)
+    assert all(torch.equal(a, b) for a, b in zip(fp32_params, again_params))
+    assert any(not torch.equal(fp32[k], bf16[k]) for k in keys)  # bfloat16 products: other numbers
+    for k in keys:
+        assert torch.allclose(bf16[k].float(), fp32[k], rtol=0.1, atol=0.05), k
+    assert autocast_dtype("bfloat16") is torch.bfloat16 and autocast_dtype(None) is None
+    with pytest.raises(ValueError, match="optim.autocast=bfloat16"):
+        autocast_dtype("float16")

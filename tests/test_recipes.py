@@ -421,6 +421,18 @@ def test_recipe_with_the_time_feature(algo, demo_dataset, tmp_path):
     assert first.shape[-1] == 40
 
 
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3_bc"])
+def test_recipe_with_bfloat16_autocast(algo, demo_dataset, tmp_path):
+    """optim.autocast=bfloat16 trains (the updates' forward under torch.autocast) and saves float32 networks,
+    which differ from the float32 run's: the option changes the numbers (the run's config.yaml records it)."""
+    runs = {a: _run(algo, "gt", demo_dataset, tmp_path / str(a), extra=[f"optim.autocast={a}"])
+            for a in ("bfloat16", "null")}
+    _check_smoke_run(runs["bfloat16"], algo, "gt")
+    states = {a: torch.load(run / "checkpoint.pt")["actor"] for a, run in runs.items()}
+    assert all(v.dtype == torch.float32 for v in states["bfloat16"].values() if v.is_floating_point())
+    assert any(not torch.equal(states["bfloat16"][k], states["null"][k]) for k in states["null"])
+
+
 def test_recipe_with_a_per_step_reward(demo_dataset, tmp_path):
     """``reward.mode=per_step`` (the paper's Fig. 2 setup): the critic pays every step, the monitor counts
     every step of every collected episode, and the per-step reward is logged."""

@@ -145,6 +145,9 @@ class UpdateConfig:
     gamma: float = 0.99
     n_steps: int = 3
     tau: float = 0.01
+    # null: float32 (the seeded runs); bfloat16: each update's forward under torch.autocast (faster on a GPU or a
+    # CPU with AVX512-BF16/AMX; changes the numbers, so seeded runs no longer match float32 logs)
+    autocast: str | None = None
 
 
 @dataclass

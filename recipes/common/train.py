@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from recipes.common.utils import (finish_run, log_metrics, make_collector, make_environment, recipe_device,
                                   start_run)
-from torchrl_d2r.objectives.update import augment_pixels, optimize_step
+from torchrl_d2r.objectives.update import augment_pixels, autocast_dtype, optimize_step
 from torchrl_d2r.rl.reward_sources import reward_monitor
 from torchrl_d2r.rl.rollouts import EpisodeLog, batch_metrics, evaluate_policy
 
@@ -136,6 +136,7 @@ def train(cfg, make_agent: Callable[..., Agent], *, name: str) -> Run:
     pbar = tqdm(total=total, initial=min(frames, total), desc=f"{name} {cfg.env.task} ({cfg.reward.source})",
                 unit="frame")
     batches = iter(collector) if collector is not None else iter(())
+    autocast = autocast_dtype(cfg.optim.autocast, device)
     while True:
         reward_seconds = _reward_seconds(rewards)
         with timeit("collect"):
@@ -152,7 +153,7 @@ def train(cfg, make_agent: Callable[..., Agent], *, name: str) -> Run:
             outs = []
             for _ in range(cfg.optim.updates_per_batch):
                 out = optimize_step(agent.loss, augment_pixels(agent.replay_buffer.sample().to(device)),
-                                    (agent.optimizer,), agent.updater)
+                                    (agent.optimizer,), agent.updater, autocast=autocast)
                 outs.append(out.select(*[k for k in agent.logged if k in out.keys()]).detach())
             metrics = mean_metrics(outs, agent.logged)
         metrics.update(batch_metrics(batch, monitor))

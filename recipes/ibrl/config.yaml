@@ -26,6 +26,7 @@ optim:
   gamma: 0.99
   n_steps: 3              # IBRL: n-step returns (nstep 3)
   tau: 0.01
+  autocast: null          # bfloat16: updates under torch.autocast (faster with AVX512-BF16/AMX or a GPU; new numbers)
   policy_noise: 0.1
   noise_clip: 0.3
   exploration_noise: 0.1

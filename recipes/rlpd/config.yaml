@@ -24,6 +24,7 @@ optim:
   gamma: 0.99
   n_steps: 1              # RLPD: 1-step targets
   tau: 0.005
+  autocast: null          # bfloat16: updates under torch.autocast (faster with AVX512-BF16/AMX or a GPU; new numbers)
   backup_entropy: true
   alpha_init: 1.0
   offline_fraction: 0.5   # the 50/50 demo/online batch

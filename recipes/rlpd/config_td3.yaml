@@ -31,6 +31,7 @@ optim:
   gamma: 0.99
   n_steps: 3              # IBRL repo: nstep 3
   tau: 0.01
+  autocast: null          # bfloat16: updates under torch.autocast (faster with AVX512-BF16/AMX or a GPU; new numbers)
   policy_noise: 0.1
   noise_clip: 0.3
   exploration_noise: 0.1  # IBRL repo: stddev_max = stddev_min = 0.1

@@ -151,12 +151,22 @@ def make_deterministic_actor(obs_dim: int, action_spec: Bounded, *, obs_key="obs
     return Actor(net, in_keys=[obs_key], spec=action_spec)
 
 
+class Float32(nn.Module):
+    """Casts its input to float32 (a no-op on float32): under ``optim.autocast=bfloat16`` the network's matrix
+    products run in bfloat16, but the distribution it parametrizes samples and takes log-probabilities in
+    float32 (SAC's entropy term in bfloat16 would be too coarse)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.float()
+
+
 def make_tanh_normal_actor(obs_dim: int, action_spec: Bounded, *, obs_key="observation",
                            hidden: tuple[int, ...] = (256, 256),
                            encoder: TensorDictModule | None = None) -> ProbabilisticActor:
     """SAC's TanhNormal actor (RLPD: 2x256), returning ``action`` and its log-probability. With ``encoder``
     (e.g. :func:`make_pixel_encoder`, writing ``obs_key``) the actor reads the encoder's input instead."""
-    net = nn.Sequential(_mlp(obs_dim, 2 * action_spec.shape[-1], hidden, False, 0.0), NormalParamExtractor())
+    net = nn.Sequential(_mlp(obs_dim, 2 * action_spec.shape[-1], hidden, False, 0.0), Float32(),
+                        NormalParamExtractor())
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
     if encoder is not None:
         module = TensorDictSequential(encoder, module)

@@ -1,21 +1,67 @@
 """One gradient update of a loss module, and DrQ's update-time pixel augmentation of a sampled batch."""
 from __future__ import annotations
 
+import contextlib
+import warnings
+
+import torch
 from tensordict import TensorDictBase
 
-__all__ = ["optimize_step", "augment_pixels"]
+__all__ = ["optimize_step", "augment_pixels", "autocast_dtype"]
+
+_AUTOCAST = {"bfloat16": torch.bfloat16}
 
 
-def optimize_step(loss, batch: TensorDictBase, optimizers, updater=None) -> TensorDictBase:
+def autocast_dtype(name: str | None, device: torch.device | str = "cpu") -> torch.dtype | None:
+    """The dtype of a recipe's ``optim.autocast`` setting (``None``: full float32, the default; ``"bfloat16"``:
+    the loss's forward under ``torch.autocast``, so matrix products run in bfloat16 while parameters, optimizer
+    state and gradients stay float32). bfloat16 needs no loss scaling; float16 would, and is refused.
+
+    Warns when ``device`` is a CPU without native bfloat16 matrix products (AVX512-BF16 or AMX), where the option
+    runs slower, not faster.
+
+    Examples:
+        >>> autocast_dtype(None) is None
+        True
+        >>> autocast_dtype("float16")
+        Traceback (most recent call last):
+        ...
+        ValueError: optim.autocast='float16' is not supported: use optim.autocast=bfloat16 (or null for float32); float16 would need loss scaling.
+    """
+    if name is None:
+        return None
+    if name not in _AUTOCAST:
+        raise ValueError(f"optim.autocast={name!r} is not supported: use optim.autocast=bfloat16 (or null for "
+                         "float32); float16 would need loss scaling.")
+    if torch.device(device).type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        warnings.warn("optim.autocast=bfloat16 on a CPU without native bfloat16 matrix products (AVX512-BF16 or "
+                      "AMX): the updates will be slower than in float32; set optim.autocast=null.", stacklevel=2)
+    return _AUTOCAST[name]
+
+
+def optimize_step(loss, batch: TensorDictBase, optimizers, updater=None, *,
+                  autocast: torch.dtype | None = None) -> TensorDictBase:
     """One gradient update: ``loss(batch)``, one backward of the sum of its ``loss_*`` outputs, a step of every
     optimizer, then the target networks' soft update. Each loss term reaches only its own network's parameters,
     so one backward serves every optimizer. Returns the loss outputs.
+
+    Args:
+        loss: the loss module; ``batch``: a sampled batch; ``optimizers``: stepped after the backward;
+            ``updater``: the target networks' soft update (``None``: none).
+
+    Keyword Args:
+        autocast: run the loss's forward under ``torch.autocast(dtype=autocast)`` on the batch's device
+            (:func:`autocast_dtype`); the backward, the optimizer steps and the soft update stay in the
+            parameters' float32. ``None`` (default): no autocast, the seeded runs' numbers.
 
     Examples:
         >>> updater = SoftUpdate(loss, tau=0.01)  # doctest: +SKIP
         >>> out = optimize_step(loss, rb.sample(), [qvalue_optim, actor_optim], updater)  # doctest: +SKIP
     """
-    out = loss(batch)
+    context = (torch.autocast(device_type=batch.device.type if batch.device is not None else "cpu", dtype=autocast)
+               if autocast is not None else contextlib.nullcontext())
+    with context:
+        out = loss(batch)
     for opt in optimizers:
         opt.zero_grad()
     sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
