@@ -6,14 +6,15 @@ Usage:
         [--demos outputs/demos]
 
 Each agent is built by its recipe's ``make_agent`` from the recipe config (RLPD+BC: ``config_td3_bc`` with
-``optim.bc_coef=1.0``, 2 heads of 2 x 256; IBRL: ``config``, 10 heads of 2 x 256), its buffer filled as the
-recipe fills it (demos, warm-up episodes), and both variants update on the same sampled batches: one update is
+``optim.bc_coef=1.0``, 2 heads of 2 x 256; IBRL: ``config``, 10 heads of 2 x 256), its buffer filled as the recipe
+fills it (demos, warm-up episodes), and both variants update on the same sampled batches: one update is
 ``optimize_step`` (the recipes' loss, one backward, Adam, soft update). "Before" puts back what the losses did
 before 2026-12-22 (every target head run, the actor loss's critic wrapped in fresh Parameters; see
-``ibrl_update_speed.py``). "bf16" is today's loss with the recipes' ``optim.autocast=bfloat16`` (the forward under
-``torch.autocast``: other numbers, so an option). Best round of ``--rounds``. Needs the scripted demos of both tasks
-(``d2r collect --task metaworld/<task> --episodes 3 --out <demos>/metaworld_<task> --no-shadows``).
-"""
+``ibrl_update_speed.py``) and Adam's per-tensor loop (torch's CPU default; the recipes' ``make_adam`` takes the
+multi-tensor one since 2026-12-24, bitwise the same steps). "bf16" is today's loss with the recipes'
+``optim.autocast=bfloat16`` (the forward under ``torch.autocast``: other numbers, so an option). Best round of
+``--rounds``. Needs the scripted demos of both tasks (``d2r collect --task metaworld/<task> --episodes 3 --out
+<demos>/metaworld_<task> --no-shadows``)."""
 from __future__ import annotations
 
 import argparse
@@ -31,6 +32,8 @@ from ibrl_update_speed import _as_before  # noqa: E402
 
 from recipes.common import compose_recipe  # noqa: E402
 from recipes.common.utils import make_environment  # noqa: E402
+from torchrl.objectives import group_optimizers  # noqa: E402
+
 from torchrl_d2r.objectives.update import optimize_step  # noqa: E402
 
 
@@ -57,6 +60,9 @@ def build(agent: str, demos: Path, before: bool):
     out = make_agent(cfg, env, _NoLog())
     if before:
         _as_before(out.loss)
+        # and torch.optim.Adam's default on a CPU, the per-tensor loop (the recipes' make_adam: multi-tensor)
+        out.optimizer = group_optimizers(*[torch.optim.Adam(g["params"], lr=g["lr"])
+                                           for g in out.optimizer.param_groups])
     return out
 
 

@@ -555,3 +555,41 @@ def test_a_wrong_type_or_a_key_the_recipe_does_not_have_is_an_error(override, me
     with pytest.raises(ConfigCompositionException) as err:
         compose_recipe("ibrl", "config", ["demos.path=/tmp/demos", override])
     assert message in str(err.value) + str(err.value.__cause__)
+
+
+@pytest.mark.parametrize("algo", ["ibrl", "rlpd", "rlpd_td3_bc"])
+def test_the_recipes_multi_tensor_adam_steps_bitwise_as_the_per_tensor_loop(algo, demo_dataset, tmp_path):
+    """make_adam (foreach=True, which torch picks by itself only on a GPU) is faster on a CPU and takes bitwise the
+    steps of torch.optim.Adam's default per-tensor loop: the same loss values and parameters after 8 updates on
+    the same batches, so seeded runs keep their logs."""
+    import copy
+
+    from torchrl.objectives import SoftUpdate, group_optimizers
+
+    from recipes.common.utils import make_environment
+    from torchrl_d2r.objectives import optimize_step
+
+    cfg = _compose(algo, _overrides(algo, "gt", demo_dataset, tmp_path))
+    utils = importlib.import_module(f"recipes.{CONFIGS[algo][0]}.utils")
+    agent = utils.make_agent(cfg, make_environment(cfg), _NoLog(), fresh=True)
+    batches = [agent.replay_buffer.sample() for _ in range(8)]
+    results = {}
+    for variant in ("foreach", "loop"):
+        loss = copy.deepcopy(agent.loss)
+        opt = utils.make_optimizer(cfg, loss)
+        assert all(g["foreach"] for g in opt.param_groups)
+        if variant == "loop":
+            opt = group_optimizers(*[torch.optim.Adam(g["params"], lr=g["lr"]) for g in opt.param_groups])
+            assert not any(g["foreach"] for g in opt.param_groups)
+        updater = SoftUpdate(loss, tau=cfg.optim.tau)
+        torch.manual_seed(3)  # the same random heads and noise
+        outs = [optimize_step(loss, b.clone(), (opt,), updater) for b in batches]
+        results[variant] = ([o[k].detach() for o in outs for k in sorted(o.keys()) if k.startswith("loss_")],
+                            [p.detach().clone() for p in loss.parameters()])
+    for a, b in zip(*results.values()):
+        assert len(a) == len(b) > 0 and all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+class _NoLog:
+    def write(self, *args, **kwargs) -> None:
+        pass

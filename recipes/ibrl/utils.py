@@ -13,7 +13,7 @@ from recipes.common.train import Agent
 from recipes.common.utils import make_demo_data, make_transitions, recipe_device
 from torchrl_d2r.objectives import (IBRLActor, IBRLLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     with_pixel_encoder)
-from torchrl_d2r.objectives.update import augment_pixels
+from torchrl_d2r.objectives.update import augment_pixels, make_adam
 from torchrl_d2r.rl.rollouts import warm_up
 
 # loss output -> logged scalar (the mean over a batch's updates)
@@ -92,8 +92,8 @@ def make_policy(cfg, loss):
 def make_optimizer(cfg, loss):
     """One Adam over the Q-network's and the actor's parameters, a param group each
     (``torchrl.objectives.group_optimizers``)."""
-    qvalue = torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.optim.lr)
-    actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.optim.lr)
+    qvalue = make_adam(loss.qvalue_network_params.flatten_keys().values(), lr=cfg.optim.lr)
+    actor = make_adam(loss.actor_network_params.flatten_keys().values(), lr=cfg.optim.lr)
     return group_optimizers(qvalue, actor)
 
 
@@ -109,7 +109,7 @@ def pretrain_bc(cfg, bc, demos):
         # every construction warns about torchrl's class, not ours.
         warnings.filterwarnings("ignore", message="The name target_actor_network_params wasn't part of")
         loss = BCLoss(bc)
-    optim = torch.optim.Adam(bc.parameters(), lr=cfg.bc.lr)
+    optim = make_adam(bc.parameters(), lr=cfg.bc.lr)
     n, device = demos.shape[0], recipe_device(cfg)
     value = float("nan")
     for _ in range(cfg.bc.steps):

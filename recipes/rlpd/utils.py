@@ -13,8 +13,9 @@ from torchrl.objectives import SoftUpdate, group_optimizers
 from recipes.common import utils as common
 from recipes.common.train import Agent
 from recipes.common.utils import recipe_device
-from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
-                                    make_pixel_encoder, make_tanh_normal_actor, with_pixel_encoder)
+from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_adam, make_deterministic_actor,
+                                    make_ensemble_qvalue, make_pixel_encoder, make_tanh_normal_actor,
+                                    with_pixel_encoder)
 from torchrl_d2r.rl.rollouts import warm_up
 
 AGENTS = ("sac", "td3")
@@ -119,10 +120,10 @@ def make_policy(cfg, env, actor):
 def make_optimizer(cfg, loss):
     """One Adam with a param group per network (and SAC's temperature): ``torchrl.objectives.group_optimizers``."""
     params = lambda p: p.flatten_keys().values()  # noqa: E731
-    optims = [torch.optim.Adam(params(loss.qvalue_network_params), lr=cfg.optim.lr),
-              torch.optim.Adam(params(loss.actor_network_params), lr=cfg.optim.lr)]
+    optims = [make_adam(params(loss.qvalue_network_params), lr=cfg.optim.lr),
+              make_adam(params(loss.actor_network_params), lr=cfg.optim.lr)]
     if cfg.agent == "sac":
-        optims.append(torch.optim.Adam([loss.log_alpha], lr=cfg.optim.lr))
+        optims.append(make_adam([loss.log_alpha], lr=cfg.optim.lr))
     return group_optimizers(*optims)
 
 

@@ -15,7 +15,7 @@ from torchrl_d2r.objectives.networks import (
     make_tanh_normal_actor,
     with_pixel_encoder,
 )
-from torchrl_d2r.objectives.update import augment_pixels, optimize_step
+from torchrl_d2r.objectives.update import augment_pixels, make_adam, optimize_step
 
 __all__ = [
     "DrQEncoder",
@@ -26,6 +26,7 @@ __all__ = [
     "RLPDLoss",
     "RandomShift",
     "augment_pixels",
+    "make_adam",
     "make_deterministic_actor",
     "make_ensemble_qvalue",
     "make_pixel_encoder",

@@ -7,9 +7,22 @@ import warnings
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["optimize_step", "augment_pixels", "autocast_dtype"]
+__all__ = ["optimize_step", "augment_pixels", "autocast_dtype", "make_adam"]
 
 _AUTOCAST = {"bfloat16": torch.bfloat16}
+
+
+def make_adam(params, *, lr: float) -> torch.optim.Adam:
+    """Adam with the multi-tensor (``foreach``) implementation, which torch picks by itself only on a GPU: on a CPU
+    it does the per-tensor loop's arithmetic with fewer dispatches, so a recipe's update is faster and its steps
+    are bitwise those of ``torch.optim.Adam(params, lr=lr)`` (tested on the recipes' agents).
+
+    Examples:
+        >>> opt = make_adam(torch.nn.Linear(3, 2).parameters(), lr=1e-3)
+        >>> opt.defaults["foreach"], opt.defaults["lr"]
+        (True, 0.001)
+    """
+    return torch.optim.Adam(list(params), lr=lr, foreach=True)
 
 
 def autocast_dtype(name: str | None, device: torch.device | str = "cpu") -> torch.dtype | None:
@@ -23,10 +36,10 @@ def autocast_dtype(name: str | None, device: torch.device | str = "cpu") -> torc
     Examples:
         >>> autocast_dtype(None) is None
         True
-        >>> autocast_dtype("float16")
+        >>> autocast_dtype("float16")  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        ValueError: optim.autocast='float16' is not supported: use optim.autocast=bfloat16 (or null for float32); float16 would need loss scaling.
+        ValueError: optim.autocast='float16' is not supported: use optim.autocast=bfloat16 ...
     """
     if name is None:
         return None
