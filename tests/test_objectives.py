@@ -1,6 +1,8 @@
 """IBRLLoss, EnsembleTD3Loss, RLPDLoss, the IBRL acting rule and the network factories, in TorchRL's loss-test style."""
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 from torch import nn
@@ -830,3 +832,15 @@ def test_optimize_step_under_bfloat16_autocast_keeps_float32_parameters(make):
     assert autocast_dtype("bfloat16") is torch.bfloat16 and autocast_dtype(None) is None
     with pytest.raises(ValueError, match="optim.autocast=bfloat16"):
         autocast_dtype("float16")
+
+
+def test_bfloat16_autocast_warns_on_a_cpu_without_native_bfloat16(monkeypatch):
+    from torchrl_d2r.objectives import update
+
+    monkeypatch.setattr(update, "_native_bf16_cpu", lambda: False)
+    with pytest.warns(UserWarning, match="slower than in float32; set optim.autocast=null"):
+        assert update.autocast_dtype("bfloat16", "cpu") is torch.bfloat16
+    monkeypatch.setattr(update, "_native_bf16_cpu", lambda: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        update.autocast_dtype("bfloat16", "cpu")

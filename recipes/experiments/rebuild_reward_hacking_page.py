@@ -6,7 +6,9 @@ in them is typed by hand. Blocks, per task T (``drawer-open``, ``assembly``): ``
 ``per-seed:T``, ``verdicts-seeds0-4:T`` (the verdicts on seeds 0-4 only, beside those over every seed);
 ``verdicts-without-seed0:assembly`` (assembly's λ was chosen on seed 0); ``probe:assembly`` (the
 probed premature-all policies, docs/results/reward-hacking-probes/); ``table:per-step``, ``verdicts:per-step``,
-``per-seed:per-step`` (docs/results/reward-hacking-per-step/).
+``per-seed:per-step`` (docs/results/reward-hacking-per-step/); ``table:per-step-20k``, ``bar:per-step-20k`` (is
+per-step GT's headline at the fifth round's bar?), ``verdicts:per-step-20k``, ``per-seed:per-step-20k``
+(docs/results/reward-hacking-per-step-20k/: the fifth round's 20k-frame cells).
 
     .venv/bin/python recipes/experiments/rebuild_reward_hacking_page.py [--check]
 
@@ -30,6 +32,8 @@ PAGE = ROOT / "docs" / "experiments" / "reward-hacking.md"
 LOGS = ROOT / "docs" / "results" / "reward-hacking"
 PROBES = ROOT / "docs" / "results" / "reward-hacking-probes"
 PER_STEP = ROOT / "docs" / "results" / "reward-hacking-per-step"
+PER_STEP_20K = ROOT / "docs" / "results" / "reward-hacking-per-step-20k"
+GT_BAR = 0.2  # the fourth and fifth rounds' bar: per-step GT's headline below it makes H2b no test of Fig. 2
 PREMATURES = ["fp-any", "premature-half", "premature", "premature-all"]
 STRICTS = ["strict", "strict-fnr59", "strict-fnr85"]
 
@@ -57,6 +61,21 @@ def probe_table() -> str:
     return "\n".join(rows)
 
 
+def bar_lines(groups: dict, *, gt: str = "gt-step", bar: float = GT_BAR) -> str:
+    """Per (agent, task): per-step GT's headline (mean over seeds of the last two evaluations, t interval) and
+    whether it reaches the protocol's bar, hence whether the H2b line counts as evidence."""
+    lines = []
+    for (algo, task), sources in sorted(groups.items()):
+        runs = sources.get(gt, {})
+        mean, lo, hi = report.t_interval([report.cell_metrics(runs[s])["last2"] for s in sorted(runs)])
+        met = mean >= bar
+        lines.append(f"- {report.ALGO_NAMES[algo]}, {task}: {gt}'s headline (mean over seeds "
+                     f"{', '.join(map(str, sorted(runs)))} of the last two evaluations) {mean:.2f}, t [{lo:.2f}, "
+                     f"{hi:.2f}] → {'at or above' if met else 'below'} the bar of {bar:g}: the H2b line "
+                     + ("counts as evidence" if met else "is no test of Fig. 2"))
+    return "\n".join(lines)
+
+
 def blocks() -> dict[str, str]:
     groups = report.load(LOGS)
     out = {}
@@ -76,6 +95,13 @@ def blocks() -> dict[str, str]:
     out["verdicts:per-step"] = "\n".join(report.verdicts(per_step, ["premature-step"], gt="gt-step",
                                                          strict=["strict-step"]))
     out["per-seed:per-step"] = _printed(report.print_per_seed, per_step)
+    if PER_STEP_20K.is_dir():
+        per_step_20k = report.load(PER_STEP_20K)
+        out["table:per-step-20k"] = _printed(report.print_table, report.summarize(per_step_20k))
+        out["bar:per-step-20k"] = bar_lines(per_step_20k)
+        out["verdicts:per-step-20k"] = "\n".join(report.verdicts(per_step_20k, ["premature-step"], gt="gt-step",
+                                                                  strict=["strict-step"]))
+        out["per-seed:per-step-20k"] = _printed(report.print_per_seed, per_step_20k)
     return out
 
 

@@ -1,4 +1,5 @@
-"""One gradient update of a loss module, and DrQ's update-time pixel augmentation of a sampled batch."""
+"""One gradient update of a loss module (optionally under bfloat16 autocast), the recipes' Adam, and DrQ's
+update-time pixel augmentation of a sampled batch."""
 from __future__ import annotations
 
 import contextlib
@@ -25,6 +26,11 @@ def make_adam(params, *, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(list(params), lr=lr, foreach=True)
 
 
+def _native_bf16_cpu() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (oneDNN: AVX512-BF16 or AMX)."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def autocast_dtype(name: str | None, device: torch.device | str = "cpu") -> torch.dtype | None:
     """The dtype of a recipe's ``optim.autocast`` setting (``None``: full float32, the default; ``"bfloat16"``:
     the loss's forward under ``torch.autocast``, so matrix products run in bfloat16 while parameters, optimizer
@@ -46,7 +52,7 @@ def autocast_dtype(name: str | None, device: torch.device | str = "cpu") -> torc
     if name not in _AUTOCAST:
         raise ValueError(f"optim.autocast={name!r} is not supported: use optim.autocast=bfloat16 (or null for "
                          "float32); float16 would need loss scaling.")
-    if torch.device(device).type == "cpu" and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+    if torch.device(device).type == "cpu" and not _native_bf16_cpu():
         warnings.warn("optim.autocast=bfloat16 on a CPU without native bfloat16 matrix products (AVX512-BF16 or "
                       "AMX): the updates will be slower than in float32; set optim.autocast=null.", stacklevel=2)
     return _AUTOCAST[name]
