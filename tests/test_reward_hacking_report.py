@@ -241,3 +241,35 @@ def test_the_fourth_rounds_prose_holds_in_the_logs():
     without = sorted(p.stem for p in new if "machine" not in json.loads(p.read_text()))
     assert len(new) == 34 and without == ["ibrl_assembly_gt_s3"]
     assert all(json.loads(p.read_text())["machine"]["cpu_family"] == "26" for p in new if p.stem not in without)
+
+
+def test_the_fifth_rounds_prose_holds_in_the_logs():
+    """docs/experiments/reward-hacking.md, fifth round: 16 cells at d74dc37 on the family-26 machine; IBRL per step
+    at 20k frames on seeds 5-9 clears the 0.2 bar on per-step GT (every seed ends at 0.6 or more), the premature
+    agent ends below GT's at the last evaluation in every seed but 7 and never solves one in seed 8; per-step GT's
+    headline is above the BC policy's mean; and no interval supports H1 on assembly over seeds 0-9."""
+    import statistics
+
+    per_step = RESULTS.parent / "reward-hacking-per-step-20k"
+    logs = {p.stem: json.loads(p.read_text()) for p in per_step.glob("*.json")}
+    h1 = [RESULTS / f"rlpd_td3_bc1_assembly_{c}_s{s}.json" for c in ("strict", "strict-fnr59", "strict-fnr85")
+          for s in (8, 9)]
+    new = [*logs.values(), *(json.loads(p.read_text()) for p in h1)]
+    assert len(new) == 16 and {c["commit"][:7] for c in new} == {"d74dc37"}
+    assert all(c["machine"]["cpu_family"] == "26" for c in new)
+    last = {k: v["eval"]["success_rate"][-1][1] for k, v in logs.items()}
+    assert all(v["eval"]["success_rate"][-1][0] == 20000 for v in logs.values())
+    gt = [report.cell_metrics(logs[f"ibrl_assembly_gt-step_s{s}"])["last2"] for s in range(5, 10)]
+    assert statistics.mean(gt) >= 0.2 and all(last[f"ibrl_assembly_gt-step_s{s}"] >= 0.6 for s in range(5, 10))
+    below = [s for s in range(5, 10)
+             if last[f"ibrl_assembly_premature-step_s{s}"] < last[f"ibrl_assembly_gt-step_s{s}"]]
+    assert below == [5, 6, 8, 9]
+    assert last["ibrl_assembly_premature-step_s7"] == 0.7 and last["ibrl_assembly_gt-step_s7"] == 0.6
+    assert not any(v for _, v in logs["ibrl_assembly_premature-step_s8"]["eval"]["success_rate"])
+    bc = statistics.mean(report.cell_metrics(json.loads((RESULTS / f"bc_ibrl_assembly_demos_s{s}.json").read_text()))
+                         ["last2"] for s in range(5))
+    assert round(bc, 2) == 0.41 and round(statistics.mean(gt), 2) == 0.52
+    groups = {k: v for k, v in report.load(RESULTS).items() if k == ("rlpd_td3_bc1", "assembly")}
+    lines = [x for x in report.verdicts(groups, ["premature-all"], strict=["strict", "strict-fnr59", "strict-fnr85"])
+             if ", H1 (" in x]
+    assert len(lines) == 3 and not any("supported" in x for x in lines) and all("(10 paired seeds)" in x for x in lines)
