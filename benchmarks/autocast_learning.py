@@ -74,9 +74,9 @@ def main(argv: list[str] | None = None) -> None:
     print("| agent | task | reward | seeds | float32 | bfloat16 | bf16 − float32, t [95 %] | bootstrap | verdict | "
           "wall time float32 / bf16 (mean, range) |")
     print("|---|---|---|---|---:|---:|---|---|---|---|")
+    mean = lambda d: sum(d.values()) / len(d)  # noqa: E731
     for r in rows:
         n = len(r["seeds"])
-        mean = lambda d: sum(d.values()) / len(d)  # noqa: E731
         print(f"| {r['agent']} | {r['task']} | {r['reward']} | {n} | {mean(r['float32']):.2f} | "
               f"{mean(r['bfloat16']):.2f} | {r['mean_diff']:+.2f} [{r['t'][0]:.2f}, {r['t'][1]:.2f}] | "
               f"[{r['boot'][0]:.2f}, {r['boot'][1]:.2f}] | {r['verdict']} | {mean(r['wall_ratio']):.2f}x "

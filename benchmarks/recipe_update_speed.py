@@ -34,7 +34,7 @@ from recipes.common import compose_recipe  # noqa: E402
 from recipes.common.utils import make_environment  # noqa: E402
 from torchrl.objectives import group_optimizers  # noqa: E402
 
-from torchrl_d2r.objectives.update import optimize_step  # noqa: E402
+from torchrl_d2r.objectives.update import _native_bf16_cpu, optimize_step  # noqa: E402
 
 
 class _NoLog:
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     print(f"{torch.backends.cpu.get_cpu_capability()} kernels; native bfloat16 matrix products: "
-          f"{torch.ops.mkldnn._is_mkldnn_bf16_supported()}")
+          f"{_native_bf16_cpu()}")
     print(f"{'agent':<32} {'now':>9} {'before':>9} {'ratio':>6} {'bf16':>9} {'ratio':>6}   "
           f"(updates/s, best of {args.rounds} rounds; ratios against 'now')")
     variants = {"now": (False, None), "before": (True, None), "bf16": (False, torch.bfloat16)}

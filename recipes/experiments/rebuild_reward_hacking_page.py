@@ -76,6 +76,14 @@ def bar_lines(groups: dict, *, gt: str = "gt-step", bar: float = GT_BAR) -> str:
     return "\n".join(lines)
 
 
+def per_step_blocks(groups: dict, name: str) -> dict[str, str]:
+    """The table, verdicts and per-seed lines of one folder of per-step cells, as blocks ``table:NAME`` etc."""
+    return {f"table:{name}": _printed(report.print_table, report.summarize(groups)),
+            f"verdicts:{name}": "\n".join(report.verdicts(groups, ["premature-step"], gt="gt-step",
+                                                          strict=["strict-step"])),
+            f"per-seed:{name}": _printed(report.print_per_seed, groups)}
+
+
 def blocks() -> dict[str, str]:
     groups = report.load(LOGS)
     out = {}
@@ -90,18 +98,10 @@ def blocks() -> dict[str, str]:
         out[f"verdicts-seeds0-4:{task}"] = "\n".join(
             report.verdicts(report.without_seeds(groups, task, set(range(5, 10))), PREMATURES, strict=STRICTS))
     out["probe:assembly"] = probe_table()
-    per_step = report.load(PER_STEP)
-    out["table:per-step"] = _printed(report.print_table, report.summarize(per_step))
-    out["verdicts:per-step"] = "\n".join(report.verdicts(per_step, ["premature-step"], gt="gt-step",
-                                                         strict=["strict-step"]))
-    out["per-seed:per-step"] = _printed(report.print_per_seed, per_step)
-    if PER_STEP_20K.is_dir():
-        per_step_20k = report.load(PER_STEP_20K)
-        out["table:per-step-20k"] = _printed(report.print_table, report.summarize(per_step_20k))
-        out["bar:per-step-20k"] = bar_lines(per_step_20k)
-        out["verdicts:per-step-20k"] = "\n".join(report.verdicts(per_step_20k, ["premature-step"], gt="gt-step",
-                                                                  strict=["strict-step"]))
-        out["per-seed:per-step-20k"] = _printed(report.print_per_seed, per_step_20k)
+    out.update(per_step_blocks(report.load(PER_STEP), "per-step"))
+    per_step_20k = report.load(PER_STEP_20K)
+    out.update(per_step_blocks(per_step_20k, "per-step-20k"))
+    out["bar:per-step-20k"] = bar_lines(per_step_20k)
     return out
 
 
