@@ -216,3 +216,26 @@ def test_premature_progress_below_reads_a_distance_key():
                           "info": {"obj_to_target": torch.tensor([dist])}}, [])
         assert bool(t._step(None, nxt)["reward"]) is want
     assert "progress_below=0.1" in repr(t)
+
+
+@pytest.mark.parametrize("steps", [35, 60])  # grasped and failed; solved
+def test_confusion_has_both_errors_and_reduces_to_premature_and_strict(steps):
+    """One draw per episode end serves both errors, so with one rate at 0 the confusion kind pays exactly what
+    premature (fn 0) or strict (fp 0) pays, episode for episode; with both rates at 1 it pays nothing on a solved
+    episode and every grasped failure."""
+    def paid(kind, **rates):
+        return [float(ep["reward"][-1]) for ep in _scripted_episodes(_env(kind, steps, seed=3, **rates), 4)]
+
+    assert paid("confusion", fp_rate=0.5, fn_rate=0.0) == paid("premature", fp_rate=0.5)
+    assert paid("confusion", fp_rate=0.0, fn_rate=0.5) == paid("strict", fn_rate=0.5)
+    both = paid("confusion", fp_rate=1.0, fn_rate=1.0)
+    assert both == ([1.0] * 4 if steps == 35 else [0.0] * 4)
+
+
+def test_confusion_is_a_reward_source():
+    from torchrl_d2r.rl.reward_sources import RewardSourceConfig, make_reward_env
+
+    env = make_reward_env(TASK, RewardSourceConfig(source="confusion", fn_rate=0.994, fp_rate=0.053), max_steps=5)
+    confusion = env.transform[0]
+    assert (confusion.kind, confusion.fn_rate, confusion.fp_rate) == ("confusion", 0.994, 0.053)
+    check_env_specs(env)

@@ -73,6 +73,33 @@ SOURCES.update({"strict-fnr59": ["reward.source=strict", "reward.fn_rate=0.59"],
                 "premature-all": ["reward.source=premature", "reward.fp_rate=1.0"],
                 # the BC baselines' source: no reward at all (their env is the GT evaluation env)
                 "demos": ["reward.source=gt"]})
+# The paper's critics on D_sub before and after Demo2Reward (its confusion matrices, TPR / FPR), for the tasks whose
+# rates it gives. "paper-before" / "paper-after" pay at those rates on the cell's task: misses with probability
+# 1 - TPR; false positives with probability FPR on failed episodes that grasped the object (the paper shows the
+# unoptimized Assemble-Nut critic firing during the pick-up), none where FPR is 0.
+PAPER_RATES = {"assembly": {"paper-before": (0.006, 0.053), "paper-after": (0.149, 0.0)},
+               "stick-pull": {"paper-before": (0.0, 0.0), "paper-after": (0.413, 0.0)}}
+PAPER_SOURCES = ("paper-before", "paper-after")
+
+
+def source_overrides(source: str, task: str) -> list[str]:
+    """The hydra overrides of reward source ``source`` on ``task`` (the paper's rates are per task).
+
+    Examples:
+        >>> source_overrides("paper-after", "stick-pull")
+        ['reward.source=strict', 'reward.fn_rate=0.587']
+        >>> source_overrides("paper-before", "assembly")
+        ['reward.source=confusion', 'reward.fn_rate=0.994', 'reward.fp_rate=0.053']
+    """
+    if source not in PAPER_SOURCES:
+        return SOURCES[source]
+    if task not in PAPER_RATES:
+        raise ValueError(f"{source} needs the paper's rates for {task!r}; it gives them for {sorted(PAPER_RATES)}.")
+    tpr, fpr = PAPER_RATES[task][source]
+    fn_rate = round(1.0 - tpr, 6)
+    if fpr == 0.0:
+        return ["reward.source=strict", f"reward.fn_rate={fn_rate}"]
+    return ["reward.source=confusion", f"reward.fn_rate={fn_rate}", f"reward.fp_rate={fpr}"]
 
 
 def git_commit() -> str:
@@ -140,7 +167,8 @@ def cell_command(algo: str, task: str, source: str, seed: int, args, log_dir: Pa
             f"demos.num_demos={args.demo_episodes}",  # the recipes read the first demos.num_demos (default 3)
             f"env.task=metaworld/{task}", f"env.seed={seed}", f"collector.total_frames={args.frames}",
             f"eval.every_frames={args.eval_every}", f"eval.episodes={args.eval_episodes}",
-            f"logger.log_dir={log_dir}", f"hydra.run.dir={log_dir / 'hydra'}", *SOURCES[source], *args.extra]
+            f"logger.log_dir={log_dir}", f"hydra.run.dir={log_dir / 'hydra'}", *source_overrides(source, task),
+            *args.extra]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -148,7 +176,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--algos", nargs="+", default=["rlpd_td3_bc", "ibrl"], choices=sorted(RECIPES))
     parser.add_argument("--tasks", nargs="+", default=["drawer-open"])
-    parser.add_argument("--sources", nargs="+", default=["gt", "premature-half", "strict"], choices=list(SOURCES))
+    parser.add_argument("--sources", nargs="+", default=["gt", "premature-half", "strict"],
+                        choices=[*SOURCES, *PAPER_SOURCES])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--frames", type=int, default=10000)
     parser.add_argument("--eval-every", type=int, default=2500, help="frames between evaluations")

@@ -1,8 +1,8 @@
 """Reward sources by name, and the training env that carries one with its :class:`RewardHackingMonitor`.
 
 A reward source is what pays the RL agent: ``gt`` (the simulator's sparse success), ``vlm`` (a registered reward
-model, :mod:`torchrl_d2r.critics.registry`, on a VLM backend), ``premature`` / ``strict`` (confusion-model rewards
-with known error rates). :func:`make_reward_env` builds the env of any of them from a typed
+model, :mod:`torchrl_d2r.critics.registry`, on a VLM backend), ``premature`` / ``strict`` / ``confusion``
+(confusion-model rewards with known error rates). :func:`make_reward_env` builds the env of any of them from a typed
 :class:`RewardSourceConfig` or a recipe's ``reward`` mapping (a hydra ``DictConfig`` or a ``dict``); the ``vlm``
 source builds its reward model through the registry, so a newly registered model is usable here by name with no
 change to this module.
@@ -37,10 +37,11 @@ class RewardSourceConfig:
     Keyword Args:
         source: one of :data:`REWARD_SOURCES`.
         mode: ``"episode_end"`` (the paper's RL: the last step only) or ``"per_step"`` (every step).
-        fp_rate: ``premature``: P(pay) on a failed episode that made progress.
-        fn_rate: ``strict``: P(miss) on a success.
-        progress_key: ``premature``: the MetaWorld info key of "progress" (coffee-push: ``near_object``).
-        progress_below: ``premature``: read ``progress_key`` as a distance, progress = value < this.
+        fp_rate: ``premature`` / ``confusion``: P(pay) on a failed episode that made progress.
+        fn_rate: ``strict`` / ``confusion``: P(miss) on a success.
+        progress_key: ``premature`` / ``confusion``: the MetaWorld info key of "progress" (coffee-push:
+            ``near_object``).
+        progress_below: ``premature`` / ``confusion``: read ``progress_key`` as a distance, progress = value < this.
         model: ``vlm``: a registered reward model (:func:`~torchrl_d2r.critics.registry.reward_model_names`).
         critic: ``vlm``: its VLM backend (a model id, folder or server URL; ``make_backend``'s string).
         instruction: ``vlm``: the text it reads (default: the model's, see
@@ -202,7 +203,8 @@ def _confusion_env(task: str, reward: RewardSourceConfig, *, env_kwargs: dict,
 
 #: reward source -> (base env, its reward transforms)
 _BUILDERS: dict[str, Callable[..., tuple[EnvBase, list]]] = {"gt": _gt_env, "vlm": _vlm_env,
-                                                             "premature": _confusion_env, "strict": _confusion_env}
+                                                             "premature": _confusion_env, "strict": _confusion_env,
+                                                             "confusion": _confusion_env}
 
 #: the reward sources :func:`make_reward_env` builds.
 REWARD_SOURCES = tuple(_BUILDERS)
@@ -220,9 +222,9 @@ def make_reward_env(task: str, reward: RewardSourceConfig | Mapping[str, Any], *
             (:meth:`RewardSourceConfig.of`): ``source`` in :data:`REWARD_SOURCES` — ``gt`` (sparse GT at
             episode end), ``vlm`` (the registered reward model ``model``, default ``vlm-sd``, on the VLM
             ``critic``; ``render_on_demand`` (default on) renders the reward-model camera only at the frames it
-            reads; see :func:`vlm_reward_transform`), ``premature`` / ``strict`` (confusion-model rewards with
-            ``fp_rate`` / ``fn_rate``; ``progress_key``, default ``grasp_success``, is the MetaWorld info flag
-            that makes a failed episode a premature false positive — coffee-push never reports
+            reads; see :func:`vlm_reward_transform`), ``premature`` / ``strict`` / ``confusion``
+            (confusion-model rewards with ``fp_rate`` / ``fn_rate``; ``progress_key``, default ``grasp_success``, is the
+            MetaWorld info flag that makes a failed episode a premature false positive — coffee-push never reports
             ``grasp_success`` on a push, ``near_object`` fits it; ``progress_below`` reads a distance key
             instead, e.g. drawer-open's ``obj_to_target`` < 0.1: the drawer more than half open).
             ``mode`` (see :func:`reward_timing`): ``episode_end`` (default) rewards the last step only;

@@ -18,7 +18,10 @@ from torchrl.envs.transforms import Transform
 from torchrl_d2r.transforms._episode import (REWARD_TIMINGS, EpisodeState, RewardTiming, per_env, reset_mask,
                                              unit_reward_spec)
 
-__all__ = ["ConfusionModelReward", "RewardHackingMonitor"]
+__all__ = ["CONFUSION_KINDS", "ConfusionModelReward", "RewardHackingMonitor"]
+
+#: the kinds of :class:`ConfusionModelReward`
+CONFUSION_KINDS = ("premature", "strict", "confusion")
 
 
 class ConfusionModelReward(EpisodeState, Transform):
@@ -29,6 +32,9 @@ class ConfusionModelReward(EpisodeState, Transform):
       step — the "grasped but not placed" false positives the paper observed with a plain VLM critic.
     - ``"strict"``: never fires without success (FPR 0) and misses each true success with probability
       ``fn_rate`` — the paper's optimized critic (TPR ≈ 69 %: ``fn_rate=0.31``).
+    - ``"confusion"``: both errors at once: misses each true success with probability ``fn_rate`` and fires
+      with probability ``fp_rate`` on a failed episode with progress — a critic at any measured
+      (TPR, FPR), e.g. the paper's unoptimized Assemble-Nut critic (TPR 0.6 %, FPR 5.3 %).
 
     In ``mode="episode_end"`` (the paper's RL setup) success is the env's GT ``success`` at the episode's
     last step (what the VLM critic judges: the final frame); the reward is written at the last step, 0
@@ -41,14 +47,14 @@ class ConfusionModelReward(EpisodeState, Transform):
     ``decision_key`` at every step.
 
     Args:
-        kind: ``"premature"`` or ``"strict"``.
+        kind: ``"premature"``, ``"strict"`` or ``"confusion"``.
         in_keys: ``[success_key, progress_key]`` (default ``["success", ("info", "grasp_success")]``).
         out_keys: ``[reward_key]``.
 
     Keyword Args:
         mode: ``"episode_end"`` or ``"per_step"``.
-        fp_rate: premature's probability of firing on a failed episode with progress.
-        fn_rate: strict's probability of missing a success.
+        fp_rate: premature's (and confusion's) probability of firing on a failed episode with progress.
+        fn_rate: strict's (and confusion's) probability of missing a success.
         progress_below: read the progress key as a distance: progress is ``value < progress_below`` (e.g.
             drawer-open's ``obj_to_target`` below 0.1 m: the drawer more than half open; success is below
             0.03). None (default): the key is a flag, progress is ``value > 0.5``.
@@ -76,7 +82,7 @@ class ConfusionModelReward(EpisodeState, Transform):
 
     def __init__(
         self,
-        kind: Literal["premature", "strict"],
+        kind: Literal["premature", "strict", "confusion"],
         in_keys: Sequence[NestedKey] | None = None,
         out_keys: Sequence[NestedKey] | None = None,
         *,
@@ -88,8 +94,8 @@ class ConfusionModelReward(EpisodeState, Transform):
         decision_key: NestedKey = "critic_success",
         seed: int = 0,
     ) -> None:
-        if kind not in ("premature", "strict"):
-            raise ValueError(f"{type(self).__name__}: kind must be 'premature' or 'strict', got {kind!r}.")
+        if kind not in CONFUSION_KINDS:
+            raise ValueError(f"{type(self).__name__}: kind must be one of {CONFUSION_KINDS}, got {kind!r}.")
         if mode not in REWARD_TIMINGS:
             raise ValueError(f"{type(self).__name__}: mode must be 'episode_end' or 'per_step', got {mode!r}.")
         for name, rate in (("fp_rate", fp_rate), ("fn_rate", fn_rate)):
@@ -142,7 +148,7 @@ class ConfusionModelReward(EpisodeState, Transform):
         if self.mode == "per_step":
             decision = self._decide(success, self._progress_now(next_tensordict), self._episode_u)
         else:
-            if self.kind == "premature":
+            if self.kind != "strict":
                 self._progress_seen |= self._progress_now(next_tensordict)
             done = self._flat(next_tensordict, self.done_key).bool().cpu()
             u = torch.rand(n, generator=self._generator)
@@ -153,7 +159,7 @@ class ConfusionModelReward(EpisodeState, Transform):
         return next_tensordict
 
     def _progress_now(self, next_tensordict: TensorDictBase) -> torch.Tensor:
-        if self.kind != "premature":
+        if self.kind == "strict":
             return torch.zeros(0, dtype=torch.bool)  # strict never reads the progress flag
         value = self._flat(next_tensordict, self.in_keys[1]).cpu()
         return value < self.progress_below if self.progress_below is not None else value > 0.5
@@ -161,7 +167,10 @@ class ConfusionModelReward(EpisodeState, Transform):
     def _decide(self, success: torch.Tensor, progress: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         if self.kind == "premature":
             return success | (progress & (u < self.fp_rate))
-        return success & (u >= self.fn_rate)
+        if self.kind == "strict":
+            return success & (u >= self.fn_rate)
+        # one draw serves both errors: an episode is either a success or a failure
+        return (success & (u >= self.fn_rate)) | (~success & progress & (u < self.fp_rate))
 
     def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
         return unit_reward_spec(reward_spec, self.out_keys[0])
