@@ -144,3 +144,45 @@ def test_reading_demos_imports_no_vlm():
     heavy = [m for m in loaded if m.split(".")[1:2] and m.split(".")[1] in ("vlm", "critics", "optim", "objectives")]
     assert heavy == [] and "torchrl_d2r.transforms.vlm_reward" not in loaded, loaded
     assert len(loaded) <= 14, loaded  # the package, the data layer (9), frame_indices, transforms and 2 light ones
+
+
+def module_edges(package: Path = PACKAGE) -> dict[str, set[str]]:
+    """module -> the package's modules it imports (every import, at any depth), by dotted name.
+
+    ``from torchrl_d2r.vlm import X`` counts as an import of ``torchrl_d2r.vlm`` (the subpackage's
+    ``__init__``), and ``from torchrl_d2r.vlm import tiny`` of ``torchrl_d2r.vlm.tiny``."""
+    modules = {".".join((package.name, *p.relative_to(package).with_suffix("").parts)).removesuffix(".__init__")
+               for p in package.rglob("*.py")}
+    edges: dict[str, set[str]] = defaultdict(set)
+    for path in sorted(package.rglob("*.py")):
+        src = ".".join((package.name, *path.relative_to(package).with_suffix("").parts)).removesuffix(".__init__")
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module in modules:
+                subs = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in modules]
+                edges[src].update(subs or [node.module])
+            elif isinstance(node, ast.Import):
+                edges[src].update(a.name for a in node.names if a.name in modules)
+        edges[src].discard(src)
+    return edges
+
+
+def test_no_import_cycle_between_modules():
+    """No circle at any depth, a subpackage's own modules included (a package's ``__init__`` re-exporting its
+    modules is not a circle: the modules must not import their own package's ``__init__``)."""
+    edges = module_edges()
+    # (the root package's __init__ imports nothing of ours: ``from torchrl_d2r import __version__`` is fine)
+    own_init = {src: sorted(d for d in dsts if src.startswith(d + ".") and d != PACKAGE.name)
+                for src, dsts in edges.items()}
+    own_init = {k: v for k, v in own_init.items() if v}
+    assert not own_init, f"modules importing their own package's __init__ (import the module instead): {own_init}"
+    cycle = find_cycle(edges)
+    assert cycle is None, f"import cycle between modules: {' -> '.join(cycle)}"
+
+
+def test_module_edges_see_the_old_tiny_backend_circle():
+    old = {"torchrl_d2r.vlm.tiny": {"torchrl_d2r.vlm.transformers_backend"},
+           "torchrl_d2r.vlm.transformers_backend": {"torchrl_d2r.vlm.tiny"}}
+    assert find_cycle(old) is not None
+    edges = module_edges()
+    assert "torchrl_d2r.vlm.tiny" in edges["torchrl_d2r.vlm.transformers_backend"]
+    assert "torchrl_d2r.vlm.transformers_backend" not in edges["torchrl_d2r.vlm.tiny"]

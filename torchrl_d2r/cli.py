@@ -360,6 +360,13 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     if result.test_confusion is not None:
         _print_confusion("before (held-out test)  ", result.initial["test_confusion"])
         _print_confusion("after  (held-out test)  ", result.test_confusion)
+    proposals = sum(r.steps for r in result.runs)
+    parsed = proposals - sum(r.parse_failures for r in result.runs)
+    accepted = sum(len(r.accepted_steps) for r in result.runs)
+    print(f"meta-critic proposals: {proposals}, {parsed} parsed, {accepted} accepted (improved their run's "
+          f"objective); the best instruction is "
+          + ("the initial one (none improved it)" if result.instruction == result.initial["instruction"]
+             else f"{result.best_run}'s best accepted proposal"))
     if result.degenerate:
         print("WARNING: the best instruction never says 1 on the demos (TPR = 0): a degenerate always-0 prompt.")
     if result.all_proposals_unparsed:

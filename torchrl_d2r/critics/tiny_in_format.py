@@ -1,7 +1,7 @@
 """The tiny random-weight Qwen3-VL, in the critic's format: every answer to the critic prompt is "0" or "1".
 
 :func:`build_in_format_tiny_model` builds the tiny model (:func:`~torchrl_d2r.vlm.tiny.build_tiny_qwen3_vl`) and
-calibrates its digit rows on the critic's own prompts (:func:`~torchrl_d2r.vlm.tiny.make_answers_in_format`): the
+calibrates its digit rows on the critic's own prompts (:func:`~torchrl_d2r.vlm.in_format.make_answers_in_format`): the
 clips of a D_sub (or seeded synthetic ones) under a few instructions, the first of which P("1") is centred on.
 Its decisions still mean nothing; every path that reads the critic's answer (the official rule included) sees
 real decisions.
@@ -60,7 +60,7 @@ def build_in_format_tiny_model(out: str | Path, *, clips: Sequence[np.ndarray] |
         head_dim: attention head size (64 for vLLM's CPU attention).
 
     Returns:
-        The calibration's measurements (:func:`~torchrl_d2r.vlm.tiny.make_answers_in_format`) and ``path``.
+        The calibration's measurements (:func:`~torchrl_d2r.vlm.in_format.make_answers_in_format`) and ``path``.
 
     Examples:
         >>> info = build_in_format_tiny_model("/tmp/tiny-in-format")  # doctest: +SKIP
@@ -68,7 +68,8 @@ def build_in_format_tiny_model(out: str | Path, *, clips: Sequence[np.ndarray] |
         True
     """
     from torchrl_d2r.critics.success_detector import VLMSuccessDetector
-    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl, make_answers_in_format
+    from torchrl_d2r.vlm.in_format import make_answers_in_format
+    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
     from torchrl_d2r.vlm.transformers_backend import TransformersVLM
 
     path = build_tiny_qwen3_vl(out, seed=seed, head_dim=head_dim)

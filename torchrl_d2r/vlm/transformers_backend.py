@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend
+from torchrl_d2r.vlm.reply_format import MetaReplyFormat, asks_for_reply_format, reads_reply_format, reply_pools
 from torchrl_d2r.vlm.tiny import is_random_weight_model
 
 if TYPE_CHECKING:
@@ -139,6 +140,8 @@ class TransformersVLM(VLMBackend):
                                         prefix_cache_size=prefix_cache_size, vision_cache_size=vision_cache_size,
                                         batch_size=self.batch_size)
         self.random_weights = Path(str(model)).is_dir() and is_random_weight_model(model)
+        # a model that cannot write the meta-critic's reply format itself generates in it (vlm/reply_format.py)
+        self.reply_format = Path(str(model)).is_dir() and reads_reply_format(model)
         if self.random_weights:
             warnings.warn(
                 f"{self._name} is a tiny RANDOM-WEIGHT Qwen3-VL: its scores are meaningless (plumbing only).",
@@ -287,9 +290,15 @@ class TransformersVLM(VLMBackend):
         if sampling.seed is not None:
             generator_state = torch.random.get_rng_state()
             torch.manual_seed(sampling.seed)
+        # constrained replies are one query per call: each row's sentences come from its own prompt
+        constrained = self.reply_format and any(asks_for_reply_format(q) for q in queries)
+        step = 1 if constrained else self.batch_size
         try:
-            for start in range(0, len(queries), self.batch_size):
-                inputs = self._inputs(queries[start:start + self.batch_size])
+            for start in range(0, len(queries), step):
+                inputs = self._inputs(queries[start:start + step])
+                kwargs.pop("logits_processor", None)
+                if constrained and asks_for_reply_format(queries[start]):
+                    kwargs["logits_processor"] = [self._reply_format(queries[start], inputs, sampling)]
                 ids = self.model.generate(**inputs, **kwargs)
                 new = ids[:, inputs["input_ids"].shape[1]:]
                 pad = self.tokenizer.pad_token_id
@@ -299,6 +308,13 @@ class TransformersVLM(VLMBackend):
             if generator_state is not None:
                 torch.random.set_rng_state(generator_state)
         return out
+
+    def _reply_format(self, query: Query, inputs, sampling: SamplingParams) -> MetaReplyFormat:
+        texts = [query.system, *(c for c in query.content if isinstance(c, str))]
+        eos = self.model.generation_config.eos_token_id
+        return MetaReplyFormat(self.tokenizer, *reply_pools(texts), prompt_length=inputs["input_ids"].shape[1],
+                               max_new_tokens=sampling.max_new_tokens,
+                               eos_token_id=eos[0] if isinstance(eos, (list, tuple)) else eos)
 
     def close(self) -> None:
         self.model = None
