@@ -17,16 +17,17 @@ PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_d2r"
 #: unit -> the units it may import. A unit is a subpackage or a top-level module of torchrl_d2r.
 ALLOWED: dict[str, set[str]] = {
     "frame_indices": set(),  # the frame-index rule: dependency-free on purpose
+    "extras": set(),  # which extra installs an optional dependency: dependency-free
     "vlm": set(),
     "objectives": set(),
     "critics": {"vlm", "frame_indices"},
-    "envs": {"frame_indices"},
+    "envs": {"extras", "frame_indices"},
     "transforms": {"critics", "vlm"},
-    "data": {"envs", "frame_indices", "transforms"},
+    "data": {"envs", "extras", "frame_indices", "transforms"},
     "testing": {"vlm", "critics", "data", "envs", "transforms"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "vlm"},
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
-    "rl": {"critics", "data", "envs", "frame_indices", "transforms", "vlm"},
+    "rl": {"critics", "data", "envs", "extras", "frame_indices", "transforms", "vlm"},
     "rl_report": set(),  # an RL run's page, from its log files alone
     "cli": {"critics", "data", "optim", "rl_report", "vlm"},
 }
@@ -143,7 +144,7 @@ def test_reading_demos_imports_no_vlm():
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     heavy = [m for m in loaded if m.split(".")[1:2] and m.split(".")[1] in ("vlm", "critics", "optim", "objectives")]
     assert heavy == [] and "torchrl_d2r.transforms.vlm_reward" not in loaded, loaded
-    assert len(loaded) <= 14, loaded  # the package, the data layer (9), frame_indices, transforms and 2 light ones
+    assert len(loaded) <= 15, loaded  # the package, data (9), frame_indices, extras, transforms and 2 light ones
 
 
 def module_edges(package: Path = PACKAGE) -> dict[str, set[str]]:

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from torchrl_d2r.extras import require
 from torchrl_d2r.data.lerobot_io import DONE_KEY, IMAGE_PREFIX, REWARD_KEY, STATE_KEY, SUCCESS_KEY, demo_features
 from torchrl_d2r.data.lerobot_io import write_lerobot_dataset, write_sidecar
 
@@ -109,6 +110,7 @@ def collect_scripted_demos(
         ValueError: a task without a scripted policy (robosuite: use ``d2r convert-robomimic``).
         RuntimeError: fewer than ``num_episodes`` successes within ``max_attempts``.
     """
+    require("metaworld", what="scripted MetaWorld demos")
     from metaworld.policies import ENV_POLICY_MAP
 
     from torchrl_d2r.envs import get_task_info, make_env

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from torchrl_d2r.extras import require
 from torchrl_d2r.data.collect import CollectResult, policy_image_key
 from torchrl_d2r.data.lerobot_io import (
     DONE_KEY,
@@ -37,8 +38,7 @@ def _demo_keys(data) -> list[str]:
 
 def _open_hdf5(hdf5: str | Path):
     """``h5py.File(hdf5, "r")``, with errors that name the file and what is wrong with it."""
-    import h5py
-
+    h5py = require("h5py", what="reading RoboMimic HDF5 files")
     path = Path(hdf5)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file. Pass a RoboMimic HDF5 file, e.g. can/ph/low_dim_v15.hdf5.")

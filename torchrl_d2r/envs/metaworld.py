@@ -5,6 +5,7 @@ from typing import Unpack
 
 import numpy as np
 
+from torchrl_d2r.extras import require
 from torchrl_d2r.envs._base import FixedLengthSimEnv, SimEnvOptions
 
 __all__ = ["MetaWorldEnv", "IBRL_CORNER2_POS"]
@@ -45,7 +46,8 @@ class MetaWorldEnv(FixedLengthSimEnv):
         action_repeat: int = 2,
         **options: Unpack[SimEnvOptions],
     ) -> None:
-        import mujoco
+        mujoco = require("mujoco", what="MetaWorld tasks")
+        require("metaworld", what="MetaWorld tasks")
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
         key = f"{scene}-goal-observable"

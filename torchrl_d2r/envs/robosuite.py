@@ -9,6 +9,7 @@ from typing import Unpack
 
 import numpy as np
 
+from torchrl_d2r.extras import require
 from torchrl_d2r.envs._base import FixedLengthSimEnv, SimEnvOptions
 
 __all__ = ["RobosuiteEnv", "ensure_numba_kernels_compiled", "fresh_observations", "make_robosuite_sim"]
@@ -26,7 +27,7 @@ def make_robosuite_sim(scene: str, *, render: bool, **env_kwargs):
         render: open an offscreen renderer.
         **env_kwargs: override any ``robosuite.make`` argument.
     """
-    import robosuite
+    robosuite = require("robosuite", what="robosuite's RoboMimic tasks")
     from robosuite.controllers import load_composite_controller_config
 
     kwargs = dict(

@@ -65,8 +65,14 @@ class TaskInfo:
 
 
 def _metaworld_scenes() -> list[str]:
-    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
-
+    """Every MetaWorld v3 scene; without MetaWorld installed, the paper's tasks (whose names this module knows),
+    so that a dataset of one of them is read and its clips scored by a core install."""
+    try:
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] != "metaworld":
+            raise
+        return sorted(f"{name}-v3" for name in METAWORLD_INSTRUCTIONS)
     return sorted(ALL_V3_ENVIRONMENTS)
 
 

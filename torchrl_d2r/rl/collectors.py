@@ -23,6 +23,7 @@ from typing import Any, Literal
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_d2r.extras import require
 from torchrl_d2r.vlm.base import VLMError
 
 __all__ = ["COLLECTOR_KINDS", "LABEL_SIDES", "CollectorKind", "LabelSide", "make_collector",
@@ -127,12 +128,8 @@ def make_collector(
         cls = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
         extra = {"cat_results": "stack"} if kind == "multi_sync" else {}
         return cls(fns, policy, **common, **devices, update_at_each_batch=has_weights, **extra)
-    try:
-        import ray  # noqa: F401
-        from torchrl.collectors.distributed import RayCollector
-    except ImportError as err:
-        raise ImportError("make_collector(kind='ray') needs ray: pip install 'torchrl_d2r[distributed]' "
-                          f"(or pip install ray). ({err})") from err
+    require("ray", what="make_collector(kind='ray')")
+    from torchrl.collectors.distributed import RayCollector
     init = {**DEFAULT_RAY_INIT, **(ray_init_config or {})}
     if not init.get("address"):  # a local instance: room for every remote collector, or they would never start
         import os
