@@ -12,7 +12,11 @@ from pathlib import Path
 
 import pytest
 
-PACKAGE = Path(__file__).resolve().parents[1] / "torchrl_d2r"
+import torchrl_d2r
+
+# the imported package's own files: the source tree here, the installed wheel in scripts/test_bounds.sh
+PACKAGE = Path(torchrl_d2r.__file__).resolve().parent
+DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 #: unit -> the units it may import. A unit is a subpackage or a top-level module of torchrl_d2r.
 ALLOWED: dict[str, set[str]] = {
@@ -187,3 +191,13 @@ def test_module_edges_see_the_old_tiny_backend_circle():
     edges = module_edges()
     assert "torchrl_d2r.vlm.tiny" in edges["torchrl_d2r.vlm.transformers_backend"]
     assert "torchrl_d2r.vlm.transformers_backend" not in edges["torchrl_d2r.vlm.tiny"]
+
+
+def test_the_architecture_page_shows_this_table():
+    """docs/architecture.md's table of layers is ALLOWED, row for row."""
+    page = (DOCS / "architecture.md").read_text()
+    block = page.split("<!-- begin layers -->")[1].split("<!-- end layers -->")[0]
+    rows = [line.split("|")[1:-1] for line in block.strip().splitlines()[2:]]
+    shown = {cells[0].strip().strip("`"): {c.strip().strip("`") for c in cells[2].split(",")} - {"–"}
+             for cells in rows}
+    assert shown == ALLOWED

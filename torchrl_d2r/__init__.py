@@ -23,9 +23,10 @@ envs + objectives (+ the recipes, outside the package) for the RL. Subpackages:
   (evaluation, warm-up, episode logs).
 
 Modules: :mod:`torchrl_d2r.rl_report` (an RL run's HTML page: what its reward paid that GT did not),
-:mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free) and :mod:`torchrl_d2r.cli` (the ``d2r``
-command line, which calls the library and keeps none of its logic). The recipes' hydra glue lives beside them
-in ``recipes/common/``.
+:mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free), :mod:`torchrl_d2r.extras` (which extra
+installs an optional dependency: the simulators and ray are extras, the core imports without them) and
+:mod:`torchrl_d2r.cli` (the ``d2r`` command line, which calls the library and keeps none of its logic). The
+recipes' hydra glue lives beside them in ``recipes/common/``.
 """
 from __future__ import annotations
 
