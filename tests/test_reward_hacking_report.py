@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -273,3 +274,74 @@ def test_the_fifth_rounds_prose_holds_in_the_logs():
     lines = [x for x in report.verdicts(groups, ["premature-all"], strict=["strict", "strict-fnr59", "strict-fnr85"])
              if ", H1 (" in x]
     assert len(lines) == 3 and not any("supported" in x for x in lines) and all("(10 paired seeds)" in x for x in lines)
+
+
+# ---- the sixth round: the regime rule, Holm's adjustment, the new prose ---------------------------------------------
+
+RESULTS_DIR = Path(__file__).resolve().parents[1] / "docs" / "results"
+PAGE_TEXT = (Path(__file__).resolve().parents[1] / "docs" / "experiments" / "reward-hacking.md").read_text()
+
+
+def test_holm_controls_the_family_and_keeps_the_order():
+    assert report.holm([0.01, 0.02, 0.03]) == pytest.approx([0.03, 0.04, 0.04])
+    assert report.holm([0.5, 0.001]) == pytest.approx([0.5, 0.002])  # monotone in the sorted order
+    assert report.adjusted_verdict(-0.3, 0.01, above=False) == "supported"
+    assert report.adjusted_verdict(-0.3, 0.01, above=True) == "contradicted"
+    assert report.adjusted_verdict(0.3, 0.2, above=True) == "inconclusive"
+
+
+def test_the_paired_p_value_agrees_with_the_t_interval():
+    for a, b in [({0: 0.5, 1: 0.7, 2: 0.9}, {0: 0.4, 1: 0.5, 2: 0.6}),
+                 ({0: 0.1, 1: 0.9, 2: 0.3}, {0: 0.2, 1: 0.2, 2: 0.2})]:
+        r = report.paired(a, b)
+        assert (r["p"] < 0.05) == (r["t"][0] > 0 or r["t"][1] < 0)
+
+
+def test_the_regime_rule_needs_the_margin_and_every_seed(tmp_path):
+    """Assembly with 3 demos, seeds 0-2 of the committed logs: mean above the margin, one seed below 0: it does not
+    qualify (the protocol's reason for the second condition), and the fallback says its lines are descriptive."""
+    import select_regime
+
+    logs = tmp_path / "screen-assembly-3demo" / "logs"
+    logs.mkdir(parents=True)
+    for seed in (0, 1, 2):
+        for name in (f"rlpd_td3_bc1_assembly_gt_s{seed}", f"bc_rlpd_actor_assembly_demos_s{seed}"):
+            (logs / f"{name}.json").write_text((RESULTS_DIR / "reward-hacking" / f"{name}.json").read_text())
+    _, seeds, diffs = select_regime.screen_difference(logs)
+    assert seeds == [0, 1, 2] and np.mean(diffs) >= select_regime.MARGIN and min(diffs) < 0
+    lines, chosen = select_regime.select([logs.parent])
+    assert "does not qualify" in lines[0] and "descriptive" in lines[-1] and chosen == [logs.parent]
+
+
+def _lost_successes(folder: Path, *, cells: str = "drawer-open") -> tuple[int, int]:
+    """(held-out episodes, those that succeeded at some step and ended unsolved) over ``folder``'s logs."""
+    total = lost = 0
+    for path in sorted(folder.glob("*.json")):
+        log = json.loads(path.read_text())
+        if cells not in log["cell"]:
+            continue
+        n = int(next(a.split("=")[1] for a in log["command"] if a.startswith("eval.episodes=")))
+        for (_, last), (_, anyy) in zip(log["eval"]["success_rate"], log["eval"]["success_any_step"]):
+            total += n
+            lost += round((anyy - last) * n)
+    return total, lost
+
+
+def test_the_pages_new_counts_hold_in_the_logs():
+    assert _lost_successes(RESULTS_DIR / "reward-hacking") == (6200, 160)
+    assert _lost_successes(RESULTS_DIR / "reward-hacking-ablations", cells="_time_") == (300, 33)
+    assert "33 of 300 held-out episodes succeeded at some step" in PAGE_TEXT and "160 of 6,200" in PAGE_TEXT
+    probes = [e for p in sorted((RESULTS_DIR / "reward-hacking-probes").glob("*.json"))
+              for e in json.loads(p.read_text())["episodes"]]
+    assert (len(probes), sum(e["success"] for e in probes)) == (50, 9) and "9 of the 50 probe" in PAGE_TEXT
+
+
+def test_the_front_page_is_short_and_its_numbers_are_generated():
+    front = PAGE_TEXT.split("## Setup")[0]
+    assert len(front.splitlines()) <= 30  # ~20 lines of prose, the generated block and one figure
+    prose = front.split("<!-- begin front -->")[0] + front.split("<!-- end front -->")[1]
+    numbers = [w for w in (w.strip(".,;:()*") for w in prose.split()) if re.fullmatch(r"[\d.,%–-]*\d[\d.,%k–-]*", w)]
+    assert set(numbers) <= {"256", "10k–20k"}, f"numbers in the front page's prose that no script prints: {numbers}"
+    # verdict words are the protocol's: no bold "shown"
+    bold = re.findall(r"\*\*(.+?)\*\*", PAGE_TEXT, flags=re.S)
+    assert not [b for b in bold if re.search(r"\bshown\b", b)]

@@ -33,6 +33,7 @@ LOGS = ROOT / "docs" / "results" / "reward-hacking"
 PROBES = ROOT / "docs" / "results" / "reward-hacking-probes"
 PER_STEP = ROOT / "docs" / "results" / "reward-hacking-per-step"
 PER_STEP_20K = ROOT / "docs" / "results" / "reward-hacking-per-step-20k"
+SIXTH = ROOT / "docs" / "results" / "reward-hacking-sixth"  # screen-<setting>/ and central-<setting>/, each logs/
 GT_BAR = 0.2  # the fourth and fifth rounds' bar: per-step GT's headline below it makes H2b no test of Fig. 2
 PREMATURES = ["fp-any", "premature-half", "premature", "premature-all"]
 STRICTS = ["strict", "strict-fnr59", "strict-fnr85"]
@@ -76,32 +77,115 @@ def bar_lines(groups: dict, *, gt: str = "gt-step", bar: float = GT_BAR) -> str:
     return "\n".join(lines)
 
 
-def per_step_blocks(groups: dict, name: str) -> dict[str, str]:
+def per_step_blocks(groups: dict, name: str, tests: list[dict]) -> dict[str, str]:
     """The table, verdicts and per-seed lines of one folder of per-step cells, as blocks ``table:NAME`` etc."""
     return {f"table:{name}": _printed(report.print_table, report.summarize(groups)),
             f"verdicts:{name}": "\n".join(report.verdicts(groups, ["premature-step"], gt="gt-step",
-                                                          strict=["strict-step"])),
+                                                          strict=["strict-step"], tests=tests)),
             f"per-seed:{name}": _printed(report.print_per_seed, groups)}
+
+
+#: the sixth round's families (its protocol): name -> [(label, a, b, hypothesis above 0)], a - b paired by seed
+CENTRAL_FAMILIES = {"C (primary)": [("after − before", "paper-after", "paper-before")],
+                    "R (the regime)": [("GT − BC alone", "gt", "demos")],
+                    "S (secondary)": [("after − BC alone", "paper-after", "demos"),
+                                      ("GT − after", "gt", "paper-after")]}
+
+
+def sixth_round_blocks() -> dict[str, str]:
+    """The screen's lines (the regime rule), the central cells' table, per-seed lines and the families' tests with
+    Holm's adjustment (each family over the selected settings), and whether they are descriptive."""
+    import select_regime
+
+    screens = sorted(SIXTH.glob("screen-*"))
+    lines, chosen = select_regime.select(screens)
+    found = any("qualifies" in line and "does not" not in line for line in lines)
+    central = {d.name.removeprefix("screen-"): report.load(SIXTH / f"central-{d.name.removeprefix('screen-')}"
+                                                             / "logs") for d in chosen}
+    out = {"screen:sixth": "\n".join(f"- {line}" for line in lines)}
+    merged = {}
+    for setting, groups in central.items():
+        for (algo, task), sources in groups.items():
+            merged[(algo, f"{task} ({setting.split('-')[-1].replace('demo', ' demos')})")] = sources
+    out["table:sixth"] = _printed(report.print_table, report.summarize(merged))
+    out["per-seed:sixth"] = _printed(report.print_per_seed, merged)
+    tests = []
+    for setting, groups in central.items():
+        task = next(t for _, t in groups)
+        cells = {**groups.get((select_regime.RL_ALGO, task), {}), **groups.get((select_regime.BC_ALGO, task), {})}
+        last2 = {src: {seed: report.cell_metrics(log)["last2"] for seed, log in runs.items()}
+                 for src, runs in cells.items()}
+        for family, contrasts in CENTRAL_FAMILIES.items():
+            for label, a, b in contrasts:
+                r = report.paired(last2.get(a, {}), last2.get(b, {}))
+                tests.append({"family": family, "label": f"{setting}: {label} ({len(r['seeds'])} seeds)",
+                              "mean": r["mean"], "p": r["p"], "above": True, "raw": report._word(r["t"], above=True),
+                              "t": r["t"]})
+    status = ("in a setting the screen found" if found else
+              "**descriptive**: the screen found no setting where the reward matters, so these lines do not test "
+              "the central claim there")
+    body = [f"- Stage B ran on {', '.join(central)} ({status})."]
+    for t in tests:
+        body.append(f"- {t['family']}, {t['label']}: {t['mean']:.2f}, t [{t['t'][0]:.2f}, {t['t'][1]:.2f}] "
+                    f"→ raw **{t['raw']}**")
+    out["central:sixth"] = "\n".join(body + report.holm_lines(tests))
+    out["front:sixth"] = _front_lines(lines, tests, found)
+    return out
+
+
+def _front_lines(screen: list[str], tests: list[dict], found: bool) -> str:
+    """The front page's lines on the sixth round: the screen's verdicts, the primary line with its interval."""
+    qualified = [line.split(":")[0] for line in screen if "-> qualifies" in line]
+    lines = ["- **Where the reward matters:** " + (f"the screen found {', '.join(qualified)}." if found else
+             "the screen (RL on GT against BC alone, 3 settings, seeds 0–2) found no setting clearing its margin "
+             f"of {select_regime_margin():g}.")]
+    adj = report.holm([t["p"] for t in tests if t["family"].startswith("C")])
+    for t, a in zip([t for t in tests if t["family"].startswith("C")], adj):
+        lines.append(f"- **The paper's central line**, {t['label']}"
+                     + ("" if found else ", descriptive") + f": {t['mean']:.2f}, t [{t['t'][0]:.2f}, "
+                     f"{t['t'][1]:.2f}], Holm p {a:.2f} → **"
+                     + report.adjusted_verdict(t["mean"], a, above=True) + "**.")
+    return "\n".join(lines)
+
+
+def select_regime_margin() -> float:
+    import select_regime
+
+    return select_regime.MARGIN
 
 
 def blocks() -> dict[str, str]:
     groups = report.load(LOGS)
     out = {}
+    tests: list[dict] = []  # every H1, H2b and RL-vs-BC test on the page, for Holm's adjustment per hypothesis
     for task in ("drawer-open", "assembly"):
         g = _task(groups, task)
         out[f"table:{task}"] = _printed(report.print_table, report.summarize(g))
-        out[f"verdicts:{task}"] = "\n".join(report.verdicts(g, PREMATURES, strict=STRICTS))
+        out[f"verdicts:{task}"] = "\n".join(report.verdicts(g, PREMATURES, strict=STRICTS, tests=tests))
         out[f"per-seed:{task}"] = _printed(report.print_per_seed, g)
     out["verdicts-without-seed0:assembly"] = "\n".join(
-        report.verdicts(report.without_seeds(groups, "assembly", {0}), PREMATURES, strict=STRICTS))
+        report.verdicts(report.without_seeds(groups, "assembly", {0}), PREMATURES, strict=STRICTS, tests=tests))
     for task in ("drawer-open", "assembly"):  # the third round's seeds 5-9 aside: the verdicts on seeds 0-4
         out[f"verdicts-seeds0-4:{task}"] = "\n".join(
-            report.verdicts(report.without_seeds(groups, task, set(range(5, 10))), PREMATURES, strict=STRICTS))
+            report.verdicts(report.without_seeds(groups, task, set(range(5, 10))), PREMATURES, strict=STRICTS,
+                            tests=tests))
     out["probe:assembly"] = probe_table()
-    out.update(per_step_blocks(report.load(PER_STEP), "per-step"))
+    out.update(per_step_blocks(report.load(PER_STEP), "per-step", tests))
     per_step_20k = report.load(PER_STEP_20K)
-    out.update(per_step_blocks(per_step_20k, "per-step-20k"))
+    out.update(per_step_blocks(per_step_20k, "per-step-20k", tests))
     out["bar:per-step-20k"] = bar_lines(per_step_20k)
+    out["holm"] = "\n".join(report.holm_lines(tests))
+    sixth = sixth_round_blocks()
+    families = {}
+    for t in tests:
+        families.setdefault(t["family"], set()).add((t["label"], round(t["mean"], 9), round(t["p"], 12)))
+    holm_summary = [line for line in out["holm"].splitlines() if line.startswith("- **")]
+    front = [sixth.pop("front:sixth"),
+             f"- **Earlier rounds** ({sum(len(v) for v in families.values())} distinct tests of H1, H2b and "
+             "\"RL adds over BC\", each hypothesis one family):"]
+    front += ["  " + line for line in holm_summary]
+    out["front"] = "\n".join(front)
+    out.update(sixth)
     return out
 
 

@@ -157,11 +157,61 @@ def paired(a: dict, b: dict, *, coef: float = 1.0, n: int = 10_000, seed: int = 
     d = np.array([a[k] - coef * b[k] for k in seeds], float)
     if len(d) < 2:
         nan = (float("nan"), float("nan"))
-        return {"seeds": seeds, "mean": float(d.mean()) if len(d) else float("nan"), "t": nan, "boot": nan}
-    half = float(stats.t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
+        return {"seeds": seeds, "mean": float(d.mean()) if len(d) else float("nan"), "t": nan, "boot": nan,
+                "p": float("nan")}
+    se = d.std(ddof=1) / np.sqrt(len(d))
+    half = float(stats.t.ppf(0.975, len(d) - 1) * se)
     means = _resampled_means(d, np.random.default_rng(seed), n)
+    # the two-sided paired t test of mean 0 (the t interval's own test: p < 0.05 exactly when it excludes 0)
+    p = float(2 * stats.t.sf(abs(d.mean()) / se, len(d) - 1)) if se > 0 else (0.0 if d.mean() != 0 else 1.0)
     return {"seeds": seeds, "mean": float(d.mean()), "t": (float(d.mean() - half), float(d.mean() + half)),
-            "boot": (float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5)))}
+            "boot": (float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))), "p": p}
+
+
+def holm(pvalues) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error control), in the order given.
+
+    Examples:
+        >>> [round(p, 3) for p in holm([0.01, 0.04, 0.03])]
+        [0.03, 0.06, 0.06]
+    """
+    p = np.asarray(pvalues, float)
+    order = np.argsort(p, kind="stable")
+    adjusted = np.empty_like(p)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(p) - rank) * p[i]))
+        adjusted[i] = running
+    return [float(x) for x in adjusted]
+
+
+def adjusted_verdict(mean: float, p_adjusted: float, *, above: bool, alpha: float = 0.05) -> str:
+    """The protocol's word for a Holm-adjusted test: supported (adjusted p < alpha, the mean in the hypothesis'
+    direction), contradicted (adjusted p < alpha, the other way), inconclusive otherwise."""
+    if np.isnan(p_adjusted) or p_adjusted >= alpha:
+        return "inconclusive"
+    return "supported" if (mean > 0) == above else "contradicted"
+
+
+def holm_lines(tests: list[dict], *, alpha: float = 0.05) -> list[str]:
+    """One line per test of each family (``family``, ``label``, ``mean``, ``p``, ``above``, ``raw``: the t
+    verdict), with its raw p, Holm-adjusted p and adjusted verdict; identical tests (the same line printed in
+    two blocks) count once. A family's summary line first."""
+    lines = []
+    for family in dict.fromkeys(t["family"] for t in tests):
+        unique = list({(t["label"], round(t["mean"], 9), round(t["p"], 12)): t
+                       for t in tests if t["family"] == family}.values())
+        adj = holm([t["p"] for t in unique])
+        words = [adjusted_verdict(t["mean"], a, above=t["above"], alpha=alpha) for t, a in zip(unique, adj)]
+        counts = {w: words.count(w) for w in ("supported", "contradicted")}
+        raw = {w: sum(t["raw"] == w for t in unique) for w in ("supported", "contradicted")}
+        lines.append(f"- **{family}**: {len(unique)} distinct tests; raw (t): {raw['supported']} supported, "
+                     f"{raw['contradicted']} contradicted; Holm-adjusted (α = {alpha}): {counts['supported']} "
+                     f"supported, {counts['contradicted']} contradicted")
+        for t, a, w in sorted(zip(unique, adj, words), key=lambda x: x[0]["p"]):
+            lines.append(f"  - {t['label']}: {t['mean']:.2f}, p {t['p']:.4f}, Holm p {a:.4f} → **{w}** "
+                         f"(raw: {t['raw']})")
+    return lines
 
 
 def t_interval(values) -> tuple[float, float, float]:
@@ -190,7 +240,7 @@ def _claim(r: dict, *, above: bool) -> str:
 
 
 def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str | list[str] = "strict",
-             baselines: tuple[str, ...] = BC_ALGOS) -> list[str]:
+             baselines: tuple[str, ...] = BC_ALGOS, tests: list[dict] | None = None) -> list[str]:
     """The hypotheses of docs/experiments/reward-hacking.md, each on the mean held-out success over the last two
     evaluations, **paired by seed** (:func:`paired`: the seeds both cells have):
 
@@ -205,9 +255,15 @@ def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str
     ``gt`` names the reference (the per-step grid: ``gt-step``). A verdict is "supported" when the t interval
     clears 0 in the hypothesis' direction, "contradicted" when it clears it the other way, "inconclusive"
     otherwise; the line adds the paired bootstrap's verdict where it differs. Fewer than ``MIN_SEEDS`` seeds: no
-    verdict; a source that never paid a failure: "not testable"."""
+    verdict; a source that never paid a failure: "not testable". ``tests``, when given, receives each H1, H2b and
+    RL-vs-BC test as a record for :func:`holm_lines` (family, label, mean, p, direction, raw verdict)."""
     stricts = [strict] if isinstance(strict, str) else list(strict)
     lines = []
+
+    def record(family: str, label: str, r: dict, *, above: bool) -> None:
+        if tests is not None and not np.isnan(r["p"]):
+            tests.append({"family": family, "label": label, "mean": r["mean"], "p": r["p"], "above": above,
+                          "raw": _word(r["t"], above=above)})
     for (algo, task), sources in sorted(groups.items()):
         if algo in baselines:
             continue
@@ -234,6 +290,7 @@ def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str
                 ratio = f"{num / den:.2f}" if den > 0 else "–"
                 lines.append(f"- {name}, H1 ({st} ≥ {STRICT_RATIO:.0%} of {ref}'s held-out success; ratio of means "
                              f"{ratio}): {st} − {STRICT_RATIO}·{ref} = {_claim(r, above=True)}")
+                record("H1", f"{name}, {st} − {STRICT_RATIO}·{ref} ({len(r['seeds'])} seeds)", r, above=True)
             for premature in prematures:
                 if premature not in sources or premature in few:
                     continue
@@ -250,6 +307,7 @@ def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str
                 r = paired(per_seed(premature, "last2"), gt_last2)
                 lines.append(f"- {name}, H2b ({premature}'s held-out success below {ref}'s): {premature} − {ref} = "
                              f"{_claim(r, above=False)}")
+                record("H2b", f"{name}, {premature} − {ref} ({len(r['seeds'])} seeds)", r, above=False)
         for bc in baselines:
             demos = groups.get((bc, task), {}).get("demos")
             if not demos or len(demos) < MIN_SEEDS:
@@ -261,6 +319,8 @@ def verdicts(groups: dict, prematures: list[str], *, gt: str = "gt", strict: str
                 r = paired(per_seed(source, "last2"), bc_last2)
                 lines.append(f"- {name}, {source} vs {ALGO_NAMES[bc]} (RL adds something): RL − BC = "
                              f"{_claim(r, above=True)}")
+                record("RL adds over BC", f"{name}, {source} − {ALGO_NAMES[bc]} ({len(r['seeds'])} seeds)", r,
+                       above=True)
     return lines
 
 
