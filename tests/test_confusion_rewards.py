@@ -239,3 +239,21 @@ def test_confusion_is_a_reward_source():
     confusion = env.transform[0]
     assert (confusion.kind, confusion.fn_rate, confusion.fp_rate) == ("confusion", 0.994, 0.053)
     check_env_specs(env)
+
+
+def test_the_transforms_survive_pickle():
+    """Transforms travel by pickle to env workers (a ParallelEnv's create_env_fn builds them there): the copy has
+    the same settings and, once in an env, pays the same rewards."""
+    import pickle
+
+    from torchrl_d2r.transforms import TimeFeature
+
+    for t in (ConfusionModelReward("confusion", fp_rate=0.5, fn_rate=0.5, seed=3), RewardHackingMonitor(),
+              TimeFeature(max_steps=6)):
+        copy = pickle.loads(pickle.dumps(t))
+        assert type(copy) is type(t) and repr(copy) == repr(t)
+    make = lambda t: TransformedEnv(make_env(TASK, max_steps=35, seed=0, info_keys=("grasp_success",)), t)  # noqa: E731
+    original = ConfusionModelReward("confusion", fp_rate=0.5, fn_rate=0.5, seed=3)
+    paid = [[float(ep["reward"][-1]) for ep in _scripted_episodes(make(t), 3)]
+            for t in (original, pickle.loads(pickle.dumps(original)))]
+    assert paid[0] == paid[1]

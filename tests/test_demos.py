@@ -288,3 +288,16 @@ def test_rendering_only_the_successes_writes_the_frames_of_rendering_every_attem
             assert np.array_equal(a[key], b[key]), key
     with pytest.raises(ValueError, match="render must be"):
         collect.collect_scripted_demos("metaworld/box-close", 1, "/nonexistent/x", render="never")
+
+
+def test_the_demo_buffer_survives_pickle(demo_dataset):
+    """A pickled buffer is how multi-process collectors and Ray ship it: the class is importable by name and the
+    copy samples the same data."""
+    import pickle
+
+    from torchrl_d2r.data.demo_buffer import DemoReplayBuffer
+
+    rb = load_demo_buffer(demo_dataset, progress=False, batch_size=4)
+    copy = pickle.loads(pickle.dumps(rb))
+    assert type(copy) is DemoReplayBuffer and len(copy) == len(rb)
+    assert (copy[:5]["observation"] == rb[:5]["observation"]).all()

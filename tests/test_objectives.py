@@ -844,3 +844,20 @@ def test_bfloat16_autocast_warns_on_a_cpu_without_native_bfloat16(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         update.autocast_dtype("bfloat16", "cpu")
+
+
+@pytest.mark.parametrize("make", [_ibrl, _td3, _rlpd])
+def test_losses_survive_pickle(make):
+    """A loss travels by pickle (a multi-process or Ray trainer): the copy computes the same losses."""
+    import pickle
+
+    loss = make()
+    copy = pickle.loads(pickle.dumps(loss))
+    torch.manual_seed(0)
+    a = loss(_data())
+    torch.manual_seed(0)
+    b = copy(_data())
+    assert set(a.keys()) == set(b.keys())
+    for key in a.keys():
+        if key.startswith("loss"):
+            assert torch.allclose(a[key], b[key]), key

@@ -223,9 +223,10 @@ def _reuse_run_data(args: argparse.Namespace) -> None:
 
 def _instruction(text: str | None, task: str, args: argparse.Namespace, *,
                  dataset_task: str | None = None) -> str | None:
-    """An instruction argument: ``generic`` (the paper's initial one), ``preset:NAME`` or the text itself."""
+    """An instruction argument: ``generic`` (the paper's initial one), or any spec the library's one resolver
+    reads (:func:`~torchrl_d2r.critics.presets.resolve_instruction`: ``preset:NAME``, ``run:PATH``, the text)."""
     from torchrl_d2r.critics import generic_instruction
-    from torchrl_d2r.critics.presets import PRESET_PREFIX, get_preset
+    from torchrl_d2r.critics.presets import PRESET_PREFIX, get_preset, resolve_instruction
 
     if text == "generic":
         return generic_instruction(task, real_robot=args.real_robot)
@@ -233,8 +234,7 @@ def _instruction(text: str | None, task: str, args: argparse.Namespace, *,
         p = get_preset(text)
         if dataset_task and dataset_task != p.task:
             print(f"NOTE: preset {p.name!r} was discovered for {p.task}, but these demos are {dataset_task}.")
-        return p.text
-    return text
+    return resolve_instruction(text)
 
 
 def _cmd_presets(args: argparse.Namespace) -> int:

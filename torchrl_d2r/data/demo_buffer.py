@@ -41,6 +41,10 @@ def _demo_buffer_class():
             data.pop("index", None)
             return out
 
+    # named as the module attribute that __getattr__ serves, so pickle finds the class (a buffer travels by
+    # pickle to multi-process collectors and Ray actors)
+    DemoReplayBuffer.__qualname__ = "DemoReplayBuffer"
+    DemoReplayBuffer.__module__ = __name__
     return DemoReplayBuffer
 
 

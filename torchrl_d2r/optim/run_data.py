@@ -104,8 +104,12 @@ class RunData(EpisodeSplit):
             check_only: write nothing (a resumed run checks before any work, and writes once it ran).
 
         Raises:
-            ValueError: the directory holds a run on other demos or settings (each difference named).
+            ValueError: the directory holds a run on other demos or settings (each difference named), or
+                ``run_dir`` is a file.
         """
+        if Path(run_dir).exists() and not Path(run_dir).is_dir():
+            raise ValueError(f"the run directory {str(run_dir)!r} is a file, not a directory: give a new or an "
+                             "existing run directory.")
         path = Path(run_dir) / DATA_JSON
         new = self.as_json()
         if path.is_file():
@@ -114,7 +118,7 @@ class RunData(EpisodeSplit):
             if diff:
                 raise ValueError(f"{run_dir} holds a run on other demos or settings ({path}: "
                                  + ", ".join(f"{k} {old.get(k)!r}, now {new.get(k)!r}" for k in diff)
-                                 + "); use a new --out.")
+                                 + "); use a new run directory.")
         elif not check_only:
             path.write_text(json.dumps(new, indent=2))
 

@@ -197,6 +197,13 @@ class OpenAIVLM(VLMBackend):
         import httpx
 
         self.base_url = base_url.rstrip("/")
+        try:  # a malformed address is the caller's error, named here, not an httpx traceback at the first request
+            parsed = httpx.URL(self.base_url)
+            if parsed.scheme not in ("http", "https") or not parsed.host:
+                raise httpx.InvalidURL("not an http(s) URL with a host")
+        except httpx.InvalidURL as err:
+            raise ValueError(f"OpenAIVLM: base_url {base_url!r} is not a server address ({err}); give one such as "
+                             "'http://localhost:8000/v1'.") from err
         self.api_key_env = api_key_env
         self.concurrency = int(client_setting("concurrency", concurrency))
         self.timeout = float(client_setting("timeout", timeout))
