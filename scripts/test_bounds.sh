@@ -40,7 +40,8 @@ grep -iE '^(torch|torchvision|torchrl|tensordict|lerobot|transformers|numpy)==' 
 # the tests run from a folder outside the source tree, against the installed package
 RUN="$(mktemp -d)"
 cp -r tests setup.cfg "$RUN/"
-ln -s "$ROOT/README.md" "$ROOT/docs" "$ROOT/recipes" "$ROOT/scripts" "$ROOT/benchmarks" "$RUN/"
+ln -s "$ROOT/README.md" "$ROOT/docs" "$ROOT/recipes" "$ROOT/scripts" "$ROOT/benchmarks" "$ROOT/.ci" \
+  "$ROOT/pyproject.toml" "$ROOT/requirements" "$ROOT/LICENSE" "$RUN/"
 cd "$RUN"
 "$ROOT/$VENV/bin/python" -c "import torchrl_d2r, sys; f = torchrl_d2r.__file__; print(f); \
 sys.exit('site-packages' not in f)" >&2

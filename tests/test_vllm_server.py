@@ -284,3 +284,59 @@ def test_candidates_after_the_first_reuse_the_clip_prefix_and_every_image(vllm, 
     ideal = 1 - suffix_tokens / delta.prompt_tokens
     # at most one partial block (< 32 tokens) per clip recomputed beyond the instruction and what follows it
     assert ideal - 32 * clips / delta.prompt_tokens <= delta.prefix_hit_rate <= ideal + 1e-9
+
+
+@pytest.mark.parametrize("path", ["ids", "top"])
+def test_the_label_tokens_log_probs_by_id_decide_as_in_process(vllm, d_sub, in_process, path):
+    """vLLM returns the log-probs of chosen token ids (``logprob_token_ids``): the client asks for "0" and "1" by
+    id (from the server's /tokenize), detected once and said; P("1") of every clip equals in process, on either
+    path, for this model whose digits are always in the top 20."""
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.optim import evaluate_instruction
+    from torchrl_d2r.vlm import OpenAIVLM
+
+    client = OpenAIVLM(vllm["url"], label_logprobs="auto" if path == "ids" else "top")
+    with pytest.warns(UserWarning, match="label tokens' own log-probs" if path == "ids" else "top 20"):
+        served = evaluate_instruction(VLMSuccessDetector(client), d_sub, INSTRUCTION)
+    assert client.label_path == path
+    if path == "ids":  # the request names the two label ids and asks for no top alternatives
+        query = VLMSuccessDetector(client).clip_query(d_sub.frames(d_sub.split("optimize")[0]), INSTRUCTION)
+        payload = client._score_payload(query, "ids")
+        assert len(payload["logprob_token_ids"]) == 2 and "top_logprobs" not in payload
+    local = evaluate_instruction(VLMSuccessDetector(in_process), d_sub, INSTRUCTION)
+    assert np.abs(served.p_success - local.p_success).max() <= P_TOLERANCE
+    assert served.decisions.tolist() == local.decisions.tolist()
+
+
+@pytest.fixture(scope="module")
+def plain_vllm(tmp_path_factory):
+    """A second server: the plain random tiny model at head size 64, whose digits are not among its top 20."""
+    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+
+    model = build_tiny_qwen3_vl(tmp_path_factory.mktemp("models") / "tiny-plain-64", head_dim=64)
+    port = _free_port()
+    _start(model, port)
+    yield {"url": f"http://127.0.0.1:{port}/v1", "model": model}
+    subprocess.run(["bash", str(SCRIPT), "--stop", str(port)], capture_output=True, timeout=120)
+
+
+def test_the_id_path_scores_clips_the_top_path_cannot(vllm, plain_vllm, d_sub):
+    """Where neither digit is in the top 20, the top path has no P("1"); the ids path has the in-process one."""
+    import warnings
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.vlm import OpenAIVLM, TransformersVLM
+
+    clips = d_sub.split("optimize")[:12]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        local = TransformersVLM(plain_vllm["model"], device="cpu")
+        by_id = OpenAIVLM(plain_vllm["url"], label_logprobs="ids")
+        top = OpenAIVLM(plain_vllm["url"], label_logprobs="top")
+        critic = VLMSuccessDetector(local)
+        queries = [critic.clip_query(d_sub.frames(c), INSTRUCTION) for c in clips]
+        want, got, topk = local.score(queries), by_id.score(queries), top.score(queries)
+    unscored_top = [i for i, r in enumerate(topk) if not r.scored]
+    assert unscored_top, "the plain model should miss the digits in its top 20 on some clips"
+    assert all(r.scored for r in got) and by_id.label_path == "ids"
+    assert max(abs(g.p1 - w.p1) for g, w in zip(got, want)) <= P_TOLERANCE

@@ -174,6 +174,8 @@ class LatencySlotServer:
                     outer.generate_latency = float(req.get("generate_latency", outer.generate_latency))
                     outer.reset()
                     self._json(200, {})
+                elif not self.path.rstrip("/").endswith("/chat/completions"):  # e.g. /tokenize: not served
+                    self._json(404, {"error": {"message": f"no route {self.path}"}})
                 else:
                     self._json(200, outer._answer(req))
 

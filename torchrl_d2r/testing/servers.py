@@ -60,6 +60,9 @@ class FaultServer:
 
             def do_POST(self):  # noqa: N802
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                if not self.path.endswith("/chat/completions"):  # e.g. vLLM's /tokenize: a server without it
+                    self._json(404, {"error": {"message": f"no route {self.path}"}})
+                    return
                 outer.requests.append(body)
                 outer.auth.append(self.headers.get("Authorization"))
                 kind = outer.script.pop(0) if outer.script else "ok:0.9"
@@ -131,6 +134,9 @@ class NeverAnsweringServer:
                 send_json(self, 200, {"data": [{"id": "stuck-vlm"}]})
 
             def do_POST(self):  # noqa: N802
+                if not self.path.endswith("/chat/completions"):
+                    send_json(self, 404, {"error": {"message": f"no route {self.path}"}})
+                    return
                 outer.posts += 1
                 outer.released.wait(120)
 

@@ -6,12 +6,16 @@ import math
 import os
 import threading
 import time
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend, VLMError
+
+#: how :class:`OpenAIVLM` reads the label tokens' log-probs (its ``label_logprobs``)
+LABEL_LOGPROBS = ("auto", "ids", "top")
 
 __all__ = ["OpenAIVLM", "encode_image", "query_payload_messages", "TransientError", "ENV_DEFAULTS",
            "client_setting"]
@@ -126,10 +130,15 @@ def query_payload_messages(query: Query, *, image_uuids: bool = False, encoded: 
 class OpenAIVLM(VLMBackend):
     """A VLM behind an OpenAI-compatible ``/v1/chat/completions`` endpoint (vLLM, SGLang, ...).
 
-    Scoring asks for one token at temperature 0 with ``logprobs`` / ``top_logprobs`` and reads
-    P("1") = e^lp("1") / (e^lp("0") + e^lp("1")) from the answer position — the same decision rule as the
-    in-process backend. The generated token is the greedy answer (``ScoreResult.answer``; an empty content is
-    malformed). An answer whose top logprobs hold neither digit is returned as one malformed answer
+    Scoring asks for one token at temperature 0 and reads P("1") = e^lp("1") / (e^lp("0") + e^lp("1")) from the
+    answer position — the same decision rule as the in-process backend. Where the server returns the log-probs
+    of chosen token ids (vLLM's ``logprob_token_ids``), it asks for exactly those of "0" and "1" (their ids from
+    the server's ``/tokenize``, as the in-process backend reads those two tokens): P("1") is then exact whatever
+    else the model would say (``label_path == "ids"``). Elsewhere (SGLang, other OpenAI-compatible servers) it
+    reads them from the ``top_logprobs`` alternatives (``label_path == "top"``), where a digit outside them is
+    unknown. ``label_logprobs="auto"`` detects the path once, on the first clip, and says which it took (a
+    warning, and :attr:`label_path`). The generated token is the greedy answer (``ScoreResult.answer``; an empty
+    content is malformed). An answer whose top logprobs hold neither digit is returned as one malformed answer
     (``format_ok=False``, ``p1 = nan``), for the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule` to judge.
     Requests run ``concurrency`` at a time per client, whichever threads send them: several callers sharing one
     client (parallel optimization runs, env workers) keep at most ``concurrency`` requests in flight together, so
@@ -166,7 +175,9 @@ class OpenAIVLM(VLMBackend):
         stall_limit: clips in a row that time out on every try before the server is taken as stuck (default
             ``max(concurrency, 3)``: one round of requests in flight).
         backoff: first retry delay in seconds; doubles each retry.
-        top_logprobs: how many alternatives to ask for at the answer position.
+        top_logprobs: how many alternatives to ask for at the answer position (the ``"top"`` path).
+        label_logprobs: ``"auto"`` (the label tokens' own log-probs where the server gives them, else the top
+            alternatives), ``"ids"`` (require them) or ``"top"`` (never ask).
         image_uuids: send a content hash as each image's ``uuid`` (vLLM's multimodal cache identity; servers
             that do not know the field ignore it). See ``docs/performance.md`` for checking prefix-cache hits.
 
@@ -192,6 +203,7 @@ class OpenAIVLM(VLMBackend):
         backoff: float = 0.5,
         top_logprobs: int = 20,
         image_uuids: bool = False,
+        label_logprobs: str = "auto",
     ) -> None:
         super().__init__()
         import httpx
@@ -219,6 +231,14 @@ class OpenAIVLM(VLMBackend):
         self.backoff = float(backoff)
         self.top_logprobs = int(top_logprobs)
         self.image_uuids = bool(image_uuids)
+        if label_logprobs not in LABEL_LOGPROBS:
+            raise ValueError(f"OpenAIVLM: label_logprobs must be one of {LABEL_LOGPROBS}, got {label_logprobs!r}.")
+        self.label_logprobs = label_logprobs
+        #: how P("1") is read: "ids" (the label tokens' own log-probs) or "top" (the top alternatives); None
+        #: until the first clip is scored
+        self.label_path: str | None = None
+        self._label_ids: dict[str, int] = {}
+        self._detect_lock = threading.Lock()  # the first clip decides the path; the others wait for it
         self._encoded: dict = {}  # frame hash -> data URL: each frame PNG-encoded once
         key = os.environ.get(api_key_env)
         headers = {"Authorization": f"Bearer {key}"} if key else {}
@@ -252,6 +272,65 @@ class OpenAIVLM(VLMBackend):
 
     def __repr__(self) -> str:  # no API key in here
         return f"{type(self).__name__}(base_url={self.base_url!r}, model={self.model!r})"
+
+    # ---- the answer's label tokens ---------------------------------------------------------------
+    def _tokenize_labels(self) -> dict[str, int]:
+        """``{"0": id, "1": id}`` from the server's ``/tokenize`` (vLLM's, at the server root), or ``{}`` where it
+        has none or a digit is not one token."""
+        import httpx
+
+        root = self.base_url.removesuffix("/v1")
+        ids = {}
+        for digit in "01":
+            try:
+                resp = self._client.post(f"{root}/tokenize", json={"model": self.model, "prompt": digit,
+                                                                   "add_special_tokens": False},
+                                         timeout=min(self.timeout, 10.0))
+                tokens = resp.json().get("tokens") if resp.status_code == 200 else None
+            except (httpx.HTTPError, ValueError, AttributeError):
+                return {}
+            if not isinstance(tokens, list) or len(tokens) != 1:
+                return {}
+            ids[digit] = int(tokens[0])
+        return ids
+
+    def _score_payload(self, query: Query, path: str) -> dict:
+        payload = {"model": self.model, "messages": self._messages(query), "max_tokens": 1, "temperature": 0.0,
+                   "logprobs": True}
+        if path == "ids":
+            payload["logprob_token_ids"] = [self._label_ids["0"], self._label_ids["1"]]
+        else:
+            payload["top_logprobs"] = self.top_logprobs
+        return payload
+
+    def _detect_label_path(self, query: Query) -> ScoreResult | None:
+        """Decides :attr:`label_path` on the first clip (once, under the lock); returns that clip's result when
+        the probe scored it on the ids path."""
+        with self._detect_lock:
+            if self.label_path is not None:
+                return None
+            self._label_ids = {} if self.label_logprobs == "top" else self._tokenize_labels()
+            result = None
+            if self._label_ids:
+                try:
+                    choice, _ = self._post_once(self._score_payload(query, "ids"))
+                    entries = choice["logprobs"]["content"][0]["top_logprobs"]
+                    found = {str(e.get("token", "")).strip() for e in entries}
+                    if {"0", "1"} <= found:  # the server honoured the ids: both labels came back
+                        result = self._parse_score(choice)
+                except (TransientError, VLMError, KeyError, IndexError, TypeError):
+                    result = None
+            self.label_path = "ids" if result is not None else "top"
+            if self.label_logprobs == "ids" and self.label_path != "ids":
+                raise VLMError(f"OpenAIVLM: label_logprobs='ids', but {self.base_url} does not return the log-probs "
+                               "of chosen token ids (vLLM's logprob_token_ids, with /tokenize); use 'auto' or "
+                               "'top'.")
+            warnings.warn(f"{self.name}: P(\"1\") is read from " + (
+                "the label tokens' own log-probs (exact)" if self.label_path == "ids" else
+                f"the top {self.top_logprobs} alternatives (" + ("label_logprobs='top')" if self.label_logprobs == "top"
+                                                                 else "the server gives no label-token log-probs)")),
+                stacklevel=3)
+            return result
 
     # ---- HTTP -----------------------------------------------------------------------------------
     def _served_models(self) -> list[str]:
@@ -415,16 +494,12 @@ class OpenAIVLM(VLMBackend):
                            p1_raw=p1 if "1" in lp else math.nan, answer=answer)
 
     def _score_one(self, query: Query) -> ScoreResult:
-        payload = {
-            "model": self.model,
-            "messages": self._messages(query),
-            "max_tokens": 1,
-            "temperature": 0.0,
-            "logprobs": True,
-            "top_logprobs": self.top_logprobs,
-        }
         try:
-            result = self._post(payload, self._parse_score)
+            probed = self._detect_label_path(query) if self.label_path is None else None
+            if probed is not None:
+                self._clip_done(stalled=False)
+                return probed
+            result = self._post(self._score_payload(query, self.label_path), self._parse_score)
         except TransientError as err:
             self._clip_done(stalled=isinstance(err, _TimedOut))
             return ScoreResult(p1=math.nan, error=str(err))
