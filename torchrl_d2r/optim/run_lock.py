@@ -58,7 +58,7 @@ class RunDirectoryLock:
             holder = os.read(fd, 4096).decode(errors="replace")
             os.close(fd)
             raise RunDirectoryBusy(f"{self.path.parent} is in use by {self._describe(holder)}: wait for it to "
-                                   "finish (or stop it), or give another --out.") from None
+                                   "finish (or stop it), or give another run directory.") from None
         os.ftruncate(fd, 0)
         os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime(
             "%Y-%m-%d %H:%M:%S"), "command": " ".join(sys.argv)}).encode())
