@@ -28,6 +28,11 @@ def _int_at_least(low: int):
     return parse
 
 
+def _threshold(text: str) -> float | str:
+    """``--threshold``: a number in [0, 1], or ``auto``."""
+    return "auto" if text == "auto" else _number(0.0, 1.0)(text)
+
+
 def _number(low: float | None = None, high: float | None = None, *, low_open: bool = False):
     """An argparse ``type``: a float in ``[low, high]`` (``(low, high]`` with ``low_open``; no bound where
     ``None``; never NaN)."""
@@ -289,7 +294,11 @@ def _critic(args: argparse.Namespace):
     backend = _backend(args, args.critic, shared_prefix=not args.no_shared_prefix,
                        prefix_cache_size=args.prefix_cache, vision_cache_size=args.vision_cache,
                        cache_memory_gib=args.cache_memory)
-    return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=args.threshold,
+    if args.threshold == "auto" and args.command != "evaluate":
+        raise ValueError(f"threshold='auto' is chosen by d2r evaluate on the optimization split; {args.command} "
+                         "takes a number (e.g. the threshold an evaluation chose).")
+    threshold = 0.5 if args.threshold == "auto" else args.threshold  # evaluate decides it after scoring
+    return VLMSuccessDetector(backend, real_robot=args.real_robot, threshold=threshold,
                               answer_rule=_answer_rule(args))
 
 
@@ -482,9 +491,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                                                                          progress=True,
                                                                          chunk=_clip_chunk(critic.backend))
                 report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict(),
-                                 **ev.answer_stats()}
+                                 "roc_auc": ev.auc, **ev.answer_stats()}
                 _print_confusion(f"{split:<8}", report[split]["confusion"])
-                print(f"{'':<10}malformed answers ({ev.rule.mode} rule): {ev.n_malformed} of {len(ev.clips)}")
+                print(f"{'':<10}malformed answers ({ev.rule.mode} rule): {ev.n_malformed} of {len(ev.clips)}; "
+                      f"ROC AUC of P(1) {ev.auc:.3f}")
+        if args.threshold == "auto":
+            _auto_threshold(report, scored, instruction, args.lam)
     finally:  # also when a split could not be scored: what the backend saw is the first thing to look at
         report["backend"] = _print_backend(critic.backend)
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
@@ -509,6 +521,19 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         out.write_text(json.dumps(report, indent=2))
         print(f"wrote {out}")
     return 0
+
+
+def _auto_threshold(report: dict, scored: dict, instruction: str, lam: float) -> None:
+    """``--threshold auto``: the threshold chosen on the optimization split, then every split decided with it."""
+    choice = scored[(instruction, "optimize")].choose_threshold(lam)
+    print(f"threshold auto: P(1) > {choice.tau:.4f}, chosen on the optimization split by TNR + {lam:g}·TPR "
+          f"(objective {choice.objective:.4f}; at 0.5: {report['optimize']['objective']:.4f})")
+    report["threshold"] = {"mode": "auto", "tau": choice.tau, "chosen_on": "optimize"}
+    for split in ("optimize", "test"):
+        if (instruction, split) in scored:
+            ev = scored[(instruction, split)].with_threshold(choice.tau)
+            report[split]["at_threshold"] = {"objective": ev.objective(lam), "confusion": ev.confusion.as_dict()}
+            _print_confusion(f"{split:<8} at {choice.tau:.3f}", report[split]["at_threshold"]["confusion"])
 
 
 def _evaluate_reward_models(args: argparse.Namespace) -> int:
@@ -586,7 +611,9 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
                    help="frame (default): a frame is labelled with the success of the state it shows (row t-1's "
                         "next.success); official: row t's next.success, the official code's pairing (exact "
                         "reproduction; labels the frame before a success a success)")
-    p.add_argument("--threshold", type=_number(0.0, 1.0), default=0.5, help="decision threshold on P(1)")
+    p.add_argument("--threshold", type=_threshold, default=0.5,
+                   help="decision threshold on P(1) (0.5: P(1) > P(0)); evaluate also takes 'auto': the threshold "
+                        "that maximizes the objective on the optimization split, applied to every split")
     p.add_argument("--lam", type=_number(0.0), default=0.01, help="λ of TNR + λ·TPR")
     p.add_argument("--real-robot", action="store_true",
                    help="real-robot demos: 'a robot', not 'a simulated robot', in the critic's and meta-critic's "

@@ -4,7 +4,7 @@ Racing a candidate against the incumbent is :mod:`torchrl_d2r.optim.race`; compa
 :mod:`torchrl_d2r.optim.reward_model_report`."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -13,6 +13,7 @@ from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClip, PrefixClipDataset, Split
 from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import FailureCase
+from torchrl_d2r.optim.threshold import ThresholdChoice, choose_threshold, roc_auc
 from torchrl_d2r.vlm.base import AnswerRule, VLMError
 
 __all__ = ["Evaluation", "evaluate_instruction", "fit_critic_caches", "refuse_unanswered"]
@@ -57,6 +58,29 @@ class Evaluation:
 
     def objective(self, lam: float = 0.01) -> float:
         return objective(self.confusion, lam)
+
+    @property
+    def labels(self) -> np.ndarray:
+        return np.array([c.label for c in self.clips], bool)
+
+    def choose_threshold(self, lam: float = 0.01) -> ThresholdChoice:
+        """The threshold on P("1") that maximizes this split's TNR + λ·TPR
+        (:func:`~torchrl_d2r.optim.threshold.choose_threshold`; malformed answers stay errors under ``official``)."""
+        wrong = self.malformed if self.rule.errors_count_against else None
+        return choose_threshold(self.p_success, self.labels, lam=lam, wrong=wrong)
+
+    def with_threshold(self, tau: float) -> Evaluation:
+        """These scores decided at another threshold (success where P("1") > ``tau``): no clip is scored again."""
+        decisions = (np.nan_to_num(np.asarray(self.p_success, float), nan=-np.inf) > tau) & ~np.asarray(
+            self.malformed, bool)
+        wrong = self.malformed if self.rule.errors_count_against else None
+        return replace(self, decisions=decisions,
+                       confusion=Confusion.from_decisions(decisions, self.labels, errors=wrong))
+
+    @property
+    def auc(self) -> float:
+        """The ROC AUC of P("1") against the labels (:func:`~torchrl_d2r.optim.threshold.roc_auc`)."""
+        return roc_auc(self.p_success, self.labels)
 
     @property
     def n_malformed(self) -> int:

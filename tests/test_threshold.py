@@ -1,0 +1,51 @@
+"""A threshold chosen on the demos (issue 40): the objective picks it from one scoring pass; evaluate prints it,
+the ROC AUC, and every split decided with it; deciding the same scores at that threshold equals scoring again
+with a critic set to it."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from torchrl_d2r.cli import main
+from torchrl_d2r.optim.objective import objective
+from torchrl_d2r.optim.threshold import choose_threshold, roc_auc
+
+
+def test_the_chosen_threshold_is_the_best_of_every_cut():
+    rng = np.random.default_rng(0)
+    labels = rng.random(60) < 0.4
+    scores = np.clip(0.3 * labels + rng.normal(0.4, 0.2, 60), 0, 1)
+    choice = choose_threshold(scores, labels, lam=0.01)
+    from torchrl_d2r.optim.objective import Confusion
+
+    every = [objective(Confusion.from_decisions(scores > t, labels), 0.01) for t in np.linspace(-0.01, 1.01, 400)]
+    assert choice.objective >= max(every) - 1e-12
+    assert choice.objective >= objective(Confusion.from_decisions(scores > 0.5, labels), 0.01)
+    assert choice.auc == pytest.approx(roc_auc(scores, labels)) and 0.5 < choice.auc <= 1
+
+
+def test_malformed_answers_stay_errors_at_any_threshold():
+    choice = choose_threshold([0.9, 0.1, 0.8], [True, False, False], wrong=[False, True, False])
+    assert choice.confusion.fp >= 1  # the malformed negative counts against, whatever tau
+
+
+@pytest.mark.slow
+def test_evaluate_threshold_auto(demo_dataset, tiny_vlm_path, tmp_path, capsys):
+    report = tmp_path / "auto.json"
+    common = ["evaluate", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--num-demos", "2",
+              "--num-test", "1", "--instruction", "generic", "--answer-rule", "renormalize"]
+    assert main([*common, "--threshold", "auto", "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    got = json.loads(report.read_text())
+    tau = got["threshold"]["tau"]
+    assert "threshold auto: P(1) >" in out and "ROC AUC of P(1)" in out
+    assert got["optimize"]["at_threshold"]["objective"] >= got["optimize"]["objective"]
+    fixed = tmp_path / "fixed.json"
+    assert main([*common, "--threshold", repr(tau), "--json", str(fixed)]) == 0
+    again = json.loads(fixed.read_text())
+    for split in ("optimize", "test"):  # the same scores decided at tau, or scored again by a critic set to tau
+        assert again[split]["confusion"] == got[split]["at_threshold"]["confusion"]
+    assert main(["optimize", "--demos", str(demo_dataset), "--critic", "never-loaded", "--meta", "preset-edits",
+                 "--threshold", "auto", "--out", str(tmp_path / "o")]) == 2

@@ -1,0 +1,80 @@
+"""A decision threshold chosen on the demos, and the ROC AUC of an instruction's P("1").
+
+The critic decides "success" where P("1") > threshold; the default, 0.5, is P("1") > P("0") — greedy decoding.
+Since P("1") does not change with the threshold, the paper's objective TNR + λ·TPR can pick one on the
+optimization split from a single scoring pass: :func:`choose_threshold`. Malformed answers stay errors under the
+official rule whatever the threshold (``wrong``), as in :class:`~torchrl_d2r.optim.objective.Confusion`.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from torchrl_d2r.optim.objective import Confusion, objective
+
+__all__ = ["ThresholdChoice", "choose_threshold", "roc_auc"]
+
+
+def roc_auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
+    """The area under the ROC curve of ``scores`` against ``labels`` (ties count one half); ``nan`` without both
+    classes or where a score is ``nan``.
+
+    Examples:
+        >>> roc_auc([0.9, 0.8, 0.3, 0.1], [True, False, True, False])
+        0.75
+        >>> roc_auc([0.5, 0.5], [True, False])
+        0.5
+    """
+    s, y = np.asarray(scores, float), np.asarray(labels, bool)
+    if np.isnan(s).any() or y.all() or not y.any():
+        return float("nan")
+    pos, neg = s[y], s[~y]
+    greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return float(greater / (len(pos) * len(neg)))
+
+
+@dataclass(frozen=True)
+class ThresholdChoice:
+    """The chosen threshold ``tau`` (decide success where P("1") > tau), its ``objective`` and ``confusion`` on
+    the clips it was chosen on, and their ``auc``."""
+
+    tau: float
+    objective: float
+    confusion: Confusion
+    auc: float
+
+
+def choose_threshold(scores: Sequence[float], labels: Sequence[bool], *, lam: float = 0.01,
+                     wrong: Sequence[bool] | None = None) -> ThresholdChoice:
+    """The threshold that maximizes TNR + λ·TPR of ``P("1") > tau`` on these clips; among equal objectives the
+    one nearest 0.5 (the default rule), so a threshold moves only where it helps.
+
+    Args:
+        scores: P("1") per clip (``nan`` where unknown: such a clip is never "success").
+        labels: the clips' labels.
+
+    Keyword Args:
+        lam: the objective's λ.
+        wrong: clips counted as errors whatever the threshold (malformed answers under the official rule).
+
+    Examples:
+        >>> c = choose_threshold([0.9, 0.7, 0.6, 0.2], [True, True, False, False])
+        >>> round(c.tau, 2), c.confusion.tnr, c.confusion.tpr
+        (0.65, 1.0, 1.0)
+    """
+    s, y = np.asarray(scores, float), np.asarray(labels, bool)
+    errors = None if wrong is None else np.asarray(wrong, bool)
+    known = np.unique(s[~np.isnan(s)])
+    # every distinct decision set: below the lowest score, between neighbours, at the top (nothing is success)
+    cuts = np.concatenate([[known[0] - 1e-6] if len(known) else [0.5], (known[:-1] + known[1:]) / 2,
+                           [known[-1]] if len(known) else []])
+    best = None
+    for tau in sorted(set(cuts.tolist()) | {0.5}, key=lambda t: abs(t - 0.5)):
+        conf = Confusion.from_decisions(np.nan_to_num(s, nan=-np.inf) > tau, y, errors=errors)
+        value = objective(conf, lam)
+        if best is None or value > best[1] + 1e-12:
+            best = (tau, value, conf)
+    tau, value, conf = best
+    return ThresholdChoice(float(tau), float(value), conf, roc_auc(s, y))
