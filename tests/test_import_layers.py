@@ -33,6 +33,7 @@ ALLOWED: dict[str, set[str]] = {
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
     "rl": {"critics", "data", "envs", "extras", "frame_indices", "transforms", "vlm"},
     "rl_report": set(),  # an RL run's page, from its log files alone
+    "lerobot_plugin": {"critics", "vlm"},  # the "demo2reward" LeRobot reward-model type
     "cli": {"critics", "data", "optim", "rl_report", "vlm"},
 }
 
