@@ -309,8 +309,8 @@ def test_the_regime_rule_needs_the_margin_and_every_seed(tmp_path):
             (logs / f"{name}.json").write_text((RESULTS_DIR / "reward-hacking" / f"{name}.json").read_text())
     _, seeds, diffs = select_regime.screen_difference(logs)
     assert seeds == [0, 1, 2] and np.mean(diffs) >= select_regime.MARGIN and min(diffs) < 0
-    lines, chosen = select_regime.select([logs.parent])
-    assert "does not qualify" in lines[0] and "descriptive" in lines[-1] and chosen == [logs.parent]
+    lines, chosen, found = select_regime.select([logs.parent])
+    assert "does not qualify" in lines[0] and "descriptive" in lines[-1] and chosen == [logs.parent] and not found
 
 
 def _lost_successes(folder: Path, *, cells: str = "drawer-open") -> tuple[int, int]:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import report_reward_hacking as report  # noqa: E402
+import select_regime  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGE = ROOT / "docs" / "experiments" / "reward-hacking.md"
@@ -95,11 +96,8 @@ CENTRAL_FAMILIES = {"C (primary)": [("after − before", "paper-after", "paper-b
 def sixth_round_blocks() -> dict[str, str]:
     """The screen's lines (the regime rule), the central cells' table, per-seed lines and the families' tests with
     Holm's adjustment (each family over the selected settings), and whether they are descriptive."""
-    import select_regime
-
     screens = sorted(SIXTH.glob("screen-*"))
-    lines, chosen = select_regime.select(screens)
-    found = any("qualifies" in line and "does not" not in line for line in lines)
+    lines, chosen, found = select_regime.select(screens)
     central = {d.name.removeprefix("screen-"): report.load(SIXTH / f"central-{d.name.removeprefix('screen-')}"
                                                              / "logs") for d in chosen}
     out = {"screen:sixth": "\n".join(f"- {line}" for line in lines)}
@@ -135,10 +133,10 @@ def sixth_round_blocks() -> dict[str, str]:
 
 def _front_lines(screen: list[str], tests: list[dict], found: bool) -> str:
     """The front page's lines on the sixth round: the screen's verdicts, the primary line with its interval."""
-    qualified = [line.split(":")[0] for line in screen if "-> qualifies" in line]
+    qualified = [line.split(":")[0] for line in screen if "-> qualifies" in line]  # the rule's own lines
     lines = ["- **Where the reward matters:** " + (f"the screen found {', '.join(qualified)}." if found else
              "the screen (RL on GT against BC alone, 3 settings, seeds 0–2) found no setting clearing its margin "
-             f"of {select_regime_margin():g}.")]
+             f"of {select_regime.MARGIN:g}.")]
     adj = report.holm([t["p"] for t in tests if t["family"].startswith("C")])
     for t, a in zip([t for t in tests if t["family"].startswith("C")], adj):
         lines.append(f"- **The paper's central line**, {t['label']}"
@@ -147,11 +145,6 @@ def _front_lines(screen: list[str], tests: list[dict], found: bool) -> str:
                      + report.adjusted_verdict(t["mean"], a, above=True) + "**.")
     return "\n".join(lines)
 
-
-def select_regime_margin() -> float:
-    import select_regime
-
-    return select_regime.MARGIN
 
 
 def blocks() -> dict[str, str]:

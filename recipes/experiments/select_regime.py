@@ -40,8 +40,9 @@ def screen_difference(logs_dir: Path) -> tuple[str, list[int], list[float]]:
     return task, seeds, [cell_metrics(rl[s])["last2"] - cell_metrics(bc[s])["last2"] for s in seeds]
 
 
-def select(dirs: list[Path], *, max_selected: int = 2, margin: float = MARGIN) -> tuple[list[str], list[Path]]:
-    """Report lines and the selected settings' folders (see the module's docstring)."""
+def select(dirs: list[Path], *, max_selected: int = 2,
+           margin: float = MARGIN) -> tuple[list[str], list[Path], bool]:
+    """Report lines, the selected settings' folders, and whether they qualified (see the module's docstring)."""
     lines, scored = [], []
     for d in dirs:
         task, seeds, diffs = screen_difference(d / "logs")
@@ -54,11 +55,12 @@ def select(dirs: list[Path], *, max_selected: int = 2, margin: float = MARGIN) -
             scored.append((mean, ok, d))
     ranked = sorted(scored, key=lambda t: -t[0])  # stable: ties keep the order given
     chosen = [d for mean, ok, d in ranked if ok][:max_selected]
-    if not chosen and ranked:
+    found = bool(chosen)
+    if not found and ranked:
         chosen = [ranked[0][2]]
         lines.append(f"no setting reached the margin: stage B runs on {chosen[0].name} (largest difference), "
                      "its lines descriptive")
-    return lines, chosen
+    return lines, chosen, found
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("dirs", nargs="+", type=Path, help="stage A output folders (each with logs/)")
     parser.add_argument("--max", type=int, default=2, help="settings stage B runs on")
     args = parser.parse_args(argv)
-    lines, chosen = select(args.dirs, max_selected=args.max)
+    lines, chosen, _ = select(args.dirs, max_selected=args.max)
     print("\n".join(lines))
     for d in chosen:
         print(f"SELECTED {d}")
