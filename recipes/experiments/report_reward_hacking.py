@@ -30,7 +30,8 @@ ALGO_NAMES = {"ibrl": "IBRL", "bc_ibrl": "BC alone (IBRL's BC policy)",
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "premature-half": "tab:red",
           "fp-any": "tab:olive",
           "strict": "tab:purple", "gt-step": "tab:cyan", "premature-half-step": "tab:brown", "strict-step": "tab:pink",
-          "premature-all": "darkred", "strict-fnr59": "mediumorchid", "strict-fnr85": "indigo"}
+          "premature-all": "darkred", "strict-fnr59": "mediumorchid", "strict-fnr85": "indigo",
+          "paper-after": "tab:purple", "paper-before": "tab:red"}
 BC_ALGOS = ("bc_ibrl", "bc_rlpd_actor")  # the reward-free baselines (source "demos")
 STRICT_RATIO = 0.8  # H1: strict reaches at least this fraction of GT's success
 MIN_SEEDS = 3  # fewer seeds per group: no verdict (a bootstrap over 1-2 seeds has no spread worth the name)
