@@ -345,3 +345,22 @@ def test_the_front_page_is_short_and_its_numbers_are_generated():
     # verdict words are the protocol's: no bold "shown"
     bold = re.findall(r"\*\*(.+?)\*\*", PAGE_TEXT, flags=re.S)
     assert not [b for b in bold if re.search(r"\bshown\b", b)]
+
+
+def test_the_sixth_rounds_prose_holds_in_the_logs():
+    """The counts the sixth round's 'what ran' and the summary state: 38 cells at the protocol's commit, 18 in
+    the screen and 20 in stage B, two without a machine record; the summary's family sizes and the five raw
+    'RL below BC' lines are the multiplicity block's."""
+    sixth = RESULTS_DIR / "reward-hacking-sixth"
+    logs = [json.loads(p.read_text()) for p in sorted(sixth.glob("*/logs/*.json"))]
+    screen = list(sixth.glob("screen-*/logs/*.json"))
+    assert (len(logs), len(screen)) == (38, 18) and len({log["commit"] for log in logs}) == 1
+    assert logs[0]["commit"].startswith("578c70e")  # the protocol's commit, not dirty
+    assert sorted(log["cell"] for log in logs if "machine" not in log) == [
+        "rlpd_td3_bc1_stick-pull_gt_s9", "rlpd_td3_bc1_stick-pull_paper-after_s8"]
+    assert "38 cells (18 in the screen, 20 in stage\nB)" in PAGE_TEXT
+    holm = PAGE_TEXT.split("<!-- begin holm -->")[1].split("<!-- end holm -->")[0]
+    assert "**H1**: 16 distinct tests" in holm and "**H2b**: 13 distinct tests" in holm
+    assert "raw (t): 0 supported, 5 contradicted" in holm
+    assert "the raw t\n  intervals of five lines" in PAGE_TEXT and "over the 13 H2b tests" in PAGE_TEXT
+    assert "over the 16 H1 tests" in PAGE_TEXT
