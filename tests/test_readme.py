@@ -49,15 +49,12 @@ def test_every_shell_command_of_the_readme_is_run_by_ci():
 
 
 @pytest.mark.slow
-def test_the_python_example_runs_as_written(tmp_path):
-    """The README's example, verbatim, with D2R_CRITIC naming the tiny in-format model (random weights)."""
+def test_the_python_example_runs_as_written(tmp_path, tiny_vlm_path):
+    """The README's example, verbatim, with D2R_CRITIC naming the tiny model (`d2r tiny-vlm`, random weights)."""
     (example,) = _blocks("python")
-    d2r = str(Path(sys.executable).parent / "d2r")
-    subprocess.run([d2r, "tiny-vlm", "--out", str(tmp_path / "tiny"), "--in-format"], check=True,
-                   capture_output=True)
-    env = {**os.environ, "D2R_CRITIC": str(tmp_path / "tiny"), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "D2R_CRITIC": str(tiny_vlm_path), "OMP_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", example], cwd=tmp_path, env=env, capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     lines = [line for line in out.stdout.splitlines() if line.startswith("tensor(")]
-    assert len(lines) == 2 and all(line.count("tensor(") == 2 for line in lines), out.stdout  # 2 batches: VLM, GT
+    assert len(lines) == 1 and lines[0].count("tensor(") == 2, out.stdout  # one batch: the VLM's rewards, GT
