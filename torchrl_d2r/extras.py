@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-__all__ = ["EXTRAS", "MissingExtraError", "require"]
+__all__ = ["EXTRAS", "MissingExtraError", "is_missing", "require"]
 
 #: top-level module -> the extra that installs it
 EXTRAS: dict[str, str] = {"metaworld": "metaworld", "mujoco": "metaworld", "robosuite": "robomimic",
@@ -19,6 +19,11 @@ EXTRAS: dict[str, str] = {"metaworld": "metaworld", "mujoco": "metaworld", "robo
 
 class MissingExtraError(ImportError):
     """An optional dependency is not installed; the message names the extra that installs it."""
+
+
+def is_missing(err: ModuleNotFoundError, top: str) -> bool:
+    """Whether ``err`` says the package ``top`` itself is not installed (not something it imports)."""
+    return (err.name or "").split(".")[0] == top
 
 
 def require(module: str, *, what: str) -> ModuleType:
@@ -41,7 +46,7 @@ def require(module: str, *, what: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ModuleNotFoundError as err:
-        if (err.name or "").split(".")[0] != top:  # something the module imports is missing: not ours to rename
+        if not is_missing(err, top):  # something the module imports is missing: not ours to rename
             raise
         extra = EXTRAS.get(top)
         fix = f'pip install "torchrl_d2r[{extra}]"' if extra else f"pip install {top}"

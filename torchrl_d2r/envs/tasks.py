@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from torchrl_d2r.extras import is_missing
+
 __all__ = [
     "TaskInfo",
     "METAWORLD_INSTRUCTIONS",
@@ -70,7 +72,7 @@ def _metaworld_scenes() -> list[str]:
     try:
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS
     except ModuleNotFoundError as err:
-        if (err.name or "").split(".")[0] != "metaworld":
+        if not is_missing(err, "metaworld"):
             raise
         return sorted(f"{name}-v3" for name in METAWORLD_INSTRUCTIONS)
     return sorted(ALL_V3_ENVIRONMENTS)

@@ -61,21 +61,25 @@ class Evaluation:
 
     @property
     def labels(self) -> np.ndarray:
+        """``bool`` per clip: its D_sub label."""
         return np.array([c.label for c in self.clips], bool)
+
+    @property
+    def _errors(self) -> np.ndarray | None:
+        """The clips counted as errors whatever the decision: malformed answers under ``official``."""
+        return self.malformed if self.rule.errors_count_against else None
 
     def choose_threshold(self, lam: float = 0.01) -> ThresholdChoice:
         """The threshold on P("1") that maximizes this split's TNR + λ·TPR
         (:func:`~torchrl_d2r.optim.threshold.choose_threshold`; malformed answers stay errors under ``official``)."""
-        wrong = self.malformed if self.rule.errors_count_against else None
-        return choose_threshold(self.p_success, self.labels, lam=lam, wrong=wrong)
+        return choose_threshold(self.p_success, self.labels, lam=lam, wrong=self._errors)
 
     def with_threshold(self, tau: float) -> Evaluation:
         """These scores decided at another threshold (success where P("1") > ``tau``): no clip is scored again."""
         decisions = (np.nan_to_num(np.asarray(self.p_success, float), nan=-np.inf) > tau) & ~np.asarray(
             self.malformed, bool)
-        wrong = self.malformed if self.rule.errors_count_against else None
         return replace(self, decisions=decisions,
-                       confusion=Confusion.from_decisions(decisions, self.labels, errors=wrong))
+                       confusion=Confusion.from_decisions(decisions, self.labels, errors=self._errors))
 
     @property
     def auc(self) -> float:
@@ -95,13 +99,12 @@ class Evaluation:
     def counted_decisions(self) -> np.ndarray:
         """The decisions the confusion matrix counts: under ``official`` a malformed answer is wrong for both
         classes (1 on a negative clip, 0 on a positive one); under ``renormalize`` the critic's decision."""
-        labels = np.array([c.label for c in self.clips], bool)
-        return _counted(self.decisions, self.malformed, labels, self.rule)
+        return _counted(self.decisions, self.malformed, self.labels, self.rule)
 
     def failure_indices(self) -> list[int]:
         """Clips the critic got wrong (malformed answers included under ``official``): false negatives first, then
         false positives (as the official code)."""
-        labels = np.array([c.label for c in self.clips], bool)
+        labels = self.labels
         d = self.counted_decisions()
         fn = np.flatnonzero(labels & ~d)
         fp = np.flatnonzero(~labels & d)

@@ -43,10 +43,15 @@ def reads_reply_format(model_dir: str | Path) -> bool:
     return (Path(model_dir) / REPLY_FORMAT_FILE).is_file()
 
 
+def query_texts(query) -> list[str]:
+    """A :class:`~torchrl_d2r.vlm.base.Query`'s texts: its system prompt and the text items of its message."""
+    return [query.system, *(c for c in query.content if isinstance(c, str))]
+
+
 def asks_for_reply_format(query) -> bool:
     """Whether a :class:`~torchrl_d2r.vlm.base.Query`'s text asks for a ``Final Instruction:`` line (the
     meta-critic's prompt does; the critic's does not)."""
-    return any("Final Instruction:" in t for t in (query.system, *(c for c in query.content if isinstance(c, str))))
+    return any("Final Instruction:" in t for t in query_texts(query))
 
 
 def reply_candidates(texts: Sequence[str], *, min_words: int = 4, max_words: int = 40) -> list[str]:

@@ -11,7 +11,8 @@ import numpy as np
 import torch
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend
-from torchrl_d2r.vlm.reply_format import MetaReplyFormat, asks_for_reply_format, reads_reply_format, reply_pools
+from torchrl_d2r.vlm.reply_format import (MetaReplyFormat, asks_for_reply_format, query_texts, reads_reply_format,
+                                          reply_pools)
 from torchrl_d2r.vlm.tiny import is_random_weight_model
 
 if TYPE_CHECKING:
@@ -310,10 +311,9 @@ class TransformersVLM(VLMBackend):
         return out
 
     def _reply_format(self, query: Query, inputs, sampling: SamplingParams) -> MetaReplyFormat:
-        texts = [query.system, *(c for c in query.content if isinstance(c, str))]
         eos = self.model.generation_config.eos_token_id
-        return MetaReplyFormat(self.tokenizer, *reply_pools(texts), prompt_length=inputs["input_ids"].shape[1],
-                               max_new_tokens=sampling.max_new_tokens,
+        return MetaReplyFormat(self.tokenizer, *reply_pools(query_texts(query)),
+                               prompt_length=inputs["input_ids"].shape[1], max_new_tokens=sampling.max_new_tokens,
                                eos_token_id=eos[0] if isinstance(eos, (list, tuple)) else eos)
 
     def close(self) -> None:
