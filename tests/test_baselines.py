@@ -167,6 +167,10 @@ def test_registry_names_every_model_and_rejects_unknown_ones():
             with pytest.raises(ValueError, match="s3d_files"):
                 make_reward_model(name, None, instruction="x", demo=_clip(12))
             continue
+        if name == "topreward":  # it reads log-likelihoods in process: tests/test_topreward.py, on the tiny model
+            with pytest.raises(ValueError, match="in this process"):
+                make_reward_model(name, backend, instruction="x")
+            continue
         model = make_reward_model(name, backend, instruction="x", demo=_clip(12))
         assert callable(model) and model.instruction == "x"
     with pytest.raises(ValueError, match="needs a demonstration"):

@@ -169,7 +169,7 @@ def test_a_config_that_does_not_say_what_it_reads_is_refused_when_defined():
     assert (Child.text, Child.demos, Child.needs_backend) == ("instruction", "one", False)
 
 
-def test_repr_of_every_registered_model_and_its_transform(dummy_registered):
+def test_repr_of_every_registered_model_and_its_transform(dummy_registered, tiny_vlm):
     from torchrl_d2r.testing.doubles import LastFrameBrightnessBackend
 
     from torchrl_d2r.critics.roboclip import RoboCLIPRewardModel
@@ -184,7 +184,8 @@ def test_repr_of_every_registered_model_and_its_transform(dummy_registered):
                                         num_frames=8, size=32)
         else:
             cfg = reward_model_config(name)
-            backend = LastFrameBrightnessBackend() if cfg.needs_backend else None
+            # TOPReward reads log-likelihoods in process: the tiny Qwen3-VL
+            backend = (tiny_vlm if name == "topreward" else LastFrameBrightnessBackend()) if cfg.needs_backend else None
             model = cfg.build(backend=backend, instruction="open the drawer", demo=demo, demos=[demo])
         assert repr(model)
         text = repr(VLMRewardTransform(model))

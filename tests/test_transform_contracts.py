@@ -268,7 +268,7 @@ def test_parallel_workers_seeded_with_set_seed_draw_differently():
 
 # ---- repr for every reward model ---------------------------------------------------------------
 
-def test_repr_for_every_reward_model():
+def test_repr_for_every_reward_model(tiny_vlm):
     from torchrl_d2r.critics.registry import REWARD_MODELS, make_reward_model
     from torchrl_d2r.critics.roboclip import RoboCLIPRewardModel
     from torchrl_d2r.critics.s3d import S3D
@@ -279,8 +279,9 @@ def test_repr_for_every_reward_model():
             torch.manual_seed(0)
             model = RoboCLIPRewardModel(S3D(np.array(["close", "the", "box"])), target_text="close the box",
                                         num_frames=8, size=32)
-        else:
-            model = make_reward_model(name, LastFrameBrightnessBackend(), instruction="push the mug", demo=demo)
+        else:  # TOPReward reads log-likelihoods in process: the tiny Qwen3-VL
+            backend = tiny_vlm if name == "topreward" else LastFrameBrightnessBackend()
+            model = make_reward_model(name, backend, instruction="push the mug", demo=demo)
         text = repr(VLMRewardTransform(model))
         assert text.startswith(f"VLMRewardTransform(critic={type(model).__name__}"), text
         backend = getattr(model, "backend", None)

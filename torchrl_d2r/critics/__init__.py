@@ -2,7 +2,8 @@
 
 The baselines: :class:`ICLSuccessDetector` (a demonstration in context), :class:`GVLRewardModel` (completion
 percentages of shuffled frames), :class:`RoboRewardModel` (a 1-5 progress score) and :class:`RoboCLIPRewardModel`
-(S3D video-text similarity). :data:`REWARD_MODELS` names them all, ablations included, and
+(S3D video-text similarity), and :class:`TOPRewardCritic` (LeRobot's TOPReward: P("True") after the task
+statement). :data:`REWARD_MODELS` names them all, ablations included, and
 :func:`make_reward_model` builds one by name (``d2r evaluate --reward-model``, the recipes' ``reward.model``).
 """
 from __future__ import annotations
@@ -19,6 +20,7 @@ from torchrl_d2r.critics.registry import (REWARD_MODELS, RewardModelConfig, get_
 from torchrl_d2r.critics.roboclip import RoboCLIPRewardModel
 from torchrl_d2r.critics.roboreward import RoboRewardModel
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
+from torchrl_d2r.critics.topreward import TOPRewardCritic
 
 __all__ = [
     "RewardModelConfig",
@@ -32,6 +34,7 @@ __all__ = [
     "RewardModel",
     "RoboCLIPRewardModel",
     "RoboRewardModel",
+    "TOPRewardCritic",
     "VLMSuccessDetector",
     "critic_system_prompt",
     "critic_user_prompt",

@@ -41,6 +41,7 @@ BUILTIN_MODULES = (
     "torchrl_d2r.critics.gvl",
     "torchrl_d2r.critics.roboreward",
     "torchrl_d2r.critics.roboclip",
+    "torchrl_d2r.critics.topreward",
 )
 
 
