@@ -46,7 +46,8 @@ def _logs(run_dir, *, backend: bool = True) -> dict[str, str]:
     out["best.json"] = (run_dir / "best.json").read_text()
     if not backend:
         best = json.loads(out["best.json"])
-        assert set(best.pop("backend")) == {"malformed", "retries", "unscored", "queries_scored", "cache_hits"}
+        assert set(best.pop("backend")) == {"malformed", "retries", "unscored", "queries_scored", "cache_hits",
+                                           "label_path"}
         out["best.json"] = json.dumps(best, indent=2)
     return out
 

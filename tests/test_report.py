@@ -66,7 +66,10 @@ def test_the_page_in_a_browser_shows_exactly_the_misjudged_clips(tmp_path):
         total, loaded = driver.execute_script(
             "const im = Array.from(document.images);"
             "return [im.length, im.filter(i => i.complete && i.naturalWidth > 0).length];")
-        assert total > 20 and loaded == total  # every image loads (frames, the step plot)
+        assert total > 20 and loaded == total  # every image loads (frames, the step plot, the ROC plot)
+        roc = driver.execute_script("const i = document.querySelector(\"img[alt^='ROC']\"); "
+                                    "return i && [i.naturalWidth, i.naturalHeight];")
+        assert roc and roc[0] > 800 and roc[1] > 2 * 400  # two splits: a row each
         cards = driver.execute_script(
             "return Array.from(document.querySelectorAll('.card')).map(c => [c.dataset.which, c.dataset.split, "
             "c.dataset.kind, c.dataset.clip]);")

@@ -339,3 +339,18 @@ def test_a_server_that_stops_after_answering_is_named_as_stopped_or_crashed(faul
     with pytest.raises(TransientError) as err:
         never_answered._post({"messages": []}, lambda choice: choice)
     assert "Connect" in str(err.value) and "stopped or crashed" not in str(err.value)
+
+
+def test_a_constrained_answer_needs_the_label_ids_and_says_so(faults):
+    """``constrain_answer=True`` on a server without /tokenize (no label ids to allow): one clear error, no request
+    sent with a guessed id; unconstrained, the same server scores on the top path and the CLI reports that path."""
+    from torchrl_d2r.vlm.base import backend_counters
+
+    srv, vlm = faults(["ok:0.7"], constrain_answer=True)
+    with pytest.raises(VLMError, match="constrain_answer=True needs the label tokens' ids"):
+        vlm.score([_query()])
+    assert srv.requests == []
+    srv, free = faults(["ok:0.7"])
+    with pytest.warns(UserWarning, match="top 20 alternatives"):
+        assert free.score([_query()])[0].p1 == pytest.approx(0.7)
+    assert "allowed_token_ids" not in srv.requests[0] and backend_counters(free)["label_path"] == "top"

@@ -49,3 +49,20 @@ def test_evaluate_threshold_auto(demo_dataset, tiny_vlm_path, tmp_path, capsys):
         assert again[split]["confusion"] == got[split]["at_threshold"]["confusion"]
     assert main(["optimize", "--demos", str(demo_dataset), "--critic", "never-loaded", "--meta", "preset-edits",
                  "--threshold", "auto", "--out", str(tmp_path / "o")]) == 2
+
+
+def test_the_roc_curve_runs_corner_to_corner_and_its_area_is_the_auc():
+    from torchrl_d2r.optim.threshold import roc_auc, roc_curve
+
+    rng = np.random.default_rng(3)
+    labels = rng.random(60) < 0.4
+    scores = np.round(np.where(labels, 0.6, 0.4) + rng.normal(0, 0.25, 60), 1)  # rounded: ties across classes
+    fpr, tpr = roc_curve(scores, labels)
+    assert (fpr[0], tpr[0], fpr[-1], tpr[-1]) == (0.0, 0.0, 1.0, 1.0)
+    assert (np.diff(fpr) >= 0).all() and (np.diff(tpr) >= 0).all()
+    assert np.trapezoid(tpr, fpr) == pytest.approx(roc_auc(scores, labels), abs=1e-12)
+    unscored = scores.copy()
+    unscored[0] = np.nan  # ranks below every score: the curve still ends at (1, 1)
+    assert roc_curve(unscored, labels)[0][-1] == 1.0
+    with pytest.raises(ValueError, match="both classes"):
+        roc_curve([0.2, 0.3], [True, True])

@@ -340,3 +340,29 @@ def test_the_id_path_scores_clips_the_top_path_cannot(vllm, plain_vllm, d_sub):
     assert unscored_top, "the plain model should miss the digits in its top 20 on some clips"
     assert all(r.scored for r in got) and by_id.label_path == "ids"
     assert max(abs(g.p1 - w.p1) for g, w in zip(got, want)) <= P_TOLERANCE
+
+
+def test_a_constrained_answer_is_always_a_digit_with_p1_unchanged(vllm, plain_vllm, d_sub):
+    """``constrain_answer=True`` (vLLM's ``allowed_token_ids``): on the plain model, whose greedy answer is some
+    other token, every served answer becomes "0" or "1" — the larger of the two — and P("1") stays the in-process
+    one; unconstrained, those clips are malformed."""
+    import warnings
+
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.vlm import AnswerRule, OpenAIVLM, TransformersVLM
+
+    clips = d_sub.split("optimize")[:12]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        local = TransformersVLM(plain_vllm["model"], device="cpu")
+        free = OpenAIVLM(plain_vllm["url"], label_logprobs="ids")
+        constrained = OpenAIVLM(plain_vllm["url"], label_logprobs="ids", constrain_answer=True)
+        queries = [VLMSuccessDetector(local).clip_query(d_sub.frames(c), INSTRUCTION) for c in clips]
+        want, loose, got = local.score(queries), free.score(queries), constrained.score(queries)
+    assert any(r.answer not in ("0", "1") for r in loose), "the plain model should answer other tokens"
+    assert [r.answer for r in got] == ["1" if w.p1 > 0.5 else "0" for w in want]
+    rule = AnswerRule()  # the official rule: nothing malformed once the answer is constrained
+    assert any(rule.malformed(r) for r in loose) and not any(rule.malformed(r) for r in got)
+    assert max(abs(g.p1 - w.p1) for g, w in zip(got, want)) <= P_TOLERANCE
+    assert constrained._score_payload(queries[0], "ids")["allowed_token_ids"] == \
+        [constrained._label_ids["0"], constrained._label_ids["1"]]

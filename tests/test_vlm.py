@@ -84,6 +84,20 @@ def test_p1_is_the_answer_position_softmax_over_0_and_1(tiny_vlm):
     assert tiny_vlm.generate([q], SamplingParams(max_new_tokens=1))[0] == want_text
 
 
+def test_the_digits_have_one_spelling_each_in_the_tokenizer(tiny_vlm):
+    """The labels are exactly the tokens of "0" and "1" (both backends read those): no other vocabulary entry
+    decodes to a digit, and a space before one is a token of its own (Qwen splits digits from the text around
+    them), so no second spelling of a label exists to add."""
+    tok = tiny_vlm.tokenizer
+    vocab = tok.get_vocab()
+    for digit, token_id in zip("01", tiny_vlm._answer_ids):
+        spellings = [i for t, i in vocab.items() if tok.convert_tokens_to_string([t]).strip() == digit]
+        assert spellings == [token_id]
+        spaced = tok.encode(" " + digit, add_special_tokens=False)
+        assert len(spaced) == 2 and spaced[-1] == token_id
+    assert tiny_vlm.label_path == "logits"
+
+
 def test_batched_equals_one_by_one_with_clips_of_different_lengths(tiny_vlm):
     queries = [_query(n, f"Instruction: task {i} " * (1 + i)) for i, n in enumerate([5, 2, 3, 5, 1])]
     batched = tiny_vlm.score(queries)

@@ -270,7 +270,8 @@ def _backend(args: argparse.Namespace, spec: str, **in_process):
 
     if _is_url(spec):
         return make_backend(spec, timeout=args.timeout, generate_timeout=args.generate_timeout,
-                            retries=args.retries, concurrency=args.concurrency, deadline=args.deadline)
+                            retries=args.retries, concurrency=args.concurrency, deadline=args.deadline,
+                            label_logprobs=args.label_logprobs, constrain_answer=args.constrain_answer)
     return make_backend(spec, **in_process)
 
 
@@ -315,8 +316,14 @@ def _print_backend(backend) -> dict:
     c = backend_counters(backend)
     print(f"critic backend: {c['malformed']} answers other than \"0\"/\"1\" (before the answer rule), "
           f"{c['retries']} retries, {c['unscored']} unscored, "
-          f"{c['queries_scored']} scored, {c['cache_hits']} from the score cache")
+          f"{c['queries_scored']} scored, {c['cache_hits']} from the score cache"
+          + (f"; P(\"1\") read from {LABEL_PATHS.get(c['label_path'], c['label_path'])}" if c["label_path"] else ""))
     return c
+
+
+#: what :attr:`~torchrl_d2r.vlm.VLMBackend.label_path` means, as printed
+LABEL_PATHS = {"logits": "the answer's logits (in process)", "ids": "the label tokens' own log-probs (server)",
+               "top": "the server's top alternatives (a digit outside them is unscored)"}
 
 
 def _clip_chunk(backend) -> int:
@@ -642,6 +649,12 @@ def _add_dsub_args(p: argparse.ArgumentParser) -> None:
                    help="requests in flight at once (default 8, or $D2R_CONCURRENCY)")
     g.add_argument("--deadline", type=_number(0.0), default=None, metavar="SECONDS",
                    help="seconds all requests together may take; 0 = none (default none, or $D2R_DEADLINE)")
+    g.add_argument("--label-logprobs", choices=("auto", "ids", "top"), default="auto",
+                   help="how the critic's P(\"1\") is read: the label tokens' own log-probs where the server gives "
+                        "them (vLLM; auto, the default), required (ids), or the top 20 alternatives (top)")
+    g.add_argument("--constrain-answer", action="store_true",
+                   help="allow only \"0\"/\"1\" as the critic's answer (vLLM's allowed_token_ids): no served answer "
+                        "is malformed; P(\"1\") is unchanged (docs/vllm.md)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -37,6 +37,7 @@ class Evaluation:
         malformed: ``bool`` per clip: the answer is malformed under ``rule``.
         mass: p("0") + p("1") per clip under the full next-token distribution (``nan`` where unknown).
         rule: the critic's :class:`~torchrl_d2r.vlm.base.AnswerRule`.
+        threshold: the threshold on P("1") the decisions were taken at (the critic's; :meth:`with_threshold`'s).
     """
 
     instruction: str
@@ -49,6 +50,7 @@ class Evaluation:
     malformed: np.ndarray | None = None
     mass: np.ndarray | None = None
     rule: AnswerRule = field(default_factory=AnswerRule)
+    threshold: float = 0.5
 
     def __post_init__(self) -> None:
         if self.malformed is None:
@@ -78,7 +80,7 @@ class Evaluation:
         """These scores decided at another threshold (success where P("1") > ``tau``): no clip is scored again."""
         decisions = (np.nan_to_num(np.asarray(self.p_success, float), nan=-np.inf) > tau) & ~np.asarray(
             self.malformed, bool)
-        return replace(self, decisions=decisions,
+        return replace(self, decisions=decisions, threshold=float(tau),
                        confusion=Confusion.from_decisions(decisions, self.labels, errors=self._errors))
 
     @property
@@ -256,4 +258,5 @@ def evaluate_instruction(
     return Evaluation(instruction, split, clips, np.concatenate(p), decisions, answers,
                       Confusion.from_decisions(decisions, labels, errors=malformed if rule.errors_count_against
                                                else None),
-                      malformed=malformed, mass=np.asarray(mass, np.float32), rule=rule)
+                      malformed=malformed, mass=np.asarray(mass, np.float32), rule=rule,
+                      threshold=float(getattr(critic, "threshold", 0.5)))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_objective_curves", "plot_confusions", "plot_demo_decisions", "write_run_plots"]
+__all__ = ["plot_objective_curves", "plot_confusions", "plot_demo_decisions", "plot_clip_scores", "write_run_plots"]
 
 SPLIT_NAMES = {"optimize": "optimization split", "test": "held-out test split"}
 
@@ -168,6 +168,62 @@ def plot_demo_decisions(labels, p_before, p_after, out: str | Path, threshold: f
         split: the split the demo belongs to, in the title.
     """
     return _save(demo_decisions_figure(labels, p_before, p_after, threshold, demo=demo, split=split), out)
+
+
+def clip_scores_figure(splits: dict[str, dict[str, list[dict]]], *, threshold: float = 0.5):
+    """The figure of :func:`plot_clip_scores`."""
+    from torchrl_d2r.optim.threshold import roc_auc, roc_curve
+
+    plt = _plt()
+    rows = [s for s in splits if any(splits[s].values())]
+    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 3.6 * len(rows)), squeeze=False)
+    rng = np.random.default_rng(0)  # the strip plot's jitter only
+    for (roc, strip), split in zip(axes, rows):
+        names = [w for w in ("initial", "best") if splits[split].get(w)]
+        for k, which in enumerate(names):
+            recs = splits[split][which]
+            p = np.array([np.nan if r["p1"] is None else r["p1"] for r in recs], float)
+            y = np.array([r["label"] for r in recs], bool)
+            color = ("tab:gray", "tab:green")[k]
+            if y.any() and not y.all():
+                fpr, tpr = roc_curve(p, y)
+                auc = roc_auc(np.nan_to_num(p, nan=-1.0), y)
+                roc.plot(fpr, tpr, color=color, lw=1.6, label=f"{which} (AUC {auc:.3f})")
+                decided = p > threshold  # unscored (nan) clips are "no success"
+                roc.plot(decided[~y].mean(), decided[y].mean(), "o", color=color, ms=6)
+            for label in (False, True):
+                sel = y == label
+                x = 2 * k + int(label) + rng.uniform(-0.18, 0.18, sel.sum())
+                strip.plot(x, np.nan_to_num(p[sel], nan=-0.05), ".", color=("tab:blue", "tab:red")[label],
+                           alpha=0.6, ms=4)
+        roc.plot([0, 1], [0, 1], color="tab:gray", lw=0.6, ls=":")
+        roc.set_xlabel("FPR")
+        roc.set_ylabel("TPR")
+        roc.set_title(f"{SPLIT_NAMES.get(split, split)}: ROC of P(\"1\"), ● at the threshold {threshold:g}",
+                      fontsize=9)
+        roc.legend(fontsize=8, loc="lower right")
+        strip.axhline(threshold, color="tab:gray", lw=0.8, ls="--")
+        strip.set_xticks(range(2 * len(names)),
+                         [f"{w}\n{lab}" for w in names for lab in ("not yet", "success")], fontsize=8)
+        strip.set_ylim(-0.1, 1.05)
+        strip.set_ylabel('P("1") per clip')
+        strip.set_title(f"{SPLIT_NAMES.get(split, split)}: P(\"1\") by label (- - threshold; unscored at -0.05)",
+                        fontsize=9)
+    return fig
+
+
+def plot_clip_scores(splits: dict[str, dict[str, list[dict]]], out: str | Path, *, threshold: float = 0.5) -> Path:
+    """The ROC curve of P("1") and every clip's P("1") against its label, per split, for the initial and the best
+    instruction (a run's ``clip_scores.json`` ``splits``).
+
+    Args:
+        splits: ``{split: {"initial" | "best": [clip record with "p1" and "label"]}}``.
+        out: the PNG to write.
+
+    Keyword Args:
+        threshold: the decision threshold (its point on each curve, its line on the strips).
+    """
+    return _save(clip_scores_figure(splits, threshold=threshold), out)
 
 
 def write_run_plots(optimizer, result) -> list[Path]:

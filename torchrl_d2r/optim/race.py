@@ -275,4 +275,4 @@ def race_instruction(
                                  wrong_clips=wrong.tolist())
     return Evaluation(instruction, incumbent.split, clips, p.astype(np.float32), d, answers,
                       Confusion.from_decisions(d, labels, errors=bad if rule.errors_count_against else None),
-                      malformed=bad, mass=mass.astype(np.float32), rule=rule)
+                      malformed=bad, mass=mass.astype(np.float32), rule=rule, threshold=incumbent.threshold)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_d2r.critics.best_json import BEST_JSON, read_best
+from torchrl_d2r.optim.plots import plot_clip_scores
 from torchrl_d2r.optim.run_data import RunData
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 
@@ -77,7 +78,8 @@ def write_clip_scores(run_dir: str | Path, d_sub, evaluations: dict[str, dict], 
     frames_dir = run_dir / FRAMES_DIR
     frames_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    out: dict = {"instructions": {}, "splits": {}}
+    out: dict = {"instructions": {}, "splits": {}, "threshold": next(
+        float(ev.threshold) for by_split in evaluations.values() for ev in by_split.values())}
     shown: dict[tuple[int, int], object] = {}
     for which, by_split in evaluations.items():
         out["instructions"][which] = next(iter(by_split.values())).instruction
@@ -331,6 +333,12 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
                      + _confusion_table("best, held-out set", best.get("test_confusion")))
         parts.append(f"<p><b>Best instruction:</b> {html.escape(best['instruction'])}</p>")
     if scores is not None and finished:
+        threshold = float(scores.get("threshold", 0.5))  # runs from before it was recorded decided at 0.5
+        png = plot_clip_scores(scores["splits"], files / "clip_scores.png", threshold=threshold)
+        parts.append("<h2>ROC and P(\"1\") per clip</h2>"
+                     f"<img src='{os.path.relpath(png, out.parent)}' alt='ROC curves and P(1) per clip' width='900'>"
+                     f"<p>Per split, the ROC curve of P(\"1\") for the initial and the best instruction (the dot: "
+                     f"the decision at the threshold {threshold:g}) and every clip's P(\"1\") by its label.</p>")
         frames_rel = os.path.relpath(run_dir / FRAMES_DIR, out.parent)
         parts.append("<h2>What the critic gets wrong</h2><p>Each card: the frames the critic saw (the clip's last "
                      "frame on the right), its answer and P(\"1\"), the ground truth, and the demo and frame. "

@@ -14,7 +14,7 @@ import numpy as np
 
 from torchrl_d2r.optim.objective import Confusion, objective
 
-__all__ = ["ThresholdChoice", "choose_threshold", "roc_auc"]
+__all__ = ["roc_curve", "ThresholdChoice", "choose_threshold", "roc_auc"]
 
 
 def roc_auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
@@ -33,6 +33,26 @@ def roc_auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
     pos, neg = s[y], s[~y]
     greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
     return float(greater / (len(pos) * len(neg)))
+
+
+def roc_curve(scores: Sequence[float], labels: Sequence[bool]) -> tuple[np.ndarray, np.ndarray]:
+    """The ROC curve of ``scores`` against ``labels``: ``(FPR, TPR)`` at every distinct threshold, from (0, 0)
+    (nothing above it) to (1, 1); tied scores move both rates at once, so the trapezoids under it sum to
+    :func:`roc_auc`. ``nan`` scores (unscored clips) rank below every score.
+
+    Examples:
+        >>> fpr, tpr = roc_curve([0.9, 0.8, 0.3, 0.1], [True, False, True, False])
+        >>> fpr.tolist(), tpr.tolist()
+        ([0.0, 0.0, 0.5, 0.5, 1.0], [0.0, 0.5, 0.5, 1.0, 1.0])
+    """
+    s, y = np.nan_to_num(np.asarray(scores, float), nan=-np.inf), np.asarray(labels, bool)
+    if y.all() or not y.any():
+        raise ValueError("roc_curve: the labels need both classes.")
+    order = np.argsort(-s, kind="stable")
+    s, y = s[order], y[order]
+    last_of_tie = np.r_[s[1:] != s[:-1], True]
+    tp, fp = np.cumsum(y)[last_of_tie], np.cumsum(~y)[last_of_tie]
+    return np.r_[0.0, fp / (~y).sum()], np.r_[0.0, tp / y.sum()]
 
 
 @dataclass(frozen=True)

@@ -301,6 +301,10 @@ class VLMBackend(abc.ABC):
     """
 
     concurrent_calls: bool = False
+    #: how P("1") is read: ``"logits"`` (the next-token logits, in process), ``"ids"`` / ``"top"`` (a server's
+    #: label-token log-probs or its top alternatives, decided on the first clip); ``None`` for a backend that
+    #: reads no logits (test doubles) or a server before its first clip
+    label_path: str | None = None
 
     def __init__(self) -> None:
         self.stats = BackendStats()
@@ -440,23 +444,25 @@ class VLMBackend(abc.ABC):
         """Releases what the backend holds (connections, model)."""
 
 
-def backend_counters(backend: VLMBackend) -> dict[str, float]:
+def backend_counters(backend: VLMBackend) -> dict[str, float | str | None]:
     """What a run reports about its critic backend: malformed answers, retries, unscored queries, queries scored
     and score-cache hits, summed through wrappers (a :class:`~torchrl_d2r.vlm.CachedVLM` counts hits itself and
-    its wrapped backend counts what it scored).
+    its wrapped backend counts what it scored), and how P("1") was read (:attr:`VLMBackend.label_path`, the
+    first one a backend or a wrapped one names).
 
     Args:
         backend: the backend (or a wrapper holding it in ``.backend``).
 
     Examples:
         >>> backend_counters(vlm)  # doctest: +SKIP
-        {'malformed': 3, 'retries': 0, 'unscored': 0, 'queries_scored': 300, 'cache_hits': 0}
+        {'malformed': 3, 'retries': 0, 'unscored': 0, 'queries_scored': 300, 'cache_hits': 0, 'label_path': 'logits'}
     """
-    out = {"malformed": 0, "retries": 0, "unscored": 0, "queries_scored": 0, "cache_hits": 0}
-    seen = set()
+    out: dict = {"malformed": 0, "retries": 0, "unscored": 0, "queries_scored": 0, "cache_hits": 0}
+    label_path, seen = None, set()
     while isinstance(backend, VLMBackend) and id(backend) not in seen:
         seen.add(id(backend))
         for k in out:
             out[k] += getattr(backend.stats, k)
+        label_path = label_path or backend.label_path
         backend = getattr(backend, "backend", None)
-    return out
+    return {**out, "label_path": label_path}

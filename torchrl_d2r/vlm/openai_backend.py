@@ -178,6 +178,12 @@ class OpenAIVLM(VLMBackend):
         top_logprobs: how many alternatives to ask for at the answer position (the ``"top"`` path).
         label_logprobs: ``"auto"`` (the label tokens' own log-probs where the server gives them, else the top
             alternatives), ``"ids"`` (require them) or ``"top"`` (never ask).
+        constrain_answer: opt-in: the scoring request allows only the two label tokens (vLLM's
+            ``allowed_token_ids``, ids from ``/tokenize``), so the greedy answer is always "0" or "1" — the larger
+            of P("0"), P("1") — and no served answer is malformed. P("1") is unchanged (vLLM's log-probs are the
+            model's, before the restriction). Off by default: the official rule counts an answer other than
+            "0"/"1" as an error, and a constrained server would hide those (``docs/vllm.md``, "Which path
+            decides").
         image_uuids: send a content hash as each image's ``uuid`` (vLLM's multimodal cache identity; servers
             that do not know the field ignore it). See ``docs/performance.md`` for checking prefix-cache hits.
 
@@ -204,6 +210,7 @@ class OpenAIVLM(VLMBackend):
         top_logprobs: int = 20,
         image_uuids: bool = False,
         label_logprobs: str = "auto",
+        constrain_answer: bool = False,
     ) -> None:
         super().__init__()
         import httpx
@@ -234,6 +241,7 @@ class OpenAIVLM(VLMBackend):
         if label_logprobs not in LABEL_LOGPROBS:
             raise ValueError(f"OpenAIVLM: label_logprobs must be one of {LABEL_LOGPROBS}, got {label_logprobs!r}.")
         self.label_logprobs = label_logprobs
+        self.constrain_answer = bool(constrain_answer)
         #: how P("1") is read: "ids" (the label tokens' own log-probs) or "top" (the top alternatives); None
         #: until the first clip is scored
         self.label_path: str | None = None
@@ -301,6 +309,8 @@ class OpenAIVLM(VLMBackend):
             payload["logprob_token_ids"] = [self._label_ids["0"], self._label_ids["1"]]
         else:
             payload["top_logprobs"] = self.top_logprobs
+        if self.constrain_answer:
+            payload["allowed_token_ids"] = [self._label_ids["0"], self._label_ids["1"]]
         return payload
 
     def _detect_label_path(self, query: Query) -> ScoreResult | None:
@@ -309,9 +319,14 @@ class OpenAIVLM(VLMBackend):
         with self._detect_lock:
             if self.label_path is not None:
                 return None
-            self._label_ids = {} if self.label_logprobs == "top" else self._tokenize_labels()
+            wants_ids = self.label_logprobs != "top" or self.constrain_answer
+            self._label_ids = self._tokenize_labels() if wants_ids else {}
+            if self.constrain_answer and not self._label_ids:
+                raise VLMError(f"OpenAIVLM: constrain_answer=True needs the label tokens' ids from the server's "
+                               f"/tokenize and its allowed_token_ids (vLLM); {self.base_url} gives no ids. Use "
+                               "constrain_answer=False.")
             result = None
-            if self._label_ids:
+            if self._label_ids and self.label_logprobs != "top":
                 try:
                     choice, _ = self._post_once(self._score_payload(query, "ids"))
                     entries = choice["logprobs"]["content"][0]["top_logprobs"]
@@ -328,7 +343,8 @@ class OpenAIVLM(VLMBackend):
             warnings.warn(f"{self.name}: P(\"1\") is read from " + (
                 "the label tokens' own log-probs (exact)" if self.label_path == "ids" else
                 f"the top {self.top_logprobs} alternatives (" + ("label_logprobs='top')" if self.label_logprobs == "top"
-                                                                 else "the server gives no label-token log-probs)")),
+                                                                 else "the server gives no label-token log-probs)"))
+                + ("; answers constrained to \"0\"/\"1\" (constrain_answer=True)" if self.constrain_answer else ""),
                 stacklevel=3)
             return result
 

@@ -84,6 +84,8 @@ class TransformersVLM(VLMBackend):
         >>> vlm = TransformersVLM(build_tiny_qwen3_vl("/tmp/tiny-vlm"))  # doctest: +SKIP
     """
 
+    label_path = "logits"  # P("1") from the next-token logits of "0" and "1"
+
     def __init__(
         self,
         model: str | Path,
