@@ -94,6 +94,31 @@ def test_reward_exactly_at_episode_ends_and_gt_untouched():
     env.close()
 
 
+def test_a_threshold_on_the_transform_decides_as_the_same_threshold_on_the_critic():
+    """``threshold=τ`` on the transform: the rewards and decisions of a critic built with ``threshold=τ``, the shared
+    critic left at its own; a threshold that is not a probability is refused."""
+    rollouts = {}
+    for name, critic, kw in (("transform", _critic(), {"threshold": 0.2}),
+                             ("critic", VLMSuccessDetector(LastFrameBrightnessBackend(), instruction="push the mug",
+                                                           image_size=32, threshold=0.2), {}),
+                             ("default", _critic(), {})):
+        env = TransformedEnv(make_pixel_env(T), VLMRewardTransform(critic, **kw))
+        torch.manual_seed(0)  # the same random actions, so the same frames, in each rollout
+        td = env.rollout(3 * T, break_when_any_done=False)
+        rollouts[name] = (td["next", "reward"].squeeze(-1), td["next", "vlm_success"].squeeze(-1),
+                          td["next", "vlm_p_success"].squeeze(-1))
+        if name == "transform":
+            assert critic.threshold == 0.5 and "threshold=0.2" in repr(env.transform)
+        env.close()
+    for got, want in zip(rollouts["transform"], rollouts["critic"]):
+        assert torch.equal(got, want)
+    p = rollouts["default"][2]
+    assert ((p > 0.2) & (p <= 0.5)).any()  # some episode is decided differently at 0.2 than at 0.5
+    assert not torch.equal(rollouts["transform"][0], rollouts["default"][0])
+    with pytest.raises(ValueError, match=r"threshold is a probability"):
+        VLMRewardTransform(_critic(), threshold=1.5)
+
+
 def test_envs_finishing_together_are_scored_in_one_backend_call():
     backend = LastFrameBrightnessBackend()
     env = TransformedEnv(SerialEnv(3, [functools.partial(make_pixel_env, T, s) for s in range(3)]),

@@ -61,6 +61,9 @@ class VLMRewardTransform(EpisodeState, Transform):
         p_success_key, success_key, scored_key: the extra outputs.
         malformed_key: where a malformed answer is flagged (``bool``).
         on_unscored: ``"raise"`` or ``"mark"``.
+        threshold: decide success where P("1") > ``threshold`` instead of at the critic's own threshold (a binary
+            critic's reward is that decision; e.g. the one ``d2r evaluate --threshold auto`` chose on the demos).
+            The critic is not changed: other transforms sharing it keep its threshold.
         score_in_env: ``False`` leaves the scoring to the replay-buffer path (:meth:`forward`): in an env the
             transform then never calls the critic and marks every episode end unscored (``nan`` reward,
             ``scored_key`` False), for :class:`~torchrl_d2r.rl.collectors.EpisodeLabelingCollector` to label the
@@ -87,6 +90,7 @@ class VLMRewardTransform(EpisodeState, Transform):
         malformed_key: NestedKey = "vlm_malformed",
         on_unscored: Literal["raise", "mark"] = "raise",
         score_in_env: bool = True,
+        threshold: float | None = None,
     ) -> None:
         in_keys = list(in_keys) if in_keys is not None else ["critic_pixels"]
         out_keys = list(out_keys) if out_keys is not None else ["reward"]
@@ -110,6 +114,9 @@ class VLMRewardTransform(EpisodeState, Transform):
         self.malformed_key = malformed_key
         self.on_unscored = on_unscored
         self.score_in_env = bool(score_in_env)
+        if threshold is not None and not 0.0 <= float(threshold) <= 1.0:
+            raise ValueError(f"{type(self).__name__}: threshold is a probability P(\"1\"), in [0, 1]; got {threshold}.")
+        self.threshold = None if threshold is None else float(threshold)
         self._episode_frames: list[list[np.ndarray]] = []
         self.counters = {"calls": 0, "clips_scored": 0, "episodes_scored": 0, "unscored": 0, "malformed": 0,
                          "seconds": 0.0}
@@ -161,12 +168,17 @@ class VLMRewardTransform(EpisodeState, Transform):
                     f"nan rewards flagged by {self.scored_key!r} instead."
                 )
         low = float(getattr(self.critic, "reward_range", (0.0, 1.0))[0])
-        reward = out.reward.float().clone()  # the decision for binary critics, the value for continuous ones
+        decision = out.decision
+        if self.threshold is not None:  # the critic's scores, decided at this transform's threshold
+            decision = (torch.nan_to_num(out.p_success, nan=-1.0) > self.threshold) & out.scored & ~malformed
+        binary = getattr(self.critic, "binary", True)
+        # the decision for binary critics, the value for continuous ones
+        reward = decision.float() if binary and self.threshold is not None else out.reward.float().clone()
         reward[malformed] = low  # a malformed answer is "no success" (the official rule; the decision is 0 too)
         reward[~answered] = float("nan")
         p = out.p_success.clone()
         p[malformed & torch.isnan(p)] = 0.0  # no P("1") in the answer: no success
-        return reward, p, out.decision & out.scored & ~malformed, answered, malformed
+        return reward, p, decision & out.scored & ~malformed, answered, malformed
 
     def _write(self, td: TensorDictBase, reward, p, success, scored, malformed) -> TensorDictBase:
         shape = (*td.batch_size, 1)
@@ -265,4 +277,5 @@ class VLMRewardTransform(EpisodeState, Transform):
         backend = getattr(self.critic, "backend", None)  # None for a model without a VLM (RoboCLIP)
         backend = f", backend={backend.name!r}" if backend is not None else ""
         return (f"{type(self).__name__}(critic={type(self.critic).__name__}{backend}, in_keys={self.in_keys}, "
-                f"out_keys={self.out_keys}, mode={self.mode!r})")
+                f"out_keys={self.out_keys}, mode={self.mode!r}"
+                + ("" if self.threshold is None else f", threshold={self.threshold:g}") + ")")
