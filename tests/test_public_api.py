@@ -80,3 +80,27 @@ def test_best_json_is_named_in_one_place():
             if isinstance(node, ast.Constant) and node.value == "best.json":
                 spelled.append(str(path.relative_to(root)))
     assert spelled == ["torchrl_d2r/critics/best_json.py"], spelled
+
+
+def test_every_docstring_cross_reference_names_something_that_exists():
+    """``:class:`~torchrl_d2r.x.Y``` and its kin, in every module of the package, resolve by import and getattr (a
+    moved or renamed object leaves no reference to a name that is gone)."""
+    import re
+
+    role = re.compile(r":(?:class|func|meth|attr|data|mod|exc):`~?(torchrl_d2r(?:\.\w+)+)`")
+    broken = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for ref in sorted(set(role.findall(path.read_text()))):
+            parts = ref.split(".")
+            for cut in range(len(parts), 0, -1):  # the longest importable module prefix, then attributes
+                try:
+                    obj = importlib.import_module(".".join(parts[:cut]))
+                except ImportError:
+                    continue
+                try:
+                    for name in parts[cut:]:
+                        obj = getattr(obj, name)
+                except AttributeError:
+                    broken.append(f"{ref} ({path.relative_to(PACKAGE.parent)})")
+                break
+    assert not broken, "docstring references to names that do not exist: " + ", ".join(broken)

@@ -1,5 +1,5 @@
 """Reward models compared on D_sub: confusion at each model's threshold and ROC AUC of its score (the paper's
-baselines table; ``d2r evaluate --compare``)."""
+baselines table; ``d2r evaluate --reward-model``)."""
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -266,7 +266,7 @@ class BackendStats:
         prefill_tokens: prompt tokens run through the language model for scoring (in-process backend).
         vision_images: images run through the vision encoder for scoring (in-process backend).
         prefix_hits: clips whose cached image prefix was reused instead of recomputed.
-        cache_hits: scores answered from a :class:`~torchrl_d2r.vlm.ScoreCache` without the model.
+        cache_hits: scores answered from a :class:`~torchrl_d2r.vlm.CachedVLM` without the model.
         seconds: wall time spent inside the backend.
     """
 

@@ -38,7 +38,7 @@ def make_answers_in_format(model_dir: str | Path, queries: Sequence[Sequence], *
         model_dir: a folder written by :func:`build_tiny_qwen3_vl` (rewritten in place).
         queries: groups of :class:`~torchrl_d2r.vlm.base.Query`, one group per instruction, the same clips in the
             same order in every group; P("1") is centred on the first group (the critic's
-            :func:`~torchrl_d2r.critics.build_in_format_tiny_model` builds them from its prompts).
+            :func:`~torchrl_d2r.critics.tiny_in_format.build_in_format_tiny_model` builds them from its prompts).
 
     Keyword Args:
         spread: the standard deviation of the logit gap over the calibration prompts.
