@@ -59,7 +59,7 @@ def _worker(demos: str, stage: str, storage: str) -> dict:
     else:
         from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorStorage
 
-        from torchrl_d2r.data.transitions import demo_transitions, transition_keys
+        from torchrl_d2r.rl.transitions import demo_transitions, transition_keys
 
         start, cpu = time.perf_counter(), time.process_time()
         data = demo_transitions(demos, transition_keys(True, n_steps=3), pixels=True, n_steps=3)

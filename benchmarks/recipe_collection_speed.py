@@ -92,7 +92,7 @@ def main() -> None:
     for name, fps in rows:
         print(f"{name:<62}{fps:>10.1f}{fps / rows[0][1]:>8.3f}")
 
-    from torchrl_d2r.data.transitions import to_training_data, transition_keys
+    from torchrl_d2r.rl.transitions import to_training_data, transition_keys
 
     keys = transition_keys(False, n_steps=cfg.optim.n_steps)
     env = make_environment(cfg)

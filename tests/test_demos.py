@@ -84,7 +84,7 @@ def test_demo_buffer_holds_ted_transitions(demo_dataset, demo_episodes):
     assert len(rb) == 3 * T
     from torchrl.data.datasets import LeRobotExperienceReplay
 
-    from torchrl_d2r.data.demo_buffer import DemoReplayBuffer
+    from torchrl_d2r.data.demo_replay_buffer import DemoReplayBuffer
 
     assert isinstance(rb, DemoReplayBuffer) and isinstance(rb, LeRobotExperienceReplay)
     torch.manual_seed(0)
@@ -232,7 +232,7 @@ def test_demo_actions_are_the_executed_ones(demo_dataset, demo_episodes):
 def test_out_of_range_demo_actions_are_refused(demo_dataset):
     from torchrl.data import Bounded
 
-    from torchrl_d2r.data.transitions import check_demo_actions, demo_transitions, transition_keys
+    from torchrl_d2r.rl.transitions import check_demo_actions, demo_transitions, transition_keys
 
     spec = Bounded(-torch.ones(4), torch.ones(4))
     data = demo_transitions(demo_dataset, transition_keys(False), pixels=False, action_spec=spec)
@@ -247,7 +247,7 @@ def test_out_of_range_demo_actions_are_refused(demo_dataset):
 def test_demo_transitions_reward_timing(demo_dataset):
     """Episode-end demos pay 1 at their last (successful) step only; per-step demos pay the success flag at
     every step, as a per-step reward source pays the online episodes."""
-    from torchrl_d2r.data.transitions import demo_transitions, transition_keys
+    from torchrl_d2r.rl.transitions import demo_transitions, transition_keys
 
     keys = transition_keys(False) + [("next", "success")]
     end = demo_transitions(demo_dataset, keys, pixels=False)
@@ -295,7 +295,7 @@ def test_the_demo_buffer_survives_pickle(demo_dataset):
     copy samples the same data."""
     import pickle
 
-    from torchrl_d2r.data.demo_buffer import DemoReplayBuffer
+    from torchrl_d2r.data.demo_replay_buffer import DemoReplayBuffer
 
     rb = load_demo_buffer(demo_dataset, progress=False, batch_size=4)
     copy = pickle.loads(pickle.dumps(rb))

@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "critics": {"vlm", "frame_indices"},
     "envs": {"extras", "frame_indices"},
     "transforms": {"critics", "vlm"},
-    "data": {"envs", "extras", "frame_indices", "transforms"},
+    "data": {"envs", "extras", "frame_indices"},
     "testing": {"vlm", "critics", "data", "envs", "transforms"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "vlm"},
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
@@ -139,17 +139,18 @@ def test_the_edges_of_the_old_cycle_are_gone(edge):
 
 
 def test_reading_demos_imports_no_vlm():
-    """``import torchrl_d2r.data`` loads the data layer and the light transforms it needs (the reward timings,
-    the time feature), not the VLM backends, the reward models or the optimizer."""
+    """``import torchrl_d2r.data`` loads the data layer alone: not the transforms, the VLM backends, the reward
+    models or the optimizer (demos are read and written without them)."""
     import subprocess
     import sys
 
     code = ("import sys, torchrl_d2r.data; print(' '.join(sorted(k for k in sys.modules "
             "if k.startswith('torchrl_d2r'))))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    heavy = [m for m in loaded if m.split(".")[1:2] and m.split(".")[1] in ("vlm", "critics", "optim", "objectives")]
-    assert heavy == [] and "torchrl_d2r.transforms.vlm_reward" not in loaded, loaded
-    assert len(loaded) <= 15, loaded  # the package, data (9), frame_indices, extras, transforms and 2 light ones
+    heavy = [m for m in loaded if m.split(".")[1:2] and m.split(".")[1] in ("vlm", "critics", "optim", "objectives",
+                                                                             "transforms", "rl")]
+    assert heavy == [], loaded
+    assert len(loaded) <= 12, loaded  # the package, data (its modules), frame_indices, extras
 
 
 def module_edges(package: Path = PACKAGE) -> dict[str, set[str]]:

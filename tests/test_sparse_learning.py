@@ -19,7 +19,7 @@ from torchrl.objectives import BCLoss, SoftUpdate
 
 from torchrl_d2r.objectives import (EnsembleTD3Loss, IBRLActor, IBRLLoss, make_deterministic_actor,
                                     make_ensemble_qvalue)
-from torchrl_d2r.data.transitions import to_training_data, transition_keys
+from torchrl_d2r.rl.transitions import to_training_data, transition_keys
 from torchrl_d2r.objectives import optimize_step
 from torchrl_d2r.rl.rollouts import evaluate_policy
 from torchrl_d2r.testing import SparseReachEnv, scripted_policy

@@ -47,7 +47,7 @@ def test_time_feature_errors_name_the_fix():
 
 
 def test_recipe_demos_get_the_time_feature(demo_dataset):
-    from torchrl_d2r.data.transitions import demo_transitions, transition_keys
+    from torchrl_d2r.rl.transitions import demo_transitions, transition_keys
 
     keys = transition_keys(False, n_steps=3)
     plain = demo_transitions(demo_dataset, keys, pixels=False, n_steps=3)

@@ -5,7 +5,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_d2r.data.transitions import to_training_data, transition_keys
+from torchrl_d2r.rl.transitions import to_training_data, transition_keys
 
 
 def _episodes(lengths, reward_at_end=1.0):

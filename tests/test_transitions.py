@@ -9,7 +9,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.transforms import MultiStepTransform
 
 from test_training_data import _episodes
-from torchrl_d2r.data.transitions import to_training_data, transition_keys
+from torchrl_d2r.rl.transitions import to_training_data, transition_keys
 
 N, GAMMA = 3, 0.9
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_d2r.data.transitions import demo_transitions, to_training_data, transition_keys
+from torchrl_d2r.rl.transitions import demo_transitions, to_training_data, transition_keys
 from torchrl_d2r.rl.reward_sources import make_reward_env, reward_monitor, reward_timing, reward_transform
 from torchrl_d2r.transforms import RewardHackingMonitor, TimeFeature
 

@@ -56,7 +56,7 @@ def load_agent(run: Path):
 @torch.no_grad()
 def probe(run: Path) -> list[dict[str, float]]:
     """Per third of each demo's time: action gap, Q(s, a_demo), Q(s, π(s)) (means over demos and heads)."""
-    from torchrl_d2r.data.transitions import demo_transitions, transition_keys
+    from torchrl_d2r.rl.transitions import demo_transitions, transition_keys
 
     cfg, env, actor, qnet = load_agent(run)
     demos = demo_transitions(cfg.demos.path, transition_keys(cfg.env.pixels), pixels=cfg.env.pixels,

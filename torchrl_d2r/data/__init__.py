@@ -1,5 +1,5 @@
-"""Demonstrations: LeRobot v3 datasets, TorchRL demo buffers, the prefix-clip dataset D_sub, and episodes as
-the learners' (n-step) transitions."""
+"""Demonstrations: LeRobot v3 datasets (recorded, converted, read), TorchRL demo buffers and the prefix-clip
+dataset D_sub. Episodes as the learners' (n-step) transitions are :mod:`torchrl_d2r.rl.transitions`."""
 from __future__ import annotations
 
 from torchrl_d2r.data.collect import CollectResult, collect_scripted_demos, policy_image_key
@@ -9,13 +9,10 @@ from torchrl_d2r.data.demos import DemoEpisode, read_demo_episodes
 from torchrl_d2r.data.lerobot_io import demo_features, open_lerobot_dataset, write_lerobot_dataset
 from torchrl_d2r.data.prefix_clips import (PrefixClip, PrefixClipDataset, clip_frame_indices, frame_labels,
                                            sticky_labels)
-from torchrl_d2r.data.transitions import check_demo_actions, demo_transitions, to_training_data, transition_keys
 
 __all__ = [
     "CollectResult",
     "DSubSelection",
-    "check_demo_actions",
-    "demo_transitions",
     "DemoEpisode",
     "PrefixClip",
     "PrefixClipDataset",
@@ -30,7 +27,5 @@ __all__ = [
     "read_demo_episodes",
     "read_demo_transitions",
     "sticky_labels",
-    "to_training_data",
-    "transition_keys",
     "write_lerobot_dataset",
 ]

@@ -2,7 +2,6 @@
 TensorDict, with the keys the project's envs write."""
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -13,45 +12,12 @@ from tensordict import TensorDictBase
 from torchrl_d2r.data.demos import camera_name, read_demo_episodes
 from torchrl_d2r.data.lerobot_io import STATE_KEY, SUCCESS_KEY
 
-# DemoReplayBuffer is defined lazily by the module's __getattr__ (importing torchrl.data.datasets is slow)
-__all__ = ["DEFAULT_BUFFER_KEY_MAP", "DemoReplayBuffer", "load_demo_buffer", "read_demo_transitions"]  # noqa: F822
+__all__ = ["DEFAULT_BUFFER_KEY_MAP", "load_demo_buffer", "read_demo_transitions"]
 
 
 # LeRobot feature -> the key our envs (torchrl_d2r.envs) write, so demo samples and online samples
 # share one layout.
 DEFAULT_BUFFER_KEY_MAP = {"state": "observation", "critic": "critic_pixels", "policy": "pixels"}
-
-
-@functools.cache  # one class, so isinstance checks hold across calls
-def _demo_buffer_class():
-    from torchrl.data.datasets import LeRobotExperienceReplay
-
-    class DemoReplayBuffer(LeRobotExperienceReplay):
-        """:class:`~torchrl.data.datasets.LeRobotExperienceReplay` whose samples carry no ``"index"`` entry.
-
-        ``TensorDictReplayBuffer`` writes the sampled storage indices into every sample, while the
-        online half of :class:`~torchrl.data.OfflineToOnlineReplayBuffer` is a plain
-        ``ReplayBuffer`` that does not, so the two batches could not be concatenated. The indices
-        stay available through ``sample(return_info=True)``.
-        """
-
-        def sample(self, batch_size: int | None = None, return_info: bool = False, include_info=None):
-            out = super().sample(batch_size, return_info=return_info, include_info=include_info)
-            data = out[0] if return_info else out
-            data.pop("index", None)
-            return out
-
-    # named as the module attribute that __getattr__ serves, so pickle finds the class (a buffer travels by
-    # pickle to multi-process collectors and Ray actors)
-    DemoReplayBuffer.__qualname__ = "DemoReplayBuffer"
-    DemoReplayBuffer.__module__ = __name__
-    return DemoReplayBuffer
-
-
-def __getattr__(name: str):  # DemoReplayBuffer is built lazily: importing torchrl.data.datasets is slow
-    if name == "DemoReplayBuffer":
-        return _demo_buffer_class()
-    raise AttributeError(name)
 
 
 def load_demo_buffer(
@@ -107,13 +73,16 @@ def load_demo_buffer(
         success_key, success_last_k, success_reward_above: the success labels (:func:`read_demo_episodes`).
 
     Returns:
-        a :class:`DemoReplayBuffer`.
+        a :class:`~torchrl_d2r.data.demo_replay_buffer.DemoReplayBuffer`.
     """
+    # torchrl.data.datasets takes seconds to import (2.8 s measured on 2 busy cores): loaded when a buffer is built
+    from torchrl_d2r.data.demo_replay_buffer import DemoReplayBuffer
+
     columns, key_map = _demo_columns(
         source, critic_camera=critic_camera, policy_camera=policy_camera, episodes=episodes, progress=progress,
         frame_size=frame_size, success_key=success_key, success_last_k=success_last_k,
         success_reward_above=success_reward_above)
-    return _demo_buffer_class().from_columns(
+    return DemoReplayBuffer.from_columns(
         columns, repo_id=str(source), key_map=key_map, batch_size=batch_size, slice_len=slice_len, transform=transform
     )
 

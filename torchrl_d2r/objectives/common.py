@@ -193,7 +193,7 @@ class EnsembleCriticLoss(LossModule):
 
         n-step targets come from the data, not the estimator: TorchRL's ``MultiStep`` writes n-step rewards and
         ``steps_to_next_obs``, and TD(0) discounts the bootstrap by γⁿ
-        (``torchrl_d2r.data.transitions.to_training_data``).
+        (``torchrl_d2r.rl.transitions.to_training_data``).
 
         Raises:
             ValueError: TD(1) or TD(λ). They compute returns along the batch's time dimension, and the recipes

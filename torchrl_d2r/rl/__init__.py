@@ -2,6 +2,8 @@
 
 - :mod:`torchrl_d2r.rl.reward_sources`: reward sources by name (GT, confusion-model critics, the VLM critic, the
   registered reward models) and the training env that carries one (:func:`make_reward_env`);
+- :mod:`torchrl_d2r.rl.transitions`: episodes (rollouts, collector batches, demos) as the learners' flat n-step
+  transitions with TED keys;
 - :mod:`torchrl_d2r.rl.collectors`: TorchRL's single, multi-process and Ray collectors, with episodes labeled by
   the reward model in the trainer;
 - :mod:`torchrl_d2r.rl.rollouts`: held-out evaluation, warm-up episodes, the episode log.

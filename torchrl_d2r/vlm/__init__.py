@@ -1,4 +1,6 @@
-"""VLM backends: in-process transformers (default) and OpenAI-compatible servers (vLLM, SGLang)."""
+"""VLM backends: in-process transformers (default) and OpenAI-compatible servers (vLLM, SGLang).
+
+The backends import transformers and httpx when one is built, so importing the package stays light."""
 from __future__ import annotations
 
 from torchrl_d2r.vlm.base import (
@@ -13,8 +15,11 @@ from torchrl_d2r.vlm.base import (
     VLMError,
     Video,
 )
+from torchrl_d2r.vlm.factory import make_backend
+from torchrl_d2r.vlm.openai_backend import OpenAIVLM
 from torchrl_d2r.vlm.score_cache import CachedVLM, score_key
 from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl, is_random_weight_model
+from torchrl_d2r.vlm.transformers_backend import TransformersVLM
 
 __all__ = [
     "ANSWER_RULES",
@@ -35,19 +40,3 @@ __all__ = [
     "make_backend",
     "score_key",
 ]
-
-
-def __getattr__(name: str):  # the backends import heavy libraries: load them on first use
-    if name == "TransformersVLM":
-        from torchrl_d2r.vlm.transformers_backend import TransformersVLM
-
-        return TransformersVLM
-    if name == "OpenAIVLM":
-        from torchrl_d2r.vlm.openai_backend import OpenAIVLM
-
-        return OpenAIVLM
-    if name == "make_backend":
-        from torchrl_d2r.vlm.factory import make_backend
-
-        return make_backend
-    raise AttributeError(name)

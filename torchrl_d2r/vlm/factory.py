@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 from torchrl_d2r.vlm.base import VLMBackend
+from torchrl_d2r.vlm.openai_backend import OpenAIVLM
+from torchrl_d2r.vlm.transformers_backend import TransformersVLM
 
 __all__ = ["make_backend"]
 
@@ -18,12 +20,8 @@ def make_backend(spec: str, **kwargs) -> VLMBackend:
         >>> make_backend("http://localhost:8000/v1#Qwen/Qwen3-VL-8B-Instruct")  # doctest: +SKIP
     """
     if spec.startswith(("http://", "https://")):
-        from torchrl_d2r.vlm.openai_backend import OpenAIVLM
-
         url, _, model = spec.partition("#")
         return OpenAIVLM(url, model or None, **kwargs)
-    from torchrl_d2r.vlm.transformers_backend import TransformersVLM
-
     _check_folder(spec)
     return TransformersVLM(spec, **kwargs)
 

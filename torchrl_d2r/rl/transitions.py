@@ -8,8 +8,7 @@ from tensordict import TensorDictBase
 
 from torchrl_d2r.data.demo_buffer import read_demo_transitions
 from torchrl_d2r.data.lerobot_io import IMAGE_PREFIX, dataset_features, read_sidecar
-from torchrl_d2r.transforms._episode import REWARD_TIMINGS
-from torchrl_d2r.transforms.time_feature import TimeFeature
+from torchrl_d2r.transforms import REWARD_TIMINGS, TimeFeature
 
 __all__ = ["transition_keys", "to_training_data", "demo_transitions", "check_demo_actions"]
 
