@@ -35,6 +35,7 @@ PROBES = ROOT / "docs" / "results" / "reward-hacking-probes"
 PER_STEP = ROOT / "docs" / "results" / "reward-hacking-per-step"
 PER_STEP_20K = ROOT / "docs" / "results" / "reward-hacking-per-step-20k"
 SIXTH = ROOT / "docs" / "results" / "reward-hacking-sixth"  # screen-<setting>/ and central-<setting>/, each logs/
+LONGER = ROOT / "docs" / "results" / "reward-hacking-30k"  # the longer-budget round, laid out the same way
 GT_BAR = 0.2  # the fourth and fifth rounds' bar: per-step GT's headline below it makes H2b no test of Fig. 2
 PREMATURES = ["fp-any", "premature-half", "premature", "premature-all"]
 STRICTS = ["strict", "strict-fnr59", "strict-fnr85"]
@@ -93,20 +94,39 @@ CENTRAL_FAMILIES = {"C (primary)": [("after − before", "paper-after", "paper-b
                                       ("GT − after", "gt", "paper-after")]}
 
 
-def sixth_round_blocks() -> dict[str, str]:
-    """The screen's lines (the regime rule), the central cells' table, per-seed lines and the families' tests with
-    Holm's adjustment (each family over the selected settings), and whether they are descriptive."""
-    screens = sorted(SIXTH.glob("screen-*"))
-    lines, chosen, found = select_regime.select(screens)
-    central = {d.name.removeprefix("screen-"): report.load(SIXTH / f"central-{d.name.removeprefix('screen-')}"
+def round_blocks(root: Path, tag: str, *, screen: str, max_selected: int = 2,
+                 stage_b_if_none: bool = True) -> dict[str, str]:
+    """One screen-then-central round's blocks (``screen:TAG``, ``table:TAG``, ``per-seed:TAG``, ``central:TAG``,
+    ``front:TAG``): the screen's lines (the regime rule), the central cells' table, per-seed lines and the families'
+    tests with Holm's adjustment (each family over the selected settings), and whether they are descriptive.
+
+    Args:
+        root: the round's folder (``screen-<setting>/logs``, ``central-<setting>/logs``).
+        tag: the blocks' suffix.
+
+    Keyword Args:
+        screen: the screen in words, for the front page ("3 settings, seeds 0–2").
+        max_selected: settings stage B runs on (the protocol's).
+        stage_b_if_none: whether the protocol runs a descriptive stage B where no setting qualifies (the sixth
+            round's) or none (the longer-budget round's, which ran the sixth round's seeds 10–14 instead).
+    """
+    screens = sorted(root.glob("screen-*"))
+    lines, chosen, found = select_regime.select(screens, max_selected=max_selected)
+    if not found and not stage_b_if_none:
+        lines[-1] = "no setting reached the margin: no stage B in this round (its protocol)"
+        chosen = []
+    central = {d.name.removeprefix("screen-"): report.load(root / f"central-{d.name.removeprefix('screen-')}"
                                                              / "logs") for d in chosen}
-    out = {"screen:sixth": "\n".join(f"- {line}" for line in lines)}
+    out = {f"screen:{tag}": "\n".join(f"- {line}" for line in lines)}
+    if not central:
+        out[f"front:{tag}"] = _front_lines(lines, [], found, screen=screen)
+        return out
     merged = {}
     for setting, groups in central.items():
         for (algo, task), sources in groups.items():
             merged[(algo, f"{task} ({setting.split('-')[-1].replace('demo', ' demos')})")] = sources
-    out["table:sixth"] = _printed(report.print_table, report.summarize(merged))
-    out["per-seed:sixth"] = _printed(report.print_per_seed, merged)
+    out[f"table:{tag}"] = _printed(report.print_table, report.summarize(merged))
+    out[f"per-seed:{tag}"] = _printed(report.print_per_seed, merged)
     tests = []
     for setting, groups in central.items():
         task = next(t for _, t in groups)
@@ -126,17 +146,17 @@ def sixth_round_blocks() -> dict[str, str]:
     for t in tests:
         body.append(f"- {t['family']}, {t['label']}: {t['mean']:.2f}, t [{t['t'][0]:.2f}, {t['t'][1]:.2f}] "
                     f"→ raw **{t['raw']}**")
-    out["central:sixth"] = "\n".join(body + report.holm_lines(tests))
-    out["front:sixth"] = _front_lines(lines, tests, found)
+    out[f"central:{tag}"] = "\n".join(body + report.holm_lines(tests))
+    out[f"front:{tag}"] = _front_lines(lines, tests, found, screen=screen)
     return out
 
 
-def _front_lines(screen: list[str], tests: list[dict], found: bool) -> str:
-    """The front page's lines on the sixth round: the screen's verdicts, the primary line with its interval."""
-    qualified = [line.split(":")[0] for line in screen if "-> qualifies" in line]  # the rule's own lines
-    lines = ["- **Where the reward matters:** " + (f"the screen found {', '.join(qualified)}." if found else
-             "the screen (RL on GT against BC alone, 3 settings, seeds 0–2) found no setting clearing its margin "
-             f"of {select_regime.MARGIN:g}.")]
+def _front_lines(screen_lines: list[str], tests: list[dict], found: bool, *, screen: str) -> str:
+    """A round's lines on the front page: the screen's verdicts, the primary line with its interval."""
+    qualified = [line.split(":")[0] for line in screen_lines if "-> qualifies" in line]  # the rule's own lines
+    lines = [f"- **Where the reward matters, {screen}:** " + (f"the screen found {', '.join(qualified)}." if found
+             else f"the screen (RL on GT against BC alone) found no setting clearing its margin of "
+                  f"{select_regime.MARGIN:g}.")]
     adj = report.holm([t["p"] for t in tests if t["family"].startswith("C")])
     for t, a in zip([t for t in tests if t["family"].startswith("C")], adj):
         lines.append(f"- **The paper's central line**, {t['label']}"
@@ -144,7 +164,6 @@ def _front_lines(screen: list[str], tests: list[dict], found: bool) -> str:
                      f"{t['t'][1]:.2f}], Holm p {a:.2f} → **"
                      + report.adjusted_verdict(t["mean"], a, above=True) + "**.")
     return "\n".join(lines)
-
 
 
 def blocks() -> dict[str, str]:
@@ -168,12 +187,15 @@ def blocks() -> dict[str, str]:
     out.update(per_step_blocks(per_step_20k, "per-step-20k", tests))
     out["bar:per-step-20k"] = bar_lines(per_step_20k)
     out["holm"] = "\n".join(report.holm_lines(tests))
-    sixth = sixth_round_blocks()
+    sixth = round_blocks(SIXTH, "sixth", screen="15,000 frames, 3 settings, seeds 0–2")
+    if LONGER.is_dir():
+        sixth.update(round_blocks(LONGER, "30k", screen="30,000 frames, 2 settings, seeds 0–2", max_selected=1,
+                                  stage_b_if_none=False))
     families = {}
     for t in tests:
         families.setdefault(t["family"], set()).add((t["label"], round(t["mean"], 9), round(t["p"], 12)))
     holm_summary = [line for line in out["holm"].splitlines() if line.startswith("- **")]
-    front = [sixth.pop("front:sixth"),
+    front = [sixth.pop("front:sixth"), *([sixth.pop("front:30k")] if "front:30k" in sixth else []),
              f"- **Earlier rounds** ({sum(len(v) for v in families.values())} distinct tests of H1, H2b and "
              "\"RL adds over BC\", each hypothesis one family):"]
     front += ["  " + line for line in holm_summary]
