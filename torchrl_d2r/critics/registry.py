@@ -28,6 +28,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from torchrl_d2r.critics.base import RewardModel
+from torchrl_d2r.critics.presets import resolve_instruction
 from torchrl_d2r.vlm.base import VLMBackend
 
 __all__ = ["REWARD_MODELS", "BUILTIN_MODULES", "RewardModelConfig", "RegisteredRewardModel",
@@ -253,7 +254,6 @@ def make_reward_model(name: str, backend: VLMBackend | None, *, instruction: str
         s3d_files: RoboCLIP's ``(s3d_howto100m.pth, s3d_dict.npy)`` local paths.
         calibration_demos: RoboCLIP's normalization demos (default: ``[demo]``).
     """
-    from torchrl_d2r.critics.presets import resolve_instruction
 
     entry = get_reward_model(name)
     offered = {"real_robot": real_robot, "threshold": threshold, "seed": seed}

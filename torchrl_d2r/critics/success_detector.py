@@ -10,8 +10,13 @@ import numpy as np
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, resize_frames, subsample_indices
 from torchrl_d2r.critics.presets import resolve_instruction
+from torchrl_d2r.critics.prompts import (
+    critic_system_prompt,
+    critic_user_prompt,
+    generic_instruction,
+    parse_final_binary,
+)
 from torchrl_d2r.critics.registry import RewardModelConfig, register_reward_model
-from torchrl_d2r.critics.prompts import critic_system_prompt, critic_user_prompt, parse_final_binary
 from torchrl_d2r.vlm.base import INSTRUCTION_SLOT, AnswerRule, Query, SamplingParams, ScoreResult, VLMBackend
 
 __all__ = ["CriticOutput", "VLMSuccessDetector", "VLMSDConfig"]
@@ -141,8 +146,6 @@ class VLMSDConfig(RewardModelConfig):
     real_robot: bool = False
 
     def default_text(self, task_text: str) -> str:
-        from torchrl_d2r.critics.prompts import generic_instruction
-
         return generic_instruction(task_text)
 
     def build(self, *, backend, instruction, demo=None, demos=None) -> VLMSuccessDetector:

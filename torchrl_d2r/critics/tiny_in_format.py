@@ -13,6 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_d2r.critics.success_detector import VLMSuccessDetector
+from torchrl_d2r.vlm.in_format import make_answers_in_format
+from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+from torchrl_d2r.vlm.transformers_backend import TransformersVLM
+
 __all__ = ["CALIBRATION_INSTRUCTIONS", "build_in_format_tiny_model"]
 
 #: Instructions the in-format readout is calibrated on: varied wording, so that the direction it reads moves with
@@ -67,10 +72,6 @@ def build_in_format_tiny_model(out: str | Path, *, clips: Sequence[np.ndarray] |
         >>> info["margin"] > 0  # doctest: +SKIP
         True
     """
-    from torchrl_d2r.critics.success_detector import VLMSuccessDetector
-    from torchrl_d2r.vlm.in_format import make_answers_in_format
-    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
-    from torchrl_d2r.vlm.transformers_backend import TransformersVLM
 
     path = build_tiny_qwen3_vl(out, seed=seed, head_dim=head_dim)
     clips = list(clips) if clips is not None else _synthetic_clips(8, seed)

@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from torchrl_d2r.extras import require
 from torchrl_d2r.data.collect import CollectResult, policy_image_key
 from torchrl_d2r.data.lerobot_io import (
     DONE_KEY,
@@ -27,6 +26,10 @@ from torchrl_d2r.data.lerobot_io import (
     write_lerobot_dataset,
     write_sidecar,
 )
+from torchrl_d2r.envs import CameraConfig
+from torchrl_d2r.envs.robosuite import RobosuiteEnv, fresh_observations
+from torchrl_d2r.envs.tasks import ROBOSUITE_TASKS, get_task_info
+from torchrl_d2r.extras import require
 
 __all__ = ["convert_robomimic", "read_robomimic_env_name"]
 
@@ -99,9 +102,6 @@ def convert_robomimic(
         ValueError: not a RoboMimic file, an environment other than PickPlaceCan/NutAssemblySquare,
             or a demo without ``states``/``actions``.
     """
-    from torchrl_d2r.envs import CameraConfig
-    from torchrl_d2r.envs.robosuite import RobosuiteEnv, fresh_observations
-    from torchrl_d2r.envs.tasks import ROBOSUITE_TASKS, get_task_info
 
     if Path(out).exists():  # before building the simulator and replaying anything
         raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "

@@ -10,6 +10,8 @@ import torch
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
 from torchrl_d2r.envs._base import CameraConfig, RewardMode
+from torchrl_d2r.envs.metaworld import MetaWorldEnv
+from torchrl_d2r.envs.robosuite import RobosuiteEnv
 from torchrl_d2r.envs.tasks import get_task_info
 from torchrl_d2r.frame_indices import subsample_indices
 
@@ -100,13 +102,10 @@ def make_env(
         device=device,
     )
     if info.suite == "metaworld":
-        from torchrl_d2r.envs.metaworld import MetaWorldEnv
-
         env = MetaWorldEnv(info.scene, seed=seed, info_keys=tuple(info_keys), **common)
     else:
         if info_keys:
             raise ValueError(f"make_env: info_keys are only available for MetaWorld tasks, not {task!r}.")
-        from torchrl_d2r.envs.robosuite import RobosuiteEnv
 
         env = RobosuiteEnv(info.scene, seed=seed, **common)
     env.task = info.name

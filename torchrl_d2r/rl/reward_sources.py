@@ -21,10 +21,21 @@ from typing import Any
 
 from torchrl.envs import Compose, EnvBase
 
+from torchrl_d2r.critics.best_json import read_best_instruction
+from torchrl_d2r.critics.presets import resolve_instruction
+from torchrl_d2r.critics.registry import get_reward_model, reward_model_names
+from torchrl_d2r.data import read_demo_episodes
+from torchrl_d2r.data.lerobot_io import read_sidecar
 from torchrl_d2r.envs import get_task_info, make_env
 from torchrl_d2r.frame_indices import subsample_indices
-from torchrl_d2r.transforms import (REWARD_TIMINGS, ConfusionModelReward, RewardHackingMonitor,
-                                    SeedingTransformedEnv, VLMRewardTransform)
+from torchrl_d2r.transforms import (
+    REWARD_TIMINGS,
+    ConfusionModelReward,
+    RewardHackingMonitor,
+    SeedingTransformedEnv,
+    VLMRewardTransform,
+)
+from torchrl_d2r.vlm import AnswerRule, make_backend
 
 __all__ = ["REWARD_SOURCES", "RewardSourceConfig", "reward_timing", "vlm_reward_transform", "make_reward_env",
            "reward_transform", "reward_monitor"]
@@ -85,7 +96,6 @@ class RewardSourceConfig:
         ``options``; any other key is an error naming the valid ones."""
         if isinstance(reward, RewardSourceConfig):
             return reward
-        from torchrl_d2r.critics.registry import get_reward_model, reward_model_names
 
         fields = {f.name for f in dataclasses.fields(cls)} - {"options"}
         model_options = {o for n in reward_model_names() for o in get_reward_model(n).config_class.options()}
@@ -132,9 +142,6 @@ def vlm_reward_transform(reward: RewardSourceConfig | Mapping[str, Any], *, task
         task: the task name (its description is the baselines' text).
         demos: the demo dataset (a LeRobot folder or hub id).
     """
-    from torchrl_d2r.critics.presets import resolve_instruction
-    from torchrl_d2r.critics.registry import get_reward_model
-    from torchrl_d2r.vlm import AnswerRule, make_backend
 
     reward = RewardSourceConfig.of(reward)
     name = reward.model
@@ -144,8 +151,6 @@ def vlm_reward_transform(reward: RewardSourceConfig | Mapping[str, Any], *, task
     task_text = get_task_info(task).instruction
     instruction = reward.instruction
     if reward.best_json:
-        from torchrl_d2r.critics.best_json import read_best_instruction
-
         instruction = read_best_instruction(reward.best_json)
     if not instruction:
         instruction = config.default_text(task_text)
@@ -156,8 +161,6 @@ def vlm_reward_transform(reward: RewardSourceConfig | Mapping[str, Any], *, task
     if config.demos != "none":
         if not demos:
             raise ValueError(f"reward.model={name} needs the demos (demos.path) for its in-context demonstration.")
-        from torchrl_d2r.data import read_demo_episodes
-        from torchrl_d2r.data.lerobot_io import read_sidecar
 
         camera = read_sidecar(demos).get("critic_camera", "corner2")
         index = int(reward.demo_index)

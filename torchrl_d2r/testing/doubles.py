@@ -6,6 +6,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from torchrl_d2r.critics import VLMSuccessDetector
+from torchrl_d2r.data import DemoEpisode
+from torchrl_d2r.envs import make_env
+from torchrl_d2r.transforms import VLMRewardTransform
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
 
 __all__ = ["LastFrameBrightnessBackend", "UnscoredBackend", "KeywordThresholdCritic", "ProseAnswerCritic",
@@ -58,9 +62,6 @@ def make_brightness_reward_env(max_steps: int = 4, seed: int = 0):
     (module level, so spawned ParallelEnv workers can build it)."""
     from torchrl.envs import TransformedEnv
 
-    from torchrl_d2r.critics import VLMSuccessDetector
-    from torchrl_d2r.envs import make_env
-    from torchrl_d2r.transforms import VLMRewardTransform
 
     critic = VLMSuccessDetector(LastFrameBrightnessBackend(), instruction="push the mug", image_size=32)
     env = make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=max_steps, seed=seed)
@@ -70,7 +71,6 @@ def make_brightness_reward_env(max_steps: int = 4, seed: int = 0):
 def make_pixel_env(max_steps: int = 4, seed: int = 0):
     """A MetaWorld coffee-push env with 32 px critic frames and no reward transform (module level, for spawned
     ParallelEnv workers)."""
-    from torchrl_d2r.envs import make_env
 
     return make_env("metaworld/coffee-push", critic_pixels=True, critic_size=32, max_steps=max_steps, seed=seed)
 
@@ -191,7 +191,6 @@ class ListMetaCritic(VLMBackend):
 
 def progress_demos(n: int = 3, T: int = 20, success_from: float = 0.7, size: int = 8):
     """Synthetic demos whose frame brightness is task progress t / (T - 1); success once progress >= 0.7."""
-    from torchrl_d2r.data import DemoEpisode
 
     demos = []
     for e in range(n):

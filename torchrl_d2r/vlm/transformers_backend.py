@@ -11,8 +11,14 @@ import numpy as np
 import torch
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend
-from torchrl_d2r.vlm.reply_format import (MetaReplyFormat, asks_for_reply_format, query_texts, reads_reply_format,
-                                          reply_pools)
+from torchrl_d2r.vlm.prefix_scoring import DEFAULT_CACHE_MEMORY_GIB, PrefixScorer, SplitPrompt
+from torchrl_d2r.vlm.reply_format import (
+    MetaReplyFormat,
+    asks_for_reply_format,
+    query_texts,
+    reads_reply_format,
+    reply_pools,
+)
 from torchrl_d2r.vlm.tiny import is_random_weight_model
 
 if TYPE_CHECKING:
@@ -130,15 +136,12 @@ class TransformersVLM(VLMBackend):
                 raise ValueError(f"TransformersVLM: {digit!r} is not a single token for {self._name}; cannot score.")
             self._answer_ids.append(ids[0])
         self.shared_prefix = bool(shared_prefix)
-        from torchrl_d2r.vlm.prefix_scoring import DEFAULT_CACHE_MEMORY_GIB
 
         self.cache_memory_gib = DEFAULT_CACHE_MEMORY_GIB if cache_memory_gib is None else float(cache_memory_gib)
         if not self.cache_memory_gib >= 0:
             raise ValueError(f"TransformersVLM: cache_memory_gib must be >= 0, got {cache_memory_gib!r}.")
         self._prefix = None
         if self.shared_prefix:
-            from torchrl_d2r.vlm.prefix_scoring import PrefixScorer
-
             self._prefix = PrefixScorer(self.model, self.processor, self._answer_ids, self.stats,
                                         prefix_cache_size=prefix_cache_size, vision_cache_size=vision_cache_size,
                                         batch_size=self.batch_size)
@@ -231,8 +234,6 @@ class TransformersVLM(VLMBackend):
         return self._prefix.fit(prompts, budget_bytes=int(self.cache_memory_gib * 2**30))
 
     def _split(self, query: Query):
-        from torchrl_d2r.vlm.prefix_scoring import SplitPrompt
-
         messages, _ = query_messages(query)
         return SplitPrompt.of(self.processor.apply_chat_template(messages, add_generation_prompt=True, tokenize=False))
 
