@@ -232,3 +232,38 @@ def test_a_typed_reward_source_builds_the_same_env_as_its_mapping(dummy_register
         assert env.transform[0].critic.scale == 0.25
         env.close()
     torch.testing.assert_close(*rewards)
+
+
+def test_one_reward_config_with_one_answer_rule_default():
+    """The recipes' ``reward`` schema is the library's RewardSourceConfig itself; the answer rule's default is one
+    constant, read by the reward config, the LeRobot plugin's config, the AnswerRule and the CLI's flag; a model's
+    own option reaches its config through ``reward.options`` of a composed recipe config."""
+    import sys
+    from dataclasses import fields
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from torchrl_d2r.cli import build_parser
+    from torchrl_d2r.lerobot_plugin import Demo2RewardConfig
+    from torchrl_d2r.rl.reward_sources import RewardSourceConfig
+    from torchrl_d2r.vlm import ANSWER_RULES, AnswerRule
+    from torchrl_d2r.vlm.base import DEFAULT_ANSWER_RULE
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from recipes.common import schema
+
+    assert schema.RewardConfig is RewardSourceConfig
+    assert OmegaConf.get_type(OmegaConf.structured(schema.RecipeConfig), "reward") is RewardSourceConfig
+    defaults = {f.name: f.default for f in fields(RewardSourceConfig)}
+    assert defaults["answer_rule"] == DEFAULT_ANSWER_RULE == AnswerRule().mode == ANSWER_RULES[0]
+    assert {f.name: f.default for f in fields(Demo2RewardConfig)}["answer_rule"] == DEFAULT_ANSWER_RULE
+    for command in ("evaluate", "optimize"):
+        sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
+        flag = next(a for a in sub._actions if "--answer-rule" in a.option_strings)
+        assert flag.default == DEFAULT_ANSWER_RULE and tuple(flag.choices) == ANSWER_RULES
+    with pytest.raises(ValueError, match="reward.answer_rule must be one of"):
+        RewardSourceConfig(answer_rule="lenient")
+    composed = OmegaConf.merge(OmegaConf.structured(schema.RecipeConfig),
+                               OmegaConf.from_dotlist(["reward.source=vlm", "reward.options.threshold=0.3"]))
+    assert RewardSourceConfig.of(composed.reward).options == {"threshold": 0.3}

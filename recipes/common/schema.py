@@ -19,6 +19,8 @@ from typing import Any
 
 from omegaconf import MISSING
 
+from torchrl_d2r.rl.reward_sources import RewardSourceConfig
+
 # ---- the blocks every recipe shares (conf/base.yaml and its groups) -------------------------------------
 
 
@@ -34,28 +36,10 @@ class EnvConfig:
     seed: int = 0
 
 
-@dataclass
-class RewardConfig:
-    """``conf/reward/sources.yaml``: the reward source and its options (``torchrl_d2r.rl.reward_sources``, whose
-    :class:`~torchrl_d2r.rl.reward_sources.RewardSourceConfig` validates them; ``s3d_weights`` and ``s3d_dict``
-    are RoboCLIP's own options)."""
-
-    source: str = "gt"
-    mode: str = "episode_end"
-    fp_rate: float = 1.0
-    progress_key: str = "grasp_success"
-    progress_below: float | None = None
-    fn_rate: float = 0.31
-    critic: str | None = None
-    model: str = "vlm-sd"
-    demo_index: int = 0
-    s3d_weights: str | None = None
-    s3d_dict: str | None = None
-    instruction: str | None = None
-    best_json: str | None = None
-    render_on_demand: bool = True
-    answer_rule: str = "official"
-    label_in: str = "worker"
+#: ``conf/reward/sources.yaml``: the reward source and its options — the library's own typed config, not a copy
+#: (a registered reward model's options, e.g. ``threshold`` or RoboCLIP's ``s3d_weights``, go under
+#: ``reward.options``: ``+reward.options.threshold=0.3`` on the command line)
+RewardConfig = RewardSourceConfig
 
 
 @dataclass

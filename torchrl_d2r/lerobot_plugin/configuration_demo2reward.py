@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.configs.rewards import RewardModelConfig
 
+from torchrl_d2r.vlm.base import DEFAULT_ANSWER_RULE
+
 __all__ = ["Demo2RewardConfig"]
 
 
@@ -34,7 +36,7 @@ class Demo2RewardConfig(RewardModelConfig):
     image_key: str = "observation.images.top"
     num_frames: int = 5
     threshold: float = 0.5
-    answer_rule: str | None = None
+    answer_rule: str = DEFAULT_ANSWER_RULE
     output: str = "decision"
     input_features: dict[str, PolicyFeature] = field(default_factory=dict)
     output_features: dict[str, PolicyFeature] = field(default_factory=dict)

@@ -35,7 +35,8 @@ from torchrl_d2r.transforms import (
     SeedingTransformedEnv,
     VLMRewardTransform,
 )
-from torchrl_d2r.vlm import AnswerRule, make_backend
+from torchrl_d2r.vlm import ANSWER_RULES, AnswerRule, make_backend
+from torchrl_d2r.vlm.base import DEFAULT_ANSWER_RULE
 
 __all__ = ["REWARD_SOURCES", "RewardSourceConfig", "reward_timing", "vlm_reward_transform", "make_reward_env",
            "reward_transform", "reward_monitor"]
@@ -79,7 +80,7 @@ class RewardSourceConfig:
     best_json: str | None = None
     demo_index: int = 0
     render_on_demand: bool = True
-    answer_rule: str | None = None
+    answer_rule: str = DEFAULT_ANSWER_RULE
     label_in: str = "worker"
     options: dict[str, Any] = field(default_factory=dict)
 
@@ -88,6 +89,8 @@ class RewardSourceConfig:
             raise ValueError(f"unknown reward source {self.source!r}; use one of {REWARD_SOURCES}.")
         if self.mode not in REWARD_TIMINGS:
             raise ValueError(f"reward.mode must be one of {REWARD_TIMINGS}, got {self.mode!r}.")
+        if self.answer_rule not in ANSWER_RULES:
+            raise ValueError(f"reward.answer_rule must be one of {ANSWER_RULES}, got {self.answer_rule!r}.")
 
     @classmethod
     def of(cls, reward: RewardSourceConfig | Mapping[str, Any]) -> RewardSourceConfig:

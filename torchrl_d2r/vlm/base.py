@@ -155,6 +155,8 @@ class ScoreResult:
 
 #: The rules for a malformed answer (see :class:`AnswerRule`).
 ANSWER_RULES = ("official", "renormalize")
+#: the one default answer rule (the official code's), for every config that names one
+DEFAULT_ANSWER_RULE = ANSWER_RULES[0]
 
 
 @dataclass(frozen=True)
@@ -189,7 +191,7 @@ class AnswerRule:
         True
     """
 
-    mode: Literal["official", "renormalize"] = "official"
+    mode: Literal["official", "renormalize"] = DEFAULT_ANSWER_RULE
     min_mass: float = 0.0
 
     def __post_init__(self) -> None:
