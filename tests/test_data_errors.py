@@ -110,5 +110,5 @@ def test_convert_robomimic_refuses_a_file_that_is_not_hdf5(tmp_path, capsys):
 def test_an_empty_demos_path_is_refused_not_read_as_the_current_directory():
     from torchrl_d2r.data.lerobot_io import check_demos_source
 
-    with pytest.raises(ValueError, match="--demos is empty"):
+    with pytest.raises(ValueError, match="`demos` is empty"):
         check_demos_source("")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchrl_d2r.cli import main
+from torchrl_d2r.cli import _as_flags, build_parser, main
 from torchrl_d2r.critics import preset, resize_frames
 from torchrl_d2r.data import PrefixClipDataset, clip_frame_indices, load_demo_buffer, read_demo_episodes
 from torchrl_d2r.data.episode_lists import parse_episodes
@@ -71,12 +71,13 @@ def test_no_labels_is_an_error_naming_both_rules(robot_dataset):
     with pytest.raises(ValueError) as err:
         read_demo_episodes(robot_dataset, progress=False)
     msg = str(err.value)
-    assert "'next.success' is missing" in msg and "--success-last-k K" in msg and "--success-reward-above X" in msg
-    # every Python argument it mentions comes with its command-line flag
+    assert "'next.success' is missing" in msg and "success_last_k=K" in msg and "success_reward_above=X" in msg
+    # every argument it mentions, `d2r evaluate` shows as its flag
+    shown = _as_flags(msg, build_parser().parse_args(["evaluate", "--demos", "d", "--critic", "c"]).parameter_flags)
     for arg, flag in (("success_last_k=K", "--success-last-k K"),
                       ("success_reward_above=X", "--success-reward-above X"),
                       ("success_key=FEATURE", "--success-key FEATURE")):
-        assert arg in msg and flag in msg
+        assert arg in msg and "--" not in msg and flag in shown and arg not in shown
 
 
 def test_frames_any_resolution_episodes_of_different_lengths(robot_dataset):
@@ -107,13 +108,13 @@ def test_last_k_rule_and_clip_indices_per_episode(robot_dataset):
         assert all(c.frame_indices == clip_frame_indices(c.t) and max(c.frame_indices) < T for c in clips)
         assert [c.label for c in clips] == [t >= T - 5 for t in range(T)]  # exactly the last K frames
     assert sum(c.label for c in d_sub.split("test")) == 5
-    with pytest.raises(ValueError, match="has 17 frames; --success-last-k 17"):
+    with pytest.raises(ValueError, match="has 17 frames; success_last_k=17"):
         read_demo_episodes(robot_dataset, cameras=[], success_last_k=17, progress=False)
 
 
 def test_reward_threshold_rule_and_camera_choice(two_camera_dataset):
     with pytest.raises(ValueError, match=r"2 image features \(observation.images.front, observation.images.wrist\)"
-                                         r".*--camera NAME"):
+                                         r".*camera=NAME"):
         main_or_raise(["--demos", str(two_camera_dataset)])
     demos = read_demo_episodes(two_camera_dataset, cameras=["wrist"], success_reward_above=0.5, progress=False)
     for d, T in zip(demos, LENGTHS):
@@ -171,16 +172,16 @@ def test_cli_episode_selection_and_split_sizes(robot_dataset, capsys):
     d_sub, _ = main_or_raise([*common, "--episodes", "1"])
     assert d_sub.num_demos == 1 and d_sub.num_test == 0 and len(d_sub) == LENGTHS[1]
     assert "all are optimization demos (--num-demos 1; the default is 3)" in capsys.readouterr().out
-    with pytest.raises(ValueError, match=r"--num-demos 3: the selection --episodes 0,1 has 2 episode"):
+    with pytest.raises(ValueError, match=r"num_demos=3: the selection episodes=0,1 has 2 episode"):
         main_or_raise([*common, "--episodes", "0,1", "--num-demos", "3"])
-    with pytest.raises(ValueError, match=r"--num-test 2: .* 0 after the 3 optimization demos \(--num-demos\); "
-                                         r"pass --num-test 0"):
+    with pytest.raises(ValueError, match=r"num_test=2: .* 0 after the 3 optimization demos \(`num_demos`\); "
+                                         r"pass num_test=0"):
         main_or_raise([*common, "--num-test", "2"])
     with pytest.raises(ValueError, match=r"episode\(s\) \[7\] do not exist; the dataset has episodes 0-2 "
-                                         r"\(--episodes\)"):
+                                         r"\(`episodes`\)"):
         main_or_raise([*common, "--episodes", "0,7"])
     assert parse_episodes("0-2, 5") == [0, 1, 2, 5]
-    with pytest.raises(ValueError, match="--episodes"):
+    with pytest.raises(ValueError, match="episodes=a-b: 'a-b' is not an episode index"):
         parse_episodes("a-b")
 
 
@@ -226,7 +227,7 @@ def test_frame_stride_keeps_labels_aligned(robot_dataset, capsys):
                               "--frame-stride", "3"])
     assert [len(d) for d in d_sub.demos] == [len(range(0, T, 3)) for T in LENGTHS]
     assert "every 3-th frame" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="--frame-stride"):
+    with pytest.raises(ValueError, match="frame_stride must be >= 1, got 0"):
         read_demo_episodes(robot_dataset, cameras=[], success_last_k=3, frame_stride=0, progress=False)
 
 
@@ -240,12 +241,29 @@ def test_load_d_sub_is_the_cli_selection_as_a_library_call(robot_dataset):
     assert sel.camera == "front" and sel.task == TASK.rstrip(".") and sel.dataset_task is None
     assert sel.episodes == [2, 0] and sel.optimize_episodes == [2] and sel.test_episodes == [0]
     assert (sel.num_demos, sel.num_test) == (1, 1) and [d.episode_index for d in sel.d_sub.demos] == [2, 0]
-    assert len(sel.notes) == 1 and "held-out test split of 1 demo(s) (--num-test 1; the default is 5)" in sel.notes[0]
+    assert len(sel.notes) == 1 and "held-out test split of 1 demo(s) (num_test=1; the default is 5)" in sel.notes[0]
     assert "camera 'front'" in sel.summary and f"lengths {[LENGTHS[2], LENGTHS[0]]}" in sel.summary
     text = load_d_sub(robot_dataset, episodes="2,0", num_demos=1, **common)
     assert text.d_sub.labels().tolist() == sel.d_sub.labels().tolist()
     assert load_d_sub(robot_dataset, first_demo=1, task_description="Lid on. ", **common).task == "Lid on"
-    with pytest.raises(ValueError, match=r"--first-demo 1 and --episodes 0,2 both choose the episodes"):
+    with pytest.raises(ValueError, match=r"first_demo=1 and episodes=0,2 both choose the episodes"):
         load_d_sub(robot_dataset, episodes=[0, 2], first_demo=1, **common)
-    with pytest.raises(ValueError, match=r"--num-demos 4: the dataset .* has 3 episode\(s\)"):
+    with pytest.raises(ValueError, match=r"num_demos=4: the dataset .* has 3 episode\(s\)"):
         load_d_sub(robot_dataset, num_demos=4, **common)
+
+
+def test_a_library_error_reaches_the_cli_user_as_flags(robot_dataset, capsys):
+    """load_d_sub raises with parameter names (tests/test_library_messages.py); `d2r evaluate` prints the same error with its flags, and the
+    notes it prints too."""
+    from torchrl_d2r.data import load_d_sub
+
+    with pytest.raises(ValueError, match=r"^num_demos=4: the dataset .* pass `num_demos` between 1 and 3\.$"):
+        load_d_sub(robot_dataset, num_demos=4, success_last_k=3, frame_size=32, progress=False)
+    base = ["evaluate", "--demos", str(robot_dataset), "--critic", "unused", "--instruction", "generic",
+            "--success-last-k", "3", "--frame-size", "32"]
+    assert main([*base, "--num-demos", "4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("d2r evaluate: error: --num-demos 4: the dataset ")
+    assert err[0].endswith("pass --num-demos between 1 and 3.") and "num_demos" not in err[0]
+    assert main([*base, "--episodes", "0,1", "--first-demo", "1"]) == 2
+    assert "--first-demo 1 and --episodes 0,1 both choose the episodes" in capsys.readouterr().err

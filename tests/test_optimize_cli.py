@@ -106,7 +106,7 @@ def _fake_run(tmp_path, demo_dataset, **changes):
     (["--threshold", "0.7"], "--threshold 0.7 differs from the run's 0.5"),
     (["--answer-rule", "renormalize"], "--answer-rule renormalize differs from the run's official"),
     (["--success-last-k", "5"], "--success-last-k 5 differs from the run's (not set)"),
-    (["--raw-labels"], "--raw-labels True differs from the run's False"),
+    (["--raw-labels"], "--raw-labels differs from the run's False"),  # a switch: no value shown
     (["--frame-stride", "2"], "--frame-stride 2 differs from the run's 1"),
     (["--task-description", "close the box"], "--task-description 'close the box' differs"),
 ])

@@ -277,7 +277,7 @@ def test_one_slow_clip_is_unscored_not_a_stuck_server(faults):
 def test_the_deadline_bounds_all_requests_together(faults):
     srv, vlm = faults(["sleep"] * 20, timeout=5.0, retries=0, concurrency=2, deadline=2.0)
     start = time.perf_counter()
-    with pytest.raises(VLMError, match=r"deadline of 2 s .*--deadline"):
+    with pytest.raises(VLMError, match=r"deadline of 2 s .*`deadline` or \$D2R_DEADLINE"):
         vlm.score([_query(i) for i in range(20)])  # 10 rounds of 1.5 s would take 15 s
     assert time.perf_counter() - start < 4.0
     assert len(srv.requests) <= 6

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -56,6 +57,45 @@ def _number(low: float | None = None, high: float | None = None, *, low_open: bo
 
 _POSITIVE = _int_at_least(1)
 _NON_NEGATIVE = _int_at_least(0)
+
+
+# ---- the library's words, the command's flags ----
+#: Library parameters whose flag has another name (``load_d_sub(alignment=...)`` is ``--label-alignment``).
+_PARAMETER_ALIASES = {"alignment": "label_alignment"}
+
+
+def _parameter_flags(parser: argparse.ArgumentParser) -> dict[str, tuple[str, bool]]:
+    """A subcommand's parameter names -> (its flag, whether the flag takes a value): every option's ``dest``
+    (``num_demos`` -> ``--num-demos``) and the :data:`_PARAMETER_ALIASES` whose flag the command has."""
+    flags = {a.dest: (max(a.option_strings, key=len), a.nargs != 0)
+             for a in parser._actions if a.option_strings and a.dest != "help"}  # argparse has no public list
+    return flags | {alias: flags[dest] for alias, dest in _PARAMETER_ALIASES.items() if dest in flags}
+
+
+def _as_flags(text: str, flags: dict[str, tuple[str, bool]]) -> str:
+    """A library message with its parameters as the command's flags. The library names a parameter as
+    ``name=VALUE`` or `` `name` `` (docs/architecture.md, "Errors"); only names of the command's own parameters
+    are rewritten, so other text is left alone.
+
+    Examples:
+        >>> flags = {"num_demos": ("--num-demos", True), "keep_failures": ("--keep-failures", False)}
+        >>> _as_flags("num_demos=5: 3 episodes; pass `num_demos` between 1 and 3, or keep_failures=True", flags)
+        '--num-demos 5: 3 episodes; pass --num-demos between 1 and 3, or --keep-failures'
+        >>> _as_flags("keep_failures=False, my_num_demos=2", flags)
+        'no --keep-failures, my_num_demos=2'
+    """
+    if not flags:
+        return text
+    names = "|".join(sorted(map(re.escape, flags), key=len, reverse=True))
+
+    def assigned(m: re.Match) -> str:
+        flag, takes_value = flags[m[1]]
+        if takes_value:
+            return f"{flag} {m[2] or ''}"
+        return flag if m[2] != "False" else f"no {flag}"
+
+    text = re.sub(rf"`({names})`", lambda m: flags[m[1]][0], text)
+    return re.sub(rf"(?<![\w.-])({names})=(True\b|False\b)?", assigned, text)
 
 
 def _cache_size(text: str) -> int | str:
@@ -193,8 +233,8 @@ def _load_d_sub(args: argparse.Namespace):
                      frame_stride=args.frame_stride, success_once_is_enough=not args.raw_labels,
                      alignment=args.label_alignment)
     for note in sel.notes:
-        print(note)
-    print(sel.summary)
+        print(_as_flags(note, args.parameter_flags))
+    print(_as_flags(sel.summary, args.parameter_flags))
     return sel, RunData.from_selection(args.demos, sel, vars(args))
 
 
@@ -223,7 +263,7 @@ def _reuse_run_data(args: argparse.Namespace) -> None:
         return
     source = Path(args.run) / DATA_JSON
     vars(args).update(data.settings_for(vars(args), _dsub_defaults(), source=source))
-    print(data.describe(source))
+    print(_as_flags(data.describe(source), args.parameter_flags))
 
 
 def _instruction(text: str | None, task: str, args: argparse.Namespace, *,
@@ -761,6 +801,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--served-model-name", default=None)
     p.add_argument("--threads", type=_POSITIVE, default=1, help="torch threads")
     p.set_defaults(func=_cmd_serve)
+    for p in sub.choices.values():  # what the library's messages call a parameter, each command calls a flag
+        p.set_defaults(parameter_flags=_parameter_flags(p))
     return parser
 
 
@@ -774,14 +816,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ValueError, FileExistsError, FileNotFoundError, RuntimeError) as err:
-        _report_error(args.command, err)
+        _report_error(args.command, err, args.parameter_flags)
         return 2
 
 
-def _report_error(command: str, err: BaseException) -> None:
+def _report_error(command: str, err: BaseException, flags: dict[str, tuple[str, bool]] | None = None) -> None:
     """An error as one line on stderr, with the messages of the errors it was raised from (which the line would
-    otherwise drop). The errors this library raises are written to be read, so they come alone; one raised inside
-    another library (a torch ``RuntimeError``, say) or with ``D2R_TRACEBACK=1`` set also gets its traceback."""
+    otherwise drop), its parameters named as the command's ``flags`` (:func:`_as_flags`). The errors this library
+    raises are written to be read, so they come alone; one raised inside another library (a torch
+    ``RuntimeError``, say) or with ``D2R_TRACEBACK=1`` set also gets its traceback."""
     import os
     import traceback
 
@@ -789,7 +832,7 @@ def _report_error(command: str, err: BaseException) -> None:
     ours = bool(frames) and Path(frames[-1].filename).resolve().is_relative_to(Path(__file__).resolve().parent)
     if not ours or os.environ.get("D2R_TRACEBACK", "") not in ("", "0"):
         traceback.print_exception(err, file=sys.stderr)
-    print(f"d2r {command}: error: {_error_text(err)}", file=sys.stderr)
+    print(f"d2r {command}: error: {_as_flags(_error_text(err), flags or {})}", file=sys.stderr)
 
 
 def _error_text(err: BaseException) -> str:

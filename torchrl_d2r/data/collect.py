@@ -125,7 +125,7 @@ def collect_scripted_demos(
         raise ValueError(f"collect_scripted_demos: num_episodes must be >= 1, got {num_episodes}.")
     if Path(out).exists():  # before building the env and rolling anything out
         raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "
-                              "another folder, or remove it (`d2r collect`: pass --overwrite).")
+                              "another folder, or remove it (`d2r collect --overwrite` replaces a dataset).")
     if render not in ("successes", "always"):
         raise ValueError(f"collect_scripted_demos: render must be 'successes' or 'always', got {render!r}.")
     env = make_env(task, critic_pixels=True, critic_size=critic_size, pixels=policy_pixels,
@@ -148,7 +148,7 @@ def collect_scripted_demos(
                 bar.close()
                 raise RuntimeError(
                     f"{task}: only {stats['accepted']} of {stats['attempts']} scripted episodes ended in success "
-                    f"(needed {num_episodes}). Raise --max-attempts, or pass --keep-failures."
+                    f"(needed {num_episodes}). Raise `max_attempts`, or pass keep_failures=True."
                 )
             stats["attempts"] += 1
             if scout is not None:
@@ -162,7 +162,7 @@ def collect_scripted_demos(
             if scout is not None and not bool(ep[SUCCESS_KEY][-1].item()):
                 raise RuntimeError(f"{task}: attempt {stats['attempts']} succeeded without rendering and failed "
                                    "when replayed with the cameras; the simulator is not deterministic here. "
-                                   "Collect with render='always' (d2r collect --render always).")
+                                   "Collect with render=always.")
             if not keep_failures and not bool(ep[SUCCESS_KEY][-1].item()):
                 stats["rejected"] += 1
                 bar.set_postfix(rejected=stats["rejected"])

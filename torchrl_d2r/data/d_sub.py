@@ -1,8 +1,9 @@
 """D_sub from a LeRobot demo dataset: which episodes, which camera, which split, which task text.
 
 :func:`load_d_sub` is what ``d2r optimize`` and ``d2r evaluate`` run on ``--demos``. Its keyword arguments are
-those commands' D_sub flags (``num_demos`` is ``--num-demos``, ...), and its errors name the flags, as the rest of
-:mod:`torchrl_d2r.data` does.
+those commands' D_sub flags (``num_demos`` is ``--num-demos``, ...). Its errors and notes name the arguments
+as Python has them (``num_demos=5``, `` `first_demo` ``), as the rest of the library does; the CLI shows them as its
+flags (``--num-demos 5``).
 """
 from __future__ import annotations
 
@@ -102,7 +103,7 @@ def load_d_sub(
     try:  # a missing, empty or damaged folder is named before anything else
         check_demos_source(demos)
     except (FileNotFoundError, ValueError) as err:
-        raise type(err)(f"--demos {err}") from None
+        raise type(err)(f"demos={err}") from None
     side = read_sidecar(demos) if Path(demos).exists() else {}
     camera = resolve_camera(demos, camera or side.get("critic_camera"))
     total = open_lerobot_dataset(demos).meta.total_episodes
@@ -110,27 +111,27 @@ def load_d_sub(
     first = first_demo
     notes = []
     if episodes and first is not None:
-        raise ValueError(f"--first-demo {first} and --episodes {shown} both choose the episodes; pass one "
-                         f"(e.g. --episodes {first}-{total - 1} instead of --first-demo {first}).")
+        raise ValueError(f"first_demo={first} and episodes={shown} both choose the episodes; pass one "
+                         f"(e.g. episodes={first}-{total - 1} instead of first_demo={first}).")
     if episodes:
         pool = parse_episodes(episodes) if isinstance(episodes, str) else [int(e) for e in episodes]
-        what = f"the selection --episodes {shown}"
-    else:  # every episode from --first-demo on, in dataset order
+        what = f"the selection episodes={shown}"
+    else:  # every episode from first_demo on, in dataset order
         first = first or 0
         pool = list(range(first, total))
-        what = f"the dataset {demos}" + (f" from --first-demo {first}" if first else "")
+        what = f"the dataset {demos}" + (f" from first_demo={first}" if first else "")
         if not pool:
-            raise ValueError(f"{demos} has {total} demos: --first-demo {first} leaves 0. Lower --first-demo "
+            raise ValueError(f"{demos} has {total} demos: first_demo={first} leaves 0. Lower `first_demo` "
                              f"(at most {total - 1}).")
     n = len(pool)
     if num_demos is None:  # the official 3, or every episode there is
         num_demos = min(3, n)
         if num_demos < 3:
-            notes.append(f"NOTE: {what} has {n} episode(s): all are optimization demos (--num-demos {num_demos}; "
+            notes.append(f"NOTE: {what} has {n} episode(s): all are optimization demos (num_demos={num_demos}; "
                          "the default is 3).")
     elif not 1 <= num_demos <= n:
-        raise ValueError(f"--num-demos {num_demos}: {what} has {n} episode(s); pass --num-demos between 1 and {n}"
-                         + (" or lower --first-demo." if first else "."))
+        raise ValueError(f"num_demos={num_demos}: {what} has {n} episode(s); pass `num_demos` between 1 and {n}"
+                         + (" or lower `first_demo`." if first else "."))
     rest = n - num_demos
     if num_test is None:  # the task's official held-out split; 5 (MetaWorld's and the real robot's) otherwise
         from torchrl_d2r.envs.tasks import get_task_info
@@ -138,11 +139,11 @@ def load_d_sub(
         default = get_task_info(side["task"]).num_test_demos if "task" in side else 5
         num_test = min(default, rest)
         if num_test < default:
-            notes.append(f"NOTE: held-out test split of {num_test} demo(s) (--num-test {num_test}; the default is "
+            notes.append(f"NOTE: held-out test split of {num_test} demo(s) (num_test={num_test}; the default is "
                          f"{default}): {what} has {rest} episode(s) after the {num_demos} optimization demos.")
     elif not 0 <= num_test <= rest:
-        raise ValueError(f"--num-test {num_test}: {what} has {n} episode(s), {rest} after the {num_demos} "
-                         f"optimization demos (--num-demos); pass --num-test {rest} or fewer.")
+        raise ValueError(f"num_test={num_test}: {what} has {n} episode(s), {rest} after the {num_demos} "
+                         f"optimization demos (`num_demos`); pass num_test={rest} or fewer.")
     labels = dict(success_key=success_key, success_last_k=success_last_k,
                   success_reward_above=success_reward_above)
     read = read_demo_episodes(demos, cameras=[camera], episodes=pool[:num_demos + num_test], frame_size=frame_size,
@@ -154,7 +155,7 @@ def load_d_sub(
                + (f", every {frame_stride}-th frame" if frame_stride > 1 else ""))
     task = task_description or side.get("instruction") or read[0].task
     if not task:
-        raise ValueError(f"{demos}: the dataset names no task; pass --task-description TEXT.")
+        raise ValueError(f"{demos}: the dataset names no task; pass task_description=TEXT.")
     task = task.strip().rstrip(".")  # the generic instruction adds its own period
     return DSubSelection(d_sub=d_sub, task=task, camera=camera, episodes=[d.episode_index for d in read],
                          num_demos=num_demos, num_test=num_test, dataset_task=side.get("task"), summary=summary,

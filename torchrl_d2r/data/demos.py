@@ -68,7 +68,7 @@ def camera_name(feature: str) -> str:
     return feature[len(IMAGE_PREFIX):] if feature.startswith(IMAGE_PREFIX) else feature
 
 
-def resolve_camera(source: str | Path, camera: str | None, *, flag: str = "--camera") -> str:
+def resolve_camera(source: str | Path, camera: str | None, *, argument: str = "camera") -> str:
     """The camera name of the dataset's image feature ``camera`` (full name or short), or of its only one.
 
     Args:
@@ -76,22 +76,22 @@ def resolve_camera(source: str | Path, camera: str | None, *, flag: str = "--cam
         camera: ``"observation.images.front"``, ``"front"``, or ``None`` for the dataset's only image feature.
 
     Keyword Args:
-        flag: the option named in errors.
+        argument: the argument named in errors (the caller's name for ``camera``).
 
     Raises:
         ValueError: an unknown camera, or ``None`` with several (or no) image features; the message lists them.
     """
-    return _resolve_camera(source, _image_features(dataset_features(source)), camera, flag)
+    return _resolve_camera(source, _image_features(dataset_features(source)), camera, argument)
 
 
-def _resolve_camera(source, available: dict[str, str], camera: str | None, flag: str = "--camera") -> str:
+def _resolve_camera(source, available: dict[str, str], camera: str | None, argument: str = "camera") -> str:
     listing = ", ".join(available.values()) or "none"
     if camera is None:
         if len(available) == 1:
             return next(iter(available))
         raise ValueError(
             f"{source}: the dataset has {len(available)} image features ({listing}); say which one the critic "
-            f"reads with {flag} NAME (the full feature name or the part after {IMAGE_PREFIX!r})."
+            f"reads with {argument}=NAME (the full feature name or the part after {IMAGE_PREFIX!r})."
         )
     if camera in available:
         return camera
@@ -99,7 +99,7 @@ def _resolve_camera(source, available: dict[str, str], camera: str | None, flag:
         return camera_name(camera)
     raise ValueError(
         f"{source}: missing camera feature {IMAGE_PREFIX + camera_name(camera) if '.' not in camera else camera!r}. "
-        f"Available image features: {listing}. Pass one of them as the camera ({flag}; the full name or the part "
+        f"Available image features: {listing}. Pass one of them as the camera (`{argument}`; the full name or the part "
         f"after {IMAGE_PREFIX!r})."
     )
 
@@ -119,10 +119,10 @@ def success_rule_description(*, success_key: str = SUCCESS_KEY, success_last_k: 
     """How the success labels are obtained, in words (for logs and reports)."""
     if success_last_k is not None:
         return (f"every episode is a successful demonstration whose last {success_last_k} frames show success "
-                f"(--success-last-k {success_last_k})")
+                f"(success_last_k={success_last_k})")
     if success_reward_above is not None:
         return (f"success where {REWARD_KEY} > {success_reward_above:g} "
-                f"(--success-reward-above {success_reward_above:g})")
+                f"(success_reward_above={success_reward_above:g})")
     return f"the dataset's {success_key!r} column"
 
 
@@ -178,7 +178,7 @@ def read_demo_episodes(
         progress: show a progress bar.
 
     Raises:
-        ValueError: an empty dataset, no success labels (naming both label rules and their flags), a missing
+        ValueError: an empty dataset, no success labels (naming both label rules and their arguments), a missing
             camera or a wrong image shape, an unknown episode, each naming the feature and the fix.
 
     Examples:
@@ -187,11 +187,11 @@ def read_demo_episodes(
     """
     if success_last_k is not None and success_reward_above is not None:
         raise ValueError("read_demo_episodes: give one label rule, success_last_k or success_reward_above, "
-                         "not both (--success-last-k / --success-reward-above).")
+                         "not both.")
     if frame_stride < 1:
-        raise ValueError(f"read_demo_episodes: frame_stride must be >= 1 (--frame-stride), got {frame_stride}.")
+        raise ValueError(f"read_demo_episodes: frame_stride must be >= 1, got {frame_stride}.")
     if success_last_k is not None and success_last_k < 1:
-        raise ValueError(f"read_demo_episodes: success_last_k must be >= 1 (--success-last-k), got {success_last_k}.")
+        raise ValueError(f"read_demo_episodes: success_last_k must be >= 1, got {success_last_k}.")
     ds = open_lerobot_dataset(source)
     feats = ds.meta.features
     if ds.meta.total_episodes == 0 or ds.meta.total_frames == 0:
@@ -203,10 +203,9 @@ def read_demo_episodes(
             raise ValueError(
                 f"{source}: {what}: the feature {label_key!r} is missing (features: {sorted(feats)}). "
                 "Demo2Reward needs a per-frame success label. Choose one explicitly: "
-                "--success-last-k K (every episode is a successful demonstration whose last K frames show "
-                "success; Python: success_last_k=K), or --success-reward-above X (success where next.reward > X; "
-                "success_reward_above=X), or --success-key FEATURE for a label column under another name "
-                "(success_key=FEATURE). Datasets from `d2r collect` / `d2r convert-robomimic` have next.success."
+                "success_last_k=K (every episode is a successful demonstration whose last K frames show "
+                "success), or success_reward_above=X (success where next.reward > X), or success_key=FEATURE for "
+                "a label column under another name. Datasets from `d2r collect` / `d2r convert-robomimic` have next.success."
             )
     available = _image_features(feats)
     cams = list(available) if cameras is None else [_resolve_camera(source, available, c) for c in cameras]
@@ -236,7 +235,7 @@ def read_demo_episodes(
     missing = [e for e in wanted if e not in episode_rows]
     if missing:
         raise ValueError(f"{source}: episode(s) {missing} do not exist; the dataset has episodes "
-                         f"{episode_ranges(present.tolist())} (--episodes).")
+                         f"{episode_ranges(present.tolist())} (`episodes`).")
     instruction = read_sidecar(ds.root).get("instruction")
     out: list[DemoEpisode] = []
     total = sum(-(-len(episode_rows[e]) // frame_stride) for e in wanted) if cams else 0
@@ -249,7 +248,7 @@ def read_demo_episodes(
         reward = None if reward is None else reward.reshape(T, -1)[:, 0].astype(np.float32)
         if success_last_k is not None:
             if success_last_k >= T:
-                raise ValueError(f"{source}: episode {e} has {T} frames; --success-last-k {success_last_k} would "
+                raise ValueError(f"{source}: episode {e} has {T} frames; success_last_k={success_last_k} would "
                                  "label every frame a success. Pass a K smaller than the shortest episode.")
             success = np.arange(T) >= T - success_last_k - 1
         elif success_reward_above is not None:

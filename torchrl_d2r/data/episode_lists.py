@@ -59,9 +59,9 @@ def parse_episodes(text: str) -> list[int]:
         try:
             out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
         except ValueError:
-            raise ValueError(f"--episodes: {part!r} is not an episode index or a range like 0-4 (got {text!r}).")
+            raise ValueError(f"episodes={text}: {part!r} is not an episode index or a range like 0-4.")
     if not out:
-        raise ValueError(f"--episodes: no episode indices in {text!r}; write e.g. 0,2,5 or 0-9.")
+        raise ValueError(f"episodes={text}: no episode indices; write e.g. 0,2,5 or 0-9.")
     if len(set(out)) != len(out):
-        raise ValueError(f"--episodes: an episode is listed twice in {text!r}.")
+        raise ValueError(f"episodes={text}: an episode is listed twice.")
     return out

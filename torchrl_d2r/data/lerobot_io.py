@@ -108,7 +108,7 @@ def write_lerobot_dataset(
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose another "
-                              "folder, or remove it (`d2r collect` / `d2r convert-robomimic`: pass --overwrite).")
+                              "folder, or remove it (`d2r collect --overwrite` and `d2r convert-robomimic --overwrite` replace a dataset).")
     ds = LeRobotDataset.create(
         repo_id or f"local/{out.name}",
         fps=fps,
@@ -230,7 +230,7 @@ def check_demos_source(source: str | Path) -> None:
         ValueError: a damaged file (named).
     """
     if not str(source).strip():
-        raise ValueError("--demos is empty: give a LeRobot dataset folder (e.g. outputs/demos/metaworld_box-close, "
+        raise ValueError("`demos` is empty: give a LeRobot dataset folder (e.g. outputs/demos/metaworld_box-close, "
                          "from `d2r collect`) or a hub repo id <user>/<name>; an empty path is not taken to mean "
                          "the current directory.")
     if not _is_hub_id(source):
@@ -321,4 +321,4 @@ def read_sidecar(root: str | Path) -> dict[str, Any]:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: not valid JSON ({err}). It only records how the dataset was made: fix it, or "
-                         "delete it and pass --camera (and the task's settings) yourself.") from None
+                         "delete it and pass the `camera` (and the task's settings) yourself.") from None

@@ -105,7 +105,7 @@ def convert_robomimic(
 
     if Path(out).exists():  # before building the simulator and replaying anything
         raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "
-                              "another folder, or remove it (`d2r convert-robomimic`: pass --overwrite).")
+                              "another folder, or remove it (`d2r convert-robomimic --overwrite` replaces a dataset).")
     env_name = read_robomimic_env_name(hdf5)
     by_scene = {scene: name for name, scene in ROBOSUITE_TASKS.items()}
     if env_name not in by_scene:

@@ -276,7 +276,7 @@ class Demo2RewardOptimizer:
                         "in-process model: it runs one forward at a time, so parallel runs would only queue for it "
                         "(and its prefix and vision caches are not thread-safe). Serve the model and pass its URL "
                         "(`d2r serve --model MODEL`, or vLLM: docs/optimizer.md, \"Parallel runs\"), or use "
-                        "parallel_runs=1 (--parallel-runs 1)."
+                        "parallel_runs=1."
                     )
         self.parallel_runs = int(parallel_runs)
         self.run_dir = Path(run_dir)

@@ -71,7 +71,7 @@ class PresetEditProposer(VLMBackend):
         return f"{PRESET_EDITS} ({self.task or 'all presets'}; random edits, no language model)"
 
     def _score(self, queries: Sequence[Query]) -> list[ScoreResult]:
-        raise VLMError(f"{self.name} proposes instructions; it is not a critic. Give a model as --critic.")
+        raise VLMError(f"{self.name} proposes instructions; it is not a critic. Give a model as the `critic`.")
 
     def _generate(self, queries: Sequence[Query], sampling: SamplingParams) -> list[str]:
         rng = np.random.default_rng(sampling.seed)

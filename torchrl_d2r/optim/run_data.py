@@ -43,10 +43,6 @@ def resolved_demos(demos: str | Path) -> str:
     return str(path.resolve()) if path.exists() else str(demos)
 
 
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
 @dataclass(frozen=True)
 class RunData(EpisodeSplit):
     """What a run was optimized on.
@@ -142,31 +138,31 @@ class RunData(EpisodeSplit):
         """
         from torchrl_d2r.data.demos import resolve_camera
 
-        fix = "or evaluate without --run."
+        fix = "or evaluate without `run`."
 
-        def conflict(flag: str, value, theirs) -> ValueError:
-            return ValueError(f"{flag} {value} differs from the run's {theirs} ({source}): drop {flag} to reuse the "
-                              f"run's split and settings, {fix}")
+        def conflict(name: str, value, theirs) -> ValueError:
+            return ValueError(f"{name}={value} differs from the run's {theirs} ({source}): drop `{name}` to reuse "
+                              f"the run's split and settings, {fix}")
 
         if resolved_demos(given["demos"]) != self.demos:
-            raise ValueError(f"--demos {given['demos']} is not the run's dataset {self.demos} ({source}): pass "
-                             f"--demos {self.demos}, {fix}")
+            raise ValueError(f"demos={given['demos']} is not the run's dataset {self.demos} ({source}): pass "
+                             f"demos={self.demos}, {fix}")
         n, eps = self.num_demos + self.num_test, self.episodes
         for name in ("num_demos", "num_test"):
             if given[name] is not None and given[name] != getattr(self, name):
-                raise conflict(_flag(name), given[name], getattr(self, name))
+                raise conflict(name, given[name], getattr(self, name))
         if given["episodes"] and parse_episodes(given["episodes"])[:n] != eps:
-            raise conflict("--episodes", given["episodes"], ",".join(map(str, eps)))
+            raise conflict("episodes", given["episodes"], ",".join(map(str, eps)))
         if given["first_demo"] is not None and list(range(given["first_demo"], given["first_demo"] + n)) != eps:
-            raise conflict("--first-demo", given["first_demo"], f"episodes {','.join(map(str, eps))}")
+            raise conflict("first_demo", given["first_demo"], f"episodes {','.join(map(str, eps))}")
         if given["camera"] is not None and resolve_camera(given["demos"], given["camera"]) != self.camera:
-            raise conflict("--camera", given["camera"], self.camera)
+            raise conflict("camera", given["camera"], self.camera)
         task = given["task_description"]
         if task is not None and task.strip().rstrip(".") != self.task_description:
-            raise conflict("--task-description", repr(task), repr(self.task_description))
+            raise conflict("task_description", repr(task), repr(self.task_description))
         for name in RUN_SETTINGS:
             if given[name] != defaults[name] and given[name] != self.settings[name]:
-                raise conflict(_flag(name), given[name],
+                raise conflict(name, given[name],
                                "(not set)" if self.settings[name] is None else self.settings[name])
         return {"episodes": ",".join(map(str, eps)), "first_demo": None, "num_demos": self.num_demos,
                 "num_test": self.num_test, "camera": self.camera, "task_description": self.task_description,
@@ -176,4 +172,4 @@ class RunData(EpisodeSplit):
         """One line on the split and the settings an evaluation takes from the run."""
         return (f"split and settings from the run ({source}): demos {self.demos}, camera {self.camera!r}, "
                 f"optimization episodes {self.optimize_episodes}, test episodes {self.test_episodes}, "
-                + ", ".join(f"{_flag(k)[2:]} {v}" for k, v in self.settings.items() if v is not None))
+                + ", ".join(f"{k}={v}" for k, v in self.settings.items() if v is not None))

@@ -343,7 +343,7 @@ class OpenAIVLM(VLMBackend):
             raise ValueError(
                 f"OpenAIVLM: the server at {self.base_url} accepted the connection but did not answer GET /models "
                 f"within {wait:g} s. It may be stuck or still loading the model; check its log, or raise the "
-                "timeout (--timeout / $D2R_TIMEOUT)."
+                "`timeout` (or $D2R_TIMEOUT)."
             ) from err
         except httpx.HTTPError as err:
             raise ValueError(
@@ -417,7 +417,7 @@ class OpenAIVLM(VLMBackend):
             with self._lock:
                 self._abort = self._abort or (
                     f"OpenAIVLM: the deadline of {self.deadline:g} s for all requests to {self.base_url} passed. "
-                    "Raise it (--deadline / $D2R_DEADLINE, 0 = none) or check why the server is slow.")
+                    "Raise it (`deadline` or $D2R_DEADLINE, 0 = none) or check why the server is slow.")
             raise VLMError(self._abort)
         return left
 
@@ -430,7 +430,7 @@ class OpenAIVLM(VLMBackend):
                     f"OpenAIVLM: the server at {self.base_url} answered none of the last {self._stalled_clips} "
                     f"clips within {self.timeout:g} s per try ({self.retries + 1} tries each): it accepts "
                     "connections but does not answer (stuck, overloaded, or still loading the model?). Check the "
-                    "server's log; if a clip really takes longer, raise the timeout (--timeout / $D2R_TIMEOUT).")
+                    "server's log; if a clip really takes longer, raise the `timeout` (or $D2R_TIMEOUT).")
         if self._abort is not None:
             raise VLMError(self._abort)
 
