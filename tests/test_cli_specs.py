@@ -54,3 +54,36 @@ def test_optimize_into_a_file_is_an_error_before_any_work(demo_dataset, tmp_path
                  "--num-demos", "1", "--num-test", "0", "--out", str(target)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and "is a file, not a directory" in err
+
+
+def test_optimize_on_a_held_run_directory_is_refused_before_anything_loads(tmp_path, monkeypatch, capsys):
+    """Issue 39 §2: the run lock comes first. With another run holding the directory, `d2r optimize` ends in one
+    line and exit 2 without reading the demos or loading a model (it used to load both first, 16-32 s)."""
+    import time
+
+    import torchrl_d2r.data
+    import torchrl_d2r.vlm
+    from torchrl_d2r.optim.run_lock import RunDirectoryLock
+
+    loaded = []
+
+    def never(*args, **kwargs):
+        loaded.append(args)
+        raise AssertionError("loaded before the lock was taken")
+
+    monkeypatch.setattr(torchrl_d2r.vlm, "make_backend", never)
+    monkeypatch.setattr(torchrl_d2r.data, "load_d_sub", never)
+    run = tmp_path / "run"
+    argv = ["optimize", "--demos", str(tmp_path / "demos"), "--critic", "model", "--meta", "model", "--out", str(run)]
+    with RunDirectoryLock(run):  # what a running `d2r optimize` holds (the lock is not reentrant)
+        start = time.perf_counter()
+        assert main(argv) == 2
+        elapsed = time.perf_counter() - start
+    err = capsys.readouterr().err.strip().splitlines()
+    assert loaded == [] and elapsed < 5
+    assert len(err) == 1 and err[0].startswith("d2r optimize: error: ") and "is in use by process" in err[0]
+    # once it is free, the same command gets as far as the demos (the lock taken, then the loading)
+    with pytest.raises(AssertionError, match="loaded before the lock"):
+        main(argv)
+    assert len(loaded) == 1
+

@@ -239,6 +239,23 @@ def test_a_run_directory_belongs_to_one_process(tmp_path):
     assert [x["step"] for x in _steps(opt)] == [0, 1, 2]
 
 
+def test_the_optimizer_runs_under_a_lock_its_caller_holds(tmp_path):
+    """Demo2RewardOptimizer.run(lock=...) runs under the caller's lock; a lock on another directory, or one not
+    taken, is refused before anything is written."""
+    from torchrl_d2r.optim.run_lock import RunDirectoryLock
+
+    opt, _ = _setup(tmp_path, [GOOD, STRICT], steps=1)
+    with pytest.raises(ValueError, match="lock must be a taken lock on"):
+        opt.run(lock=RunDirectoryLock(opt.run_dir))  # not taken
+    with RunDirectoryLock(tmp_path / "elsewhere") as other, pytest.raises(ValueError, match="on .*elsewhere, taken"):
+        opt.run(lock=other)
+    assert not (opt.run_dir / "settings.json").exists()
+    with RunDirectoryLock(opt.run_dir) as lock:
+        opt.run(lock=lock)
+        assert RunDirectoryLock.is_held(opt.run_dir)
+    assert [x["step"] for x in _steps(opt)] == [0, 1]
+
+
 def test_resume_refuses_a_damaged_step_log_and_says_where_it_resumes(tmp_path, capsys):
     opt, (meta,) = _setup(tmp_path, [GOOD, STRICT, NEVER], steps=3)
     meta.fail_after = 2

@@ -378,6 +378,13 @@ def _print_confusion(title: str, c: dict) -> None:
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
+    from torchrl_d2r.optim.run_lock import RunDirectoryLock
+
+    with RunDirectoryLock(args.out) as lock:  # first: a directory another run holds is refused before any load
+        return _optimize(args, lock)
+
+
+def _optimize(args: argparse.Namespace, lock) -> int:
     from torchrl_d2r.optim import BEST_JSON, Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams
@@ -399,7 +406,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
                                racing=not args.no_racing, score_cache=not args.no_score_cache,
                                parallel_runs=args.parallel_runs)
     with _warnings_to(Path(args.out) / "warnings.txt"):
-        result = opt.run()
+        result = opt.run(lock=lock)
     run_data.save(args.out)  # after run(): settings.json has accepted this directory (a new or a matching run)
     plots = write_run_plots(opt, result)
     _write_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),

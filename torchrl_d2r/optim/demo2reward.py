@@ -555,11 +555,25 @@ class Demo2RewardOptimizer:
                     f.cancel()
                 raise
 
-    def run(self) -> OptimizationResult:
+    def run(self, *, lock: RunDirectoryLock | None = None) -> OptimizationResult:
         """All runs (resuming any that are partly done), then ``best.json``; the run directory is locked for the
-        whole run (:class:`~torchrl_d2r.optim.run_lock.RunDirectoryLock`: a second process is refused)."""
-        with RunDirectoryLock(self.run_dir):
-            return self._run_locked()
+        whole run (:class:`~torchrl_d2r.optim.run_lock.RunDirectoryLock`: a second process is refused).
+
+        Keyword Args:
+            lock: the lock on ``run_dir``, already taken by the caller (``d2r optimize`` takes it before it loads
+                any model, so that a busy directory is refused at once); ``None``: ``run`` takes it.
+
+        Raises:
+            RunDirectoryBusy: another process holds the run directory (nothing is written).
+            ValueError: ``lock`` is not taken, or is on another directory.
+        """
+        if lock is None:
+            with RunDirectoryLock(self.run_dir):
+                return self._run_locked()
+        if not lock.holds(self.run_dir):
+            raise ValueError(f"Demo2RewardOptimizer.run: lock must be a taken lock on {self.run_dir} (got one on "
+                             f"{lock.run_dir}, {'taken' if lock.held else 'not taken'}).")
+        return self._run_locked()
 
     def _run_locked(self) -> OptimizationResult:
         s = self.settings

@@ -3,7 +3,9 @@
 Two processes writing the same run directory interleave their step logs (every step twice), and a later resume
 would read the damaged log. :class:`RunDirectoryLock` takes an ``fcntl.flock`` on ``RUN/.lock`` (the kernel drops
 it when the process dies, so a killed run leaves no stale lock) and writes its holder there, which the refusal
-names.
+names. Whoever loads models for a run takes the lock first (``d2r optimize`` does, then passes it to
+:meth:`~torchrl_d2r.optim.Demo2RewardOptimizer.run`), so a busy directory is refused in a moment, not after the
+models load.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ class RunDirectoryLock:
     Raises:
         RunDirectoryBusy: on entry, when another process (or another open lock in this one) holds it; the
             message names the holder's pid, host, start time and command.
+        ValueError: on entry, when ``run_dir`` is a file.
 
     Examples:
         >>> import tempfile
@@ -46,10 +49,23 @@ class RunDirectoryLock:
     """
 
     def __init__(self, run_dir: str | Path) -> None:
-        self.path = Path(run_dir) / LOCK_FILE
+        self.run_dir = Path(run_dir)
+        self.path = self.run_dir / LOCK_FILE
         self._fd: int | None = None
 
+    @property
+    def held(self) -> bool:
+        """Whether this lock is taken (entered and not yet left)."""
+        return self._fd is not None
+
+    def holds(self, run_dir: str | Path) -> bool:
+        """Whether this lock is taken and on ``run_dir`` (the same directory, however it is spelled)."""
+        return self.held and self.run_dir.resolve() == Path(run_dir).resolve()
+
     def __enter__(self) -> "RunDirectoryLock":
+        if self.run_dir.exists() and not self.run_dir.is_dir():
+            raise ValueError(f"the run directory {str(self.run_dir)!r} is a file, not a directory: give a new or an "
+                             "existing run directory.")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
