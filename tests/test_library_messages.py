@@ -72,16 +72,17 @@ def test_the_scan_finds_a_flag(tmp_path):
 def test_the_cli_names_each_parameter_by_its_flag():
     flags = build_parser().parse_args(["optimize", "--demos", "d", "--critic", "c", "--meta", "m",
                                        "--out", "o"]).parameter_flags
-    assert flags["num_demos"] == ("--num-demos", True) and flags["real_robot"] == ("--real-robot", False)
-    assert flags["alignment"] == flags["label_alignment"] == ("--label-alignment", True)  # load_d_sub's name
+    assert flags["num_demos"][:2] == ("--num-demos", True) and flags["real_robot"][:2] == ("--real-robot", False)
+    assert flags["alignment"] == flags["label_alignment"]  # load_d_sub's name for --label-alignment
+    assert flags["success_once_is_enough"] == ("--raw-labels", False, True)  # a switch that turns it off
     text = ("num_test=2: the selection episodes=0,1 has 2 episode(s), 0 after the 2 optimization demos "
             "(`num_demos`); pass num_test=0 or fewer; real_robot=True, raw_labels=False; success_last_k_max=3, "
-            "D2R_NUM_DEMOS, the demos, my.num_demos=1")
+            "D2R_NUM_DEMOS, the demos, my.num_demos=1, alignment=official, success_once_is_enough=False")
     assert _as_flags(text, flags) == (
         "--num-test 2: the selection --episodes 0,1 has 2 episode(s), 0 after the 2 optimization demos "
         "(--num-demos); pass --num-test 0 or fewer; --real-robot, no --raw-labels; success_last_k_max=3, "
-        "D2R_NUM_DEMOS, the demos, my.num_demos=1")
+        "D2R_NUM_DEMOS, the demos, my.num_demos=1, --label-alignment official, --raw-labels")
     # each command its own flags: collect's --episodes is a count, its parameters are collect's
     collect = build_parser().parse_args(["collect", "--task", "t", "--out", "o"]).parameter_flags
-    assert "num_demos" not in collect and collect["keep_failures"] == ("--keep-failures", False)
+    assert "num_demos" not in collect and collect["keep_failures"][:2] == ("--keep-failures", False)
 

@@ -49,6 +49,8 @@ def test_optimize_and_evaluate_on_real_demos_with_the_tiny_model(demo_dataset, t
     assert data["demos"] == str(demo_dataset.resolve()) and data["episodes"] == best["demo_episodes"]
     assert (data["optimize_episodes"], data["test_episodes"], data["num_demos"], data["num_test"]) == ([0], [1], 1, 1)
     assert data["camera"] == "corner2" and data["lam"] == 0.01 and data["answer_rule"] == "official"
+    # its settings under the library's parameter names, not the CLI's flags
+    assert (data["alignment"], data["success_once_is_enough"]) == ("frame", True) and "raw_labels" not in data
     # resuming it on another split or threshold is refused before any model is loaded
     capsys.readouterr()
     assert main([*args[:-2], "--threshold", "0.7", "--out", str(run)]) == 2
@@ -83,14 +85,17 @@ def test_optimize_and_evaluate_on_real_demos_with_the_tiny_model(demo_dataset, t
     assert "has no data.json" in capsys.readouterr().out and json.loads(report.read_text())["demo_episodes"] == [0]
 
 
-def _fake_run(tmp_path, demo_dataset, **changes):
-    """A run directory with a best.json and a data.json as `d2r optimize` writes them (no optimization)."""
+def _fake_run(tmp_path, demo_dataset, old_keys: bool = False, **changes):
+    """A run directory with a best.json and a data.json as `d2r optimize` writes them (no optimization); with
+    ``old_keys`` as it wrote them before the settings took their parameters' names (the CLI's flags)."""
     run = tmp_path / "run"
     run.mkdir()
     (run / "best.json").write_text(json.dumps({"instruction": "Is it done?"}))
+    labels = ({"label_alignment": "frame", "raw_labels": False} if old_keys
+              else {"alignment": "frame", "success_once_is_enough": True})
     data = {"demos": str(demo_dataset.resolve()), "camera": "corner2", "episodes": [1, 2],
             "optimize_episodes": [1], "test_episodes": [2], "num_demos": 1, "num_test": 1,
-            "task_description": "push the mug", "label_alignment": "frame", "raw_labels": False, "frame_size": 224,
+            "task_description": "push the mug", **labels, "frame_size": 224,
             "frame_stride": 1, "success_key": "next.success", "success_last_k": None, "success_reward_above": None,
             "threshold": 0.5, "lam": 0.01, "answer_rule": "official", "min_answer_mass": 0.0, "real_robot": False}
     (run / "data.json").write_text(json.dumps({**data, **changes}))
@@ -106,15 +111,41 @@ def _fake_run(tmp_path, demo_dataset, **changes):
     (["--threshold", "0.7"], "--threshold 0.7 differs from the run's 0.5"),
     (["--answer-rule", "renormalize"], "--answer-rule renormalize differs from the run's official"),
     (["--success-last-k", "5"], "--success-last-k 5 differs from the run's (not set)"),
-    (["--raw-labels"], "--raw-labels differs from the run's False"),  # a switch: no value shown
+    (["--raw-labels"], "--raw-labels differs from the run's no --raw-labels"),  # a switch: shown as switches
+    (["--label-alignment", "official"], "--label-alignment official differs from the run's frame"),
+    (["--real-robot"], "--real-robot differs from the run's no --real-robot"),
     (["--frame-stride", "2"], "--frame-stride 2 differs from the run's 1"),
     (["--task-description", "close the box"], "--task-description 'close the box' differs"),
 ])
-def test_evaluate_run_refuses_a_flag_that_changes_the_runs_split(flags, message, demo_dataset, tmp_path, capsys):
-    run = _fake_run(tmp_path, demo_dataset)
+@pytest.mark.parametrize("old_keys", [False, True])
+def test_evaluate_run_refuses_a_flag_that_changes_the_runs_split(flags, message, old_keys, demo_dataset, tmp_path,
+                                                                  capsys):
+    """Each refusal names the flag, for a data.json of today and one with the old flag-named keys."""
+    run = _fake_run(tmp_path, demo_dataset, old_keys=old_keys)
     assert main(["evaluate", "--demos", str(demo_dataset), "--critic", "unused", "--run", str(run), *flags]) == 2
     err = capsys.readouterr().err
     assert message in err and f"drop {flags[0]} to reuse the run's split" in err, err
+    assert "alignment=" not in err and "success_once_is_enough" not in err
+
+
+def test_a_data_json_with_the_old_flag_named_keys_is_read_as_its_settings(demo_dataset, tmp_path):
+    """A run written before data.json's settings took their parameters' names: read, reused and resumed as it
+    was (its --raw-labels is success_once_is_enough=False)."""
+    from torchrl_d2r.optim.run_data import RunData
+
+    run = _fake_run(tmp_path, demo_dataset, old_keys=True, raw_labels=True, label_alignment="official")
+    data = RunData.load(run)
+    assert (data.settings["alignment"], data.settings["success_once_is_enough"]) == ("official", False)
+    data.save(run, check_only=True)  # a resume on the same settings: no difference
+    data.save(run)
+    other = RunData(**{**data.__dict__, "settings": {**data.settings, "success_once_is_enough": True}})
+    with pytest.raises(ValueError, match="success_once_is_enough False, now True"):
+        other.save(run, check_only=True)
+    given = {"demos": str(demo_dataset), "episodes": None, "first_demo": None, "num_demos": None, "num_test": None,
+             "camera": None, "task_description": None, **data.settings}
+    reused = data.settings_for(given, {**data.settings, "alignment": "frame", "success_once_is_enough": True},
+                               source=run / "data.json")
+    assert (reused["alignment"], reused["success_once_is_enough"], reused["episodes"]) == ("official", False, "1,2")
 
 
 def test_evaluate_run_needs_the_runs_dataset(demo_dataset, tmp_path, capsys):

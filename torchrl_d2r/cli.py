@@ -7,6 +7,7 @@ import shutil
 import sys
 from pathlib import Path
 from collections.abc import Sequence
+from typing import NamedTuple
 
 from torchrl_d2r import __version__
 
@@ -60,39 +61,53 @@ _NON_NEGATIVE = _int_at_least(0)
 
 
 # ---- the library's words, the command's flags ----
+class _Flag(NamedTuple):
+    """How a command spells a library parameter."""
+
+    flag: str  #: ``--num-demos``
+    takes_value: bool  #: ``False``: a switch (``--real-robot``)
+    inverted: bool = False  #: a switch that sets the parameter ``False`` (``--raw-labels``)
+
+
 #: Library parameters whose flag has another name (``load_d_sub(alignment=...)`` is ``--label-alignment``).
 _PARAMETER_ALIASES = {"alignment": "label_alignment"}
+#: ... and switches that turn a parameter off (``success_once_is_enough=False`` is ``--raw-labels``).
+_INVERTED_ALIASES = {"success_once_is_enough": "raw_labels"}
 
 
-def _parameter_flags(parser: argparse.ArgumentParser) -> dict[str, tuple[str, bool]]:
-    """A subcommand's parameter names -> (its flag, whether the flag takes a value): every option's ``dest``
-    (``num_demos`` -> ``--num-demos``) and the :data:`_PARAMETER_ALIASES` whose flag the command has."""
-    flags = {a.dest: (max(a.option_strings, key=len), a.nargs != 0)
+def _parameter_flags(parser: argparse.ArgumentParser) -> dict[str, _Flag]:
+    """A subcommand's parameter names -> how it spells them: every option's ``dest`` (``num_demos`` ->
+    ``--num-demos``) and the aliases (:data:`_PARAMETER_ALIASES`, :data:`_INVERTED_ALIASES`) whose flag the
+    command has."""
+    flags = {a.dest: _Flag(max(a.option_strings, key=len), a.nargs != 0)
              for a in parser._actions if a.option_strings and a.dest != "help"}  # argparse has no public list
-    return flags | {alias: flags[dest] for alias, dest in _PARAMETER_ALIASES.items() if dest in flags}
+    return (flags | {alias: flags[dest] for alias, dest in _PARAMETER_ALIASES.items() if dest in flags}
+            | {alias: flags[dest]._replace(inverted=True) for alias, dest in _INVERTED_ALIASES.items()
+               if dest in flags})
 
 
-def _as_flags(text: str, flags: dict[str, tuple[str, bool]]) -> str:
+def _as_flags(text: str, flags: dict[str, _Flag]) -> str:
     """A library message with its parameters as the command's flags. The library names a parameter as
     ``name=VALUE`` or `` `name` `` (docs/architecture.md, "Errors"); only names of the command's own parameters
     are rewritten, so other text is left alone.
 
     Examples:
-        >>> flags = {"num_demos": ("--num-demos", True), "keep_failures": ("--keep-failures", False)}
+        >>> flags = {"num_demos": _Flag("--num-demos", True), "keep_failures": _Flag("--keep-failures", False),
+        ...          "success_once_is_enough": _Flag("--raw-labels", False, inverted=True)}
         >>> _as_flags("num_demos=5: 3 episodes; pass `num_demos` between 1 and 3, or keep_failures=True", flags)
         '--num-demos 5: 3 episodes; pass --num-demos between 1 and 3, or --keep-failures'
-        >>> _as_flags("keep_failures=False, my_num_demos=2", flags)
-        'no --keep-failures, my_num_demos=2'
+        >>> _as_flags("keep_failures=False, my_num_demos=2, success_once_is_enough=False", flags)
+        'no --keep-failures, my_num_demos=2, --raw-labels'
     """
     if not flags:
         return text
     names = "|".join(sorted(map(re.escape, flags), key=len, reverse=True))
 
     def assigned(m: re.Match) -> str:
-        flag, takes_value = flags[m[1]]
+        flag, takes_value, inverted = flags[m[1]]
         if takes_value:
             return f"{flag} {m[2] or ''}"
-        return flag if m[2] != "False" else f"no {flag}"
+        return flag if (m[2] == "False") == inverted else f"no {flag}"
 
     text = re.sub(rf"`({names})`", lambda m: flags[m[1]][0], text)
     return re.sub(rf"(?<![\w.-])({names})=(True\b|False\b)?", assigned, text)
@@ -235,7 +250,14 @@ def _load_d_sub(args: argparse.Namespace):
     for note in sel.notes:
         print(_as_flags(note, args.parameter_flags))
     print(_as_flags(sel.summary, args.parameter_flags))
-    return sel, RunData.from_selection(args.demos, sel, vars(args))
+    return sel, RunData.from_selection(args.demos, sel, _run_settings(args))
+
+
+def _run_settings(args: argparse.Namespace) -> dict:
+    """The command's flags with the run's recorded settings (:data:`~torchrl_d2r.optim.run_data.RUN_SETTINGS`)
+    under their parameters' names (``--label-alignment`` is ``alignment``, ``--raw-labels`` is
+    ``success_once_is_enough=False``)."""
+    return vars(args) | {"alignment": args.label_alignment, "success_once_is_enough": not args.raw_labels}
 
 
 def _dsub_defaults() -> dict:
@@ -246,7 +268,8 @@ def _dsub_defaults() -> dict:
 
     p = argparse.ArgumentParser(add_help=False)
     _add_dsub_args(p)
-    return {dest: p.get_default(dest) for dest in RUN_SETTINGS}
+    defaults = _run_settings(argparse.Namespace(**{a.dest: p.get_default(a.dest) for a in p._actions}))
+    return {name: defaults[name] for name in RUN_SETTINGS}
 
 
 def _reuse_run_data(args: argparse.Namespace) -> None:
@@ -262,7 +285,8 @@ def _reuse_run_data(args: argparse.Namespace) -> None:
               "lists its demo_episodes).")
         return
     source = Path(args.run) / DATA_JSON
-    vars(args).update(data.settings_for(vars(args), _dsub_defaults(), source=source))
+    run = data.settings_for(_run_settings(args), _dsub_defaults(), source=source)
+    vars(args).update(run, label_alignment=run["alignment"], raw_labels=run["success_once_is_enough"] is False)
     print(_as_flags(data.describe(source), args.parameter_flags))
 
 

@@ -31,10 +31,31 @@ from torchrl_d2r.data.episode_lists import EpisodeSplit, parse_episodes
 __all__ = ["DATA_JSON", "RUN_SETTINGS", "RunData", "resolved_demos"]
 
 DATA_JSON = "data.json"
-#: The D_sub and decision settings kept as given (the CLI's flag names, ``_`` for ``-``); the split (episodes,
-#: counts), the camera and the task text are kept resolved.
-RUN_SETTINGS = ("label_alignment", "raw_labels", "frame_size", "frame_stride", "success_key", "success_last_k",
+#: The D_sub and decision settings kept as given (by the names of the library's parameters: ``alignment`` and
+#: ``success_once_is_enough`` of :func:`~torchrl_d2r.data.load_d_sub`, ...); the split (episodes, counts), the camera
+#: and the task text are kept resolved.
+RUN_SETTINGS = ("alignment", "success_once_is_enough", "frame_size", "frame_stride", "success_key", "success_last_k",
                 "success_reward_above", "threshold", "lam", "answer_rule", "min_answer_mass", "real_robot")
+#: data.json keys of runs written before the settings were named by their parameters (the CLI's flags then):
+#: old key -> (its setting, the setting's value from the old one).
+_OLD_KEYS = {"label_alignment": ("alignment", lambda v: v),
+             "raw_labels": ("success_once_is_enough", lambda v: None if v is None else not v)}
+
+
+def _current(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """A data.json's contents with any old key read as its setting (:data:`_OLD_KEYS`), so a run written before
+    the rename resumes and is reused as it was.
+
+    Examples:
+        >>> _current({"label_alignment": "official", "raw_labels": True, "frame_size": 224})
+        {'frame_size': 224, 'alignment': 'official', 'success_once_is_enough': False}
+    """
+    out = dict(raw)
+    for old, (name, value) in _OLD_KEYS.items():
+        if old in out:
+            old_value = out.pop(old)
+            out.setdefault(name, value(old_value))
+    return out
 
 
 def resolved_demos(demos: str | Path) -> str:
@@ -88,7 +109,7 @@ class RunData(EpisodeSplit):
         path = Path(run_dir) / DATA_JSON
         if not path.is_file():
             return None
-        raw = json.loads(path.read_text())
+        raw = _current(json.loads(path.read_text()))
         return cls(demos=raw["demos"], camera=raw["camera"], episodes=raw["episodes"], num_demos=raw["num_demos"],
                    num_test=raw["num_test"], task_description=raw["task_description"],
                    settings={k: raw.get(k) for k in RUN_SETTINGS})
@@ -109,7 +130,7 @@ class RunData(EpisodeSplit):
         path = Path(run_dir) / DATA_JSON
         new = self.as_json()
         if path.is_file():
-            old = json.loads(path.read_text())
+            old = _current(json.loads(path.read_text()))
             diff = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
             if diff:
                 raise ValueError(f"{run_dir} holds a run on other demos or settings ({path}: "
@@ -121,7 +142,7 @@ class RunData(EpisodeSplit):
     # ---- reusing it -------------------------------------------------------------------------------
     def settings_for(self, given: Mapping[str, Any], defaults: Mapping[str, Any], *, source: str | Path) -> dict:
         """The D_sub and decision settings an evaluation of this run uses: the run's, where ``given`` (the
-        command's, by flag name) leaves a setting at its default or gives the run's own value.
+        command's, by parameter name) leaves a setting at its default or gives the run's own value.
 
         Args:
             given: ``demos``, ``episodes``, ``first_demo``, ``num_demos``, ``num_test``, ``camera``,
@@ -141,6 +162,8 @@ class RunData(EpisodeSplit):
         fix = "or evaluate without `run`."
 
         def conflict(name: str, value, theirs) -> ValueError:
+            if isinstance(value, bool) and isinstance(theirs, bool):  # a switch: both sides as settings (the
+                theirs = f"{name}={theirs}"                              # CLI shows each as its switch)
             return ValueError(f"{name}={value} differs from the run's {theirs} ({source}): drop `{name}` to reuse "
                               f"the run's split and settings, {fix}")
 
