@@ -22,19 +22,20 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 ALLOWED: dict[str, set[str]] = {
     "frame_indices": set(),  # the frame-index rule: dependency-free on purpose
     "extras": set(),  # which extra installs an optional dependency: dependency-free
+    "run_files": set(),  # an optimize run directory's file names and JSON files: dependency-free (issue 39 §3)
     "vlm": set(),
     "objectives": set(),
-    "critics": {"vlm", "frame_indices"},
+    "critics": {"vlm", "frame_indices", "run_files"},
     "envs": {"extras", "frame_indices"},
     "transforms": {"critics", "vlm"},
     "data": {"envs", "extras", "frame_indices", "transforms"},
     "testing": {"vlm", "critics", "data", "envs", "transforms"},  # test doubles (issue 18 §4)
-    "optim": {"critics", "data", "vlm"},
+    "optim": {"critics", "data", "run_files", "vlm"},
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
     "rl": {"critics", "data", "envs", "extras", "frame_indices", "transforms", "vlm"},
     "rl_report": set(),  # an RL run's page, from its log files alone
     "lerobot_plugin": {"critics", "vlm"},  # the "demo2reward" LeRobot reward-model type
-    "cli": {"critics", "data", "optim", "rl_report", "vlm"},
+    "cli": {"critics", "data", "optim", "rl_report", "run_files", "vlm"},
 }
 
 

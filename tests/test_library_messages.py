@@ -44,7 +44,7 @@ def library_flag_mentions(package: Path = PACKAGE) -> list[str]:
         if path.name == "cli.py" and path.parent == package:
             continue
         for line, text in _strings(ast.parse(path.read_text(), filename=str(path))):
-            flags = BARE_FLAG.findall(re.sub(r"`[^`]*`", "", text))
+            flags = BARE_FLAG.findall(re.sub(r"``.*?``|`[^`]*`", "", text))
             if flags:
                 found.append(f"{path.relative_to(package)}:{line}: {flags}")
     return sorted(found)

@@ -71,12 +71,13 @@ def test_tests_keep_no_helper_modules_of_their_own():
 
 
 def test_best_json_is_named_in_one_place():
-    """``best.json`` is read by :func:`torchrl_d2r.critics.best_json.read_best_instruction` only: no other library
-    or recipe module spells the file name (each would be a second reader to keep in step)."""
+    """``best.json`` is read by :func:`torchrl_d2r.critics.best_json.read_best_instruction` only, and named by
+    :mod:`torchrl_d2r.run_files` only (every run file is: tests/test_run_files.py): no other library or recipe
+    module spells the file name (each would be a second reader to keep in step)."""
     root = PACKAGE.parent
     spelled = []
     for path in [*PACKAGE.rglob("*.py"), *(root / "recipes").rglob("*.py")]:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Constant) and node.value == "best.json":
                 spelled.append(str(path.relative_to(root)))
-    assert spelled == ["torchrl_d2r/critics/best_json.py"], spelled
+    assert spelled == ["torchrl_d2r/run_files.py"], spelled

@@ -25,8 +25,10 @@ envs + objectives (+ the recipes, outside the package) for the RL. Subpackages:
   LeRobot's ``make_reward_model_config`` / ``make_reward_model`` build once it is imported.
 
 Modules: :mod:`torchrl_d2r.rl_report` (an RL run's HTML page: what its reward paid that GT did not),
-:mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free), :mod:`torchrl_d2r.extras` (which extra
-installs an optional dependency: the simulators and ray are extras, the core imports without them) and
+:mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free), :mod:`torchrl_d2r.run_files` (an
+optimize run directory's files: their names, JSON readers and writers; dependency-free),
+:mod:`torchrl_d2r.extras` (which extra installs an optional dependency: the simulators and ray are extras, the
+core imports without them) and
 :mod:`torchrl_d2r.cli` (the ``d2r`` command line, which calls the library and keeps none of its logic). The
 recipes' hydra glue lives beside them in ``recipes/common/``.
 """

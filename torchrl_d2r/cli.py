@@ -276,15 +276,16 @@ def _reuse_run_data(args: argparse.Namespace) -> None:
     """``d2r evaluate --run RUN``: every D_sub and decision setting not given comes from RUN/data.json; one
     given with another value, or other ``--demos``, is an error naming the flag. A run written before data.json
     existed: the command's own flags, with a NOTE."""
-    from torchrl_d2r.optim.run_data import DATA_JSON, RunData
+    from torchrl_d2r.optim.run_data import RunData
+    from torchrl_d2r.run_files import DATA_JSON, SETTINGS_JSON, RunFiles
 
     data = RunData.load(args.run)
     if data is None:
         print(f"NOTE: {args.run} has no {DATA_JSON} (a run from before d2r recorded its split): D_sub and the "
-              "decision settings come from this command's flags, which must match the run's (its settings.json "
+              f"decision settings come from this command's flags, which must match the run's (its {SETTINGS_JSON} "
               "lists its demo_episodes).")
         return
-    source = Path(args.run) / DATA_JSON
+    source = RunFiles(args.run).data
     run = data.settings_for(_run_settings(args), _dsub_defaults(), source=source)
     vars(args).update(run, label_alignment=run["alignment"], raw_labels=run["success_once_is_enough"] is False)
     print(_as_flags(data.describe(source), args.parameter_flags))
@@ -409,7 +410,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
 
 def _optimize(args: argparse.Namespace, lock) -> int:
-    from torchrl_d2r.optim import BEST_JSON, Demo2RewardOptimizer, OptimizerSettings
+    from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams
 
@@ -429,9 +430,9 @@ def _optimize(args: argparse.Namespace, lock) -> int:
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache,
                                parallel_runs=args.parallel_runs)
-    with _warnings_to(Path(args.out) / "warnings.txt"):
+    with _warnings_to(opt.files.warnings):
         result = opt.run(lock=lock)
-    run_data.save(args.out)  # after run(): settings.json has accepted this directory (a new or a matching run)
+    run_data.save(args.out)  # after run(): the optimizer's settings accepted this directory (new or matching)
     plots = write_run_plots(opt, result)
     _write_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
                        result.initial["instruction"], result.instruction)
@@ -459,7 +460,7 @@ def _optimize(args: argparse.Namespace, lock) -> int:
           + f"; empty proposals skipped {sum(r.empty_proposals for r in result.runs)}")
     _print_backend(opt.critic.backend)  # the score cache's wrapper: its hits and the backend's own counts
     print(f"best instruction ({result.best_run}, objective {result.objective:.4f}):\n{result.instruction}")
-    print(f"wrote {Path(args.out) / BEST_JSON} and plots {', '.join(str(p) for p in plots)}")
+    print(f"wrote {opt.files.best} and plots {', '.join(str(p) for p in plots)}")
     _finish_report(args.out, write=args.report)
     return 0
 
@@ -510,10 +511,12 @@ def _finish_report(run_dir, *, write: bool) -> None:
 def _cmd_report(args: argparse.Namespace) -> int:
     import time
 
-    from torchrl_d2r.optim.report import FRAMES_DIR, build_report
+    from torchrl_d2r.optim.report import build_report
+    from torchrl_d2r.run_files import RunFiles
 
     start = time.perf_counter()
-    if not (Path(args.run) / "settings.json").is_file():
+    run = RunFiles(args.run)
+    if not run.settings.is_file():
         from torchrl_d2r.rl_report import build_rl_report, find_rl_run
 
         if find_rl_run(args.run) is not None:  # a recipe's log folder: the reward-hacking monitor's page
@@ -522,7 +525,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             return 0
     path = build_report(args.run, args.out)
     size = sum(f.stat().st_size for f in [path, *path.parent.glob(path.stem + "_files/*"),
-                                          *(Path(args.run) / FRAMES_DIR).glob("*.jpg")] if f.is_file())
+                                          *run.frames.glob("*.jpg")] if f.is_file())
     print(f"wrote {path} ({size / 1e6:.1f} MB with its images, {time.perf_counter() - start:.1f} s); open it in a "
           "browser, no server needed")
     return 0
@@ -549,10 +552,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name,
               "demo_episodes": [d.episode_index for d in d_sub.demos]}
-    if args.run is not None and (Path(args.run) / "score_cache.sqlite").is_file():
+    from torchrl_d2r.run_files import RunFiles, json_line
+
+    run = RunFiles(args.run) if args.run is not None else None
+    if run is not None and run.score_cache.is_file():
         from torchrl_d2r.vlm import CachedVLM
 
-        critic.backend = CachedVLM(critic.backend, Path(args.run) / "score_cache.sqlite")  # nothing scored twice
+        critic.backend = CachedVLM(critic.backend, run.score_cache)  # nothing scored twice
     report["answer_rule"] = critic.answer_rule.as_dict()
     scored = {}  # (instruction, split) -> its evaluation: the clip scores below reuse the best instruction's
     try:
@@ -571,9 +577,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     finally:  # also when a split could not be scored: what the backend saw is the first thing to look at
         report["backend"] = _print_backend(critic.backend)
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
-    if args.run is not None:  # the run directory keeps a log of its evaluations
-        with (Path(args.run) / "evaluations.jsonl").open("a") as log:
-            log.write(json.dumps(report) + "\n")
+    if run is not None:  # the run directory keeps a log of its evaluations
+        with run.evaluations.open("a") as log:
+            log.write(json_line(report))
         from torchrl_d2r.critics.best_json import read_best
 
         initial = read_best(args.run)["initial"]["instruction"]

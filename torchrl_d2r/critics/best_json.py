@@ -5,10 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["BEST_JSON", "read_best", "read_best_instruction"]
+from torchrl_d2r.run_files import BEST_JSON, RunFiles, read_json
 
-#: the file of a run directory that holds the optimized instruction (and its confusion matrices, the settings).
-BEST_JSON = "best.json"
+__all__ = ["BEST_JSON", "read_best", "read_best_instruction"]
 
 
 def read_best(run: str | Path) -> dict:
@@ -23,13 +22,13 @@ def read_best(run: str | Path) -> dict:
     """
     path = Path(run)
     if path.is_dir() or not path.suffix:
-        path = path / BEST_JSON
+        path = RunFiles(path).best
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: give a `d2r optimize` run directory (or its {BEST_JSON}); "
                                 f"a run writes {BEST_JSON} when its last restart finishes (rerun the same "
                                 "`d2r optimize` command to resume an interrupted one).")
     try:
-        best = json.loads(path.read_text())
+        best = read_json(path)
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{path}: not valid JSON ({err}); rerun `d2r optimize` on its run directory to "
                          "rewrite it.") from err

@@ -124,10 +124,11 @@ def resolve_instruction(text: str | None) -> str | None:
         return preset(text)
     if text is not None and text.startswith(RUN_PREFIX):
         from torchrl_d2r.critics.best_json import read_best_instruction
+        from torchrl_d2r.run_files import BEST_JSON
 
         path = text[len(RUN_PREFIX):].strip()
         if not path:
             raise ValueError('instruction "run:" names no run: use "run:PATH" with a `d2r optimize` run directory '
-                             "or its best.json.")
+                             f"or its {BEST_JSON}.")
         return read_best_instruction(path)
     return text

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-import json
 import threading
 import time
 from collections.abc import Sequence
@@ -21,6 +20,7 @@ from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction, fit_cri
 from torchrl_d2r.optim.race import RACE_SCHEDULES, RaceHistory, RaceRejection, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
+from torchrl_d2r.run_files import RunFiles, json_line, read_json, read_jsonl, write_json
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
 
 #: How a race orders a candidate's clips (``Demo2RewardOptimizer(race_order=...)``).
@@ -280,11 +280,12 @@ class Demo2RewardOptimizer:
                     )
         self.parallel_runs = int(parallel_runs)
         self.run_dir = Path(run_dir)
+        self.files = RunFiles(run_dir)
         if score_cache:
             from torchrl_d2r.vlm.score_cache import CachedVLM
 
             critic = copy.copy(critic)  # the caller's critic keeps its own backend
-            critic.backend = CachedVLM(critic.backend, self.run_dir / "score_cache.sqlite")
+            critic.backend = CachedVLM(critic.backend, self.files.score_cache)
         self.critic = critic
         self.racing = racing
         self.race_chunk = race_chunk
@@ -410,14 +411,8 @@ class Demo2RewardOptimizer:
         return f"meta{m}_restart{r}"
 
     def _load_log(self, path: Path) -> list[dict]:
-        if not path.is_file():
-            return []
-        lines = []
-        for line in path.read_text().splitlines():
-            try:
-                lines.append(json.loads(line))
-            except json.JSONDecodeError:  # a line cut by a kill: drop it and everything after
-                break
+        # the resuming writer: a line cut by a kill goes (run_files.read_jsonl), a damaged log is refused
+        lines = read_jsonl(path, repair=True)
         steps = [x.get("step") if isinstance(x, dict) else None for x in lines]
         if steps != list(range(len(steps))):
             seen, dup = set(), []
@@ -428,7 +423,6 @@ class Demo2RewardOptimizer:
                              f"{sorted(set(dup)) or 'none'}, missing: {missing or 'none'}), as when two processes "
                              "wrote the same run directory. Start a new run directory, or delete this run's "
                              "folder to run it again.")
-        path.write_text("".join(json.dumps(x) + "\n" for x in lines))
         return lines
 
     def _test_entry(self, instruction: str, view: _RunView | None = None) -> dict:
@@ -442,7 +436,7 @@ class Demo2RewardOptimizer:
         s = self.settings
         meta = self.meta_critics[m]
         name = self._run_name(m, r)
-        log_path = self.run_dir / "runs" / name / "steps.jsonl"
+        log_path = self.files.steps(name)
         log_path.parent.mkdir(parents=True, exist_ok=True)
         done = self._load_log(log_path)
         view = _RunView()
@@ -478,11 +472,11 @@ class Demo2RewardOptimizer:
                 if self.has_test:
                     entry.update(self._test_entry(best.instruction, view), tested_instruction=best.instruction)
                     tested = best.instruction
-                log.write(json.dumps(entry) + "\n")
+                log.write(json_line(entry))
                 log.flush()
             start = done[-1]["step"] + 1 if done else 1
             if done and start <= s.steps:
-                tqdm.write(f"resuming {self.run_dir / 'runs' / name} from step {start}")
+                tqdm.write(f"resuming {self.files.run_folder(name)} from step {start}")
             if bar is not None:
                 bar.update(start - 1)
             for step in range(start, s.steps + 1):
@@ -521,7 +515,7 @@ class Demo2RewardOptimizer:
                     tested = best.instruction
                 entry["clips_scored"] = view.clips - clips_before  # what this step needed, in this run's view
                 entry["seconds"] = time.perf_counter() - t0
-                log.write(json.dumps(entry) + "\n")
+                log.write(json_line(entry))
                 log.flush()
                 with self._lock:
                     self._best_so_far = best_so_far = max(self._best_so_far, best.objective(s.lam))
@@ -578,18 +572,18 @@ class Demo2RewardOptimizer:
     def _run_locked(self) -> OptimizationResult:
         s = self.settings
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        settings_path = self.run_dir / "settings.json"
+        settings_path = self.files.settings
         meta_names = [m.name for m in self.meta_critics]
         config = {"settings": s.to_json(), "critic": self.critic.backend.name, "meta_critics": meta_names,
                   "initial_instruction": self.initial_instruction, "d_sub": repr(self.d_sub),
                   "demo_episodes": [d.episode_index for d in self.d_sub.demos],
                   "answer_rule": self.answer_rule.as_dict()}
         if settings_path.is_file():
-            old = json.loads(settings_path.read_text())
+            old = read_json(settings_path)
             if old != config:
                 raise ValueError(f"{self.run_dir} holds a run with other settings; use a new run directory.")
         else:
-            settings_path.write_text(json.dumps(config, indent=2))
+            write_json(settings_path, config)
         total = len(self.meta_critics) * s.restarts * s.steps
         jobs = [(m, r) for m in range(len(self.meta_critics)) for r in range(s.restarts)]
         with tqdm(total=total, desc="Demo2Reward", disable=not self.progress) as bar:
@@ -613,5 +607,5 @@ class Demo2RewardOptimizer:
             degenerate=best.degenerate, answer_rule=self.answer_rule.as_dict(), malformed=malformed,
             backend=backend_counters(self.critic.backend),
         )
-        (self.run_dir / BEST_JSON).write_text(json.dumps({**asdict(result), **config}, indent=2))
+        write_json(self.files.best, {**asdict(result), **config})
         return result

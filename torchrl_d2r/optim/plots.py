@@ -5,10 +5,11 @@ own (in a report, a chat) is not ambiguous.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
+
+from torchrl_d2r.run_files import RunFiles, read_jsonl
 
 __all__ = ["plot_objective_curves", "plot_confusions", "plot_demo_decisions", "write_run_plots"]
 
@@ -44,8 +45,8 @@ def objective_figure(run_dir: str | Path, *, lam: float | None = None):
     fig, ax = plt.subplots(figsize=(6, 4))
     best = (None, -np.inf, None)
     last_step = 0
-    for log in sorted((run_dir / "runs").glob("*/steps.jsonl")):
-        steps = [json.loads(x) for x in log.read_text().splitlines()]
+    for name, log in RunFiles(run_dir).step_logs().items():
+        steps = read_jsonl(log)  # a cut last line (a run in progress, or killed) is left out
         xs = [s["step"] for s in steps]
         ys, cur = [], -np.inf
         for s in steps:
@@ -53,9 +54,9 @@ def objective_figure(run_dir: str | Path, *, lam: float | None = None):
                 cur = s["objective"]
             ys.append(cur)
         last_step = max([last_step, *xs])
-        ax.step(xs, ys, where="post", label=log.parent.name, alpha=0.8)
+        ax.step(xs, ys, where="post", label=name, alpha=0.8)
         if ys and ys[-1] > best[1]:
-            best = (xs[int(np.argmax(ys))], ys[-1], log.parent.name)
+            best = (xs[int(np.argmax(ys))], ys[-1], name)
     if best[0] is not None:
         ax.scatter([best[0]], [best[1]], marker="*", s=150, color="k", zorder=5, label=f"best ({best[2]})")
     if last_step + 1 >= LOG_STEPS_FROM:  # the paper's Fig. 3b: most acceptances come early
@@ -80,7 +81,7 @@ def plot_objective_curves(run_dir: str | Path, out: str | Path, *, lam: float | 
     Steps are log-scaled past step 1 for runs of 20 steps or more, linear with integer ticks for shorter ones.
 
     Args:
-        run_dir: the run directory (``runs/*/steps.jsonl``).
+        run_dir: the run directory (its runs' step logs, :class:`~torchrl_d2r.run_files.RunFiles`).
         out: the PNG to write.
 
     Keyword Args:
@@ -173,7 +174,7 @@ def plot_demo_decisions(labels, p_before, p_after, out: str | Path, threshold: f
 def write_run_plots(optimizer, result) -> list[Path]:
     """The plots of a finished run into ``run_dir/plots/``: ``objective.png``, ``confusion.png``
     (optimization split), ``confusion_test.png`` (when there is a held-out split) and ``demo_decisions.png``."""
-    plots = optimizer.run_dir / "plots"
+    plots = RunFiles(optimizer.run_dir).plots
     plots.mkdir(exist_ok=True)
     threshold = optimizer.critic.threshold
     out = [plot_objective_curves(optimizer.run_dir, plots / "objective.png", lam=optimizer.settings.lam),

@@ -1,9 +1,9 @@
 """``d2r report RUN``: one static HTML page per optimization run, to see what the critic gets wrong.
 
-A finished ``d2r optimize`` run (and ``d2r evaluate --run RUN``) writes :data:`CLIP_SCORES` — every clip's P("1"),
+A finished ``d2r optimize`` run (and ``d2r evaluate --run RUN``) writes ``clip_scores.json`` — every clip's P("1"),
 answer, decision and label under the initial and the best instruction, on both splits — and the frames the
 critic saw of the clips the page shows (misjudged ones, and a seeded sample of right ones) as JPEGs in
-:data:`FRAMES_DIR`. :func:`build_report` turns the run directory into ``report.html`` beside them: no server, no
+``frames/`` (:class:`~torchrl_d2r.run_files.RunFiles` names the files). :func:`build_report` turns the run directory into ``report.html`` beside them: no server, no
 network, every image a relative file. It shows the objective, TPR and TNR per step with every proposal accepted
 or rejected, each accepted instruction with a word-level diff to the one before, the confusion matrices before
 and after on both splits, the galleries, and the run's settings and warnings. A run still in progress (no
@@ -19,15 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_d2r.critics.best_json import BEST_JSON, read_best
+from torchrl_d2r.critics.best_json import read_best
 from torchrl_d2r.optim.run_data import RunData
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
+from torchrl_d2r.run_files import CLIP_SCORES, SETTINGS_JSON, RunFiles, read_json, read_jsonl
 
-__all__ = ["CLIP_SCORES", "FRAMES_DIR", "ReportError", "write_clip_scores", "build_report", "word_diff"]
-
-CLIP_SCORES = "clip_scores.json"
-FRAMES_DIR = "frames"
-WARNINGS = "warnings.txt"
+__all__ = ["ReportError", "write_clip_scores", "build_report", "word_diff"]
 #: right clips shown per instruction and split, beside every misjudged one
 SAMPLE_RIGHT = 8
 THUMB = 128
@@ -73,8 +70,8 @@ def write_clip_scores(run_dir: str | Path, d_sub, evaluations: dict[str, dict], 
     """
     import cv2
 
-    run_dir = Path(run_dir)
-    frames_dir = run_dir / FRAMES_DIR
+    files = RunFiles(run_dir)
+    frames_dir = files.frames
     frames_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     out: dict = {"instructions": {}, "splits": {}}
@@ -98,9 +95,8 @@ def write_clip_scores(run_dir: str | Path, d_sub, evaluations: dict[str, dict], 
         if not path.is_file():
             small = cv2.resize(np.ascontiguousarray(img), (THUMB, THUMB), interpolation=cv2.INTER_AREA)
             cv2.imwrite(str(path), cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
-    path = run_dir / CLIP_SCORES
-    path.write_text(json.dumps(out))
-    return path
+    files.clip_scores.write_text(json.dumps(out))  # compact: a record per clip, split and instruction
+    return files.clip_scores
 
 
 # ---- the page ----------------------------------------------------------------------------------------------
@@ -127,22 +123,16 @@ def word_diff(old: str, new: str) -> str:
 
 def _read_json(path: Path):
     try:
-        return json.loads(path.read_text())
+        return read_json(path)
     except (OSError, json.JSONDecodeError) as err:
         raise ReportError(f"{path}: cannot be read ({err}); the run directory is damaged.") from err
 
 
-def _steps(run_dir: Path) -> dict[str, list[dict]]:
-    out = {}
-    for log in sorted((run_dir / "runs").glob("*/steps.jsonl")):
-        rows = []
-        for line in log.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                break  # a line cut by a kill
-        out[log.parent.name] = rows
-    return out
+def _steps(files: RunFiles) -> dict[str, list[dict]]:
+    try:  # a cut last line (a run in progress, or killed) is left out; a damaged log is an error
+        return {name: read_jsonl(log) for name, log in files.step_logs().items()}
+    except ValueError as err:
+        raise ReportError(str(err)) from None
 
 
 def _confusion_table(title: str, c: dict | None) -> str:
@@ -282,22 +272,23 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
             (a run from before they were written: ``d2r evaluate --run RUN --report`` writes them).
     """
     run_dir = Path(run_dir)
+    run = RunFiles(run_dir)
     if not run_dir.is_dir():
         raise ReportError(f"{run_dir}: no such folder; give a `d2r optimize --out` run directory.")
-    if not (run_dir / "settings.json").is_file():
-        raise ReportError(f"{run_dir} is not a d2r optimize run directory (it has no settings.json); give the "
+    if not run.settings.is_file():
+        raise ReportError(f"{run_dir} is not a d2r optimize run directory (it has no {SETTINGS_JSON}); give the "
                           "folder passed to `d2r optimize --out`.")
-    out = Path(out) if out is not None else run_dir / "report.html"
+    out = Path(out) if out is not None else run.report
     out.parent.mkdir(parents=True, exist_ok=True)
     files = out.parent / (out.stem + "_files")
     files.mkdir(exist_ok=True)
-    settings = _read_json(run_dir / "settings.json")
+    settings = _read_json(run.settings)
     run_data = RunData.load(run_dir)  # a run from before runs recorded their split has none
     data = run_data.as_json() if run_data is not None else {}
-    steps = _steps(run_dir)
-    finished = (run_dir / BEST_JSON).is_file()
+    steps = _steps(run)
+    finished = run.best.is_file()
     best = read_best(run_dir) if finished else None
-    scores = _read_json(run_dir / CLIP_SCORES) if (run_dir / CLIP_SCORES).is_file() else None
+    scores = _read_json(run.clip_scores) if run.clip_scores.is_file() else None
     if finished and scores is None:
         raise ReportError(f"{run_dir} has no per-clip scores ({CLIP_SCORES}): it was written before runs kept "
                           f"them, or with a damaged folder. Score it with `d2r evaluate --run {run_dir} --demos "
@@ -331,7 +322,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
                      + _confusion_table("best, held-out set", best.get("test_confusion")))
         parts.append(f"<p><b>Best instruction:</b> {html.escape(best['instruction'])}</p>")
     if scores is not None and finished:
-        frames_rel = os.path.relpath(run_dir / FRAMES_DIR, out.parent)
+        frames_rel = os.path.relpath(run.frames, out.parent)
         parts.append("<h2>What the critic gets wrong</h2><p>Each card: the frames the critic saw (the clip's last "
                      "frame on the right), its answer and P(\"1\"), the ground truth, and the demo and frame. "
                      "Misjudged clips first (false positives, then false negatives), then a sample of right ones."
@@ -344,7 +335,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
             "D_sub": settings.get("d_sub"), "demo episodes": settings.get("demo_episodes"),
             "answer rule": settings.get("answer_rule"), "settings": settings.get("settings"), "data": data}
     parts.append("<h2>Settings</h2><pre>" + html.escape(json.dumps(meta, indent=2)) + "</pre>")
-    warn = run_dir / WARNINGS
+    warn = run.warnings
     text = warn.read_text().strip() if warn.is_file() else ""
     parts.append("<h2>Warnings the run printed</h2><pre id='warnings'>"
                  + (html.escape(text) if text else "none") + "</pre>")

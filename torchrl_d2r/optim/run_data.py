@@ -20,17 +20,16 @@ Examples:
 """
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from torchrl_d2r.data.episode_lists import EpisodeSplit, parse_episodes
+from torchrl_d2r.run_files import DATA_JSON, RunFiles, read_json, write_json
 
 __all__ = ["DATA_JSON", "RUN_SETTINGS", "RunData", "resolved_demos"]
 
-DATA_JSON = "data.json"
 #: The D_sub and decision settings kept as given (by the names of the library's parameters: ``alignment`` and
 #: ``success_once_is_enough`` of :func:`~torchrl_d2r.data.load_d_sub`, ...); the split (episodes, counts), the camera
 #: and the task text are kept resolved.
@@ -106,10 +105,10 @@ class RunData(EpisodeSplit):
     @classmethod
     def load(cls, run_dir: str | Path) -> RunData | None:
         """``run_dir``'s data.json, or ``None`` for a run written before runs recorded it."""
-        path = Path(run_dir) / DATA_JSON
+        path = RunFiles(run_dir).data
         if not path.is_file():
             return None
-        raw = _current(json.loads(path.read_text()))
+        raw = _current(read_json(path))
         return cls(demos=raw["demos"], camera=raw["camera"], episodes=raw["episodes"], num_demos=raw["num_demos"],
                    num_test=raw["num_test"], task_description=raw["task_description"],
                    settings={k: raw.get(k) for k in RUN_SETTINGS})
@@ -127,17 +126,17 @@ class RunData(EpisodeSplit):
         if Path(run_dir).exists() and not Path(run_dir).is_dir():
             raise ValueError(f"the run directory {str(run_dir)!r} is a file, not a directory: give a new or an "
                              "existing run directory.")
-        path = Path(run_dir) / DATA_JSON
+        path = RunFiles(run_dir).data
         new = self.as_json()
         if path.is_file():
-            old = _current(json.loads(path.read_text()))
+            old = _current(read_json(path))
             diff = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
             if diff:
                 raise ValueError(f"{run_dir} holds a run on other demos or settings ({path}: "
                                  + ", ".join(f"{k} {old.get(k)!r}, now {new.get(k)!r}" for k in diff)
                                  + "); use a new run directory.")
         elif not check_only:
-            path.write_text(json.dumps(new, indent=2))
+            write_json(path, new)
 
     # ---- reusing it -------------------------------------------------------------------------------
     def settings_for(self, given: Mapping[str, Any], defaults: Mapping[str, Any], *, source: str | Path) -> dict:

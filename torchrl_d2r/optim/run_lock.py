@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["RunDirectoryBusy", "RunDirectoryLock"]
+from torchrl_d2r.run_files import RunFiles
 
-LOCK_FILE = ".lock"
+__all__ = ["RunDirectoryBusy", "RunDirectoryLock"]
 
 
 class RunDirectoryBusy(RuntimeError):
@@ -50,7 +50,7 @@ class RunDirectoryLock:
 
     def __init__(self, run_dir: str | Path) -> None:
         self.run_dir = Path(run_dir)
-        self.path = self.run_dir / LOCK_FILE
+        self.path = RunFiles(run_dir).lock
         self._fd: int | None = None
 
     @property
@@ -90,7 +90,7 @@ class RunDirectoryLock:
     @staticmethod
     def is_held(run_dir: str | Path) -> bool:
         """Whether a process holds ``run_dir``'s lock now (a run in progress), without taking it."""
-        path = Path(run_dir) / LOCK_FILE
+        path = RunFiles(run_dir).lock
         if not path.is_file():
             return False
         fd = os.open(path, os.O_RDONLY)
