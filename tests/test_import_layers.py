@@ -33,9 +33,8 @@ ALLOWED: dict[str, set[str]] = {
     "optim": {"critics", "data", "run_files", "vlm"},
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
     "rl": {"critics", "data", "envs", "extras", "frame_indices", "transforms", "vlm"},
-    "rl_report": set(),  # an RL run's page, from its log files alone
     "lerobot_plugin": {"critics", "vlm"},  # the "demo2reward" LeRobot reward-model type
-    "cli": {"critics", "data", "optim", "rl_report", "run_files", "vlm"},
+    "cli": {"critics", "data", "optim", "rl", "run_files", "vlm"},
 }
 
 

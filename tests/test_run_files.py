@@ -1,5 +1,6 @@
 """One owner per kind of run directory (issue 39 §3): :mod:`torchrl_d2r.run_files` names an optimize run's files
-and holds the one policy for a cut line of its JSONL logs; no other module spells a file name."""
+and holds the one policy for a cut line of its JSONL logs, :mod:`torchrl_d2r.rl.run_files` names an RL recipe
+run's; no other module of the package or the recipes spells a file name."""
 from __future__ import annotations
 
 import ast
@@ -17,10 +18,13 @@ from torchrl_d2r.run_files import RunFiles, json_line, read_jsonl
 from test_report import _finished_run
 
 PACKAGE = Path(torchrl_d2r.__file__).resolve().parent
+RECIPES = PACKAGE.parent / "recipes"
 #: an optimize run directory's file and folder names: only run_files.py spells them
 OPTIMIZE_NAMES = ("settings.json", "data.json", "best.json", "clip_scores.json", "steps.jsonl", "score_cache.sqlite",
                   "evaluations.jsonl", "warnings.txt")
 OPTIMIZE_FOLDERS = ("runs", "plots", "frames", ".lock", "report.html")
+#: an RL recipe run's files: only rl/run_files.py spells them
+RL_NAMES = ("summary.json", "episodes.jsonl")
 
 
 def _code_strings(tree: ast.AST):
@@ -47,23 +51,25 @@ def _path_joins(tree: ast.AST):
                     yield node.lineno, side.value
 
 
-def spellings(package: Path = PACKAGE, owner: str = "run_files.py") -> list[str]:
-    """``file:line: name`` wherever a module other than the owner spells an optimize run file's name."""
+def spellings(*roots: Path, owners=("run_files.py", "rl/run_files.py")) -> list[str]:
+    """``file:line: name`` wherever a module under ``roots`` other than the owners spells a run file's name (an
+    optimize run's or an RL run's)."""
+    names, folders = OPTIMIZE_NAMES + RL_NAMES, OPTIMIZE_FOLDERS + OPTIMIZE_NAMES + RL_NAMES
     found = []
-    for path in sorted(package.rglob("*.py")):
-        rel = path.relative_to(package)
-        if str(rel) in (owner, "rl_report.py") or rel.parts[0] == "rl":  # the RL run directory: its own page
-            continue
-        tree = ast.parse(path.read_text(), filename=str(path))
-        found += [f"{rel}:{line}: {name}" for line, text in _code_strings(tree) for name in OPTIMIZE_NAMES
-                  if name in text]
-        found += [f"{rel}:{line}: {name}" for line, name in _path_joins(tree) if name in OPTIMIZE_FOLDERS
-                  or name in OPTIMIZE_NAMES]
+    for root in roots:
+        for path in sorted(root.rglob("*.py")):
+            rel = path.relative_to(root)
+            if rel.as_posix() in owners:
+                continue
+            tree = ast.parse(path.read_text(), filename=str(path))
+            found += [f"{rel}:{line}: {name}" for line, text in _code_strings(tree) for name in names
+                      if name in text]
+            found += [f"{rel}:{line}: {name}" for line, name in _path_joins(tree) if name in folders]
     return sorted(found)
 
 
 def test_no_module_but_the_owner_spells_a_run_file():
-    assert spellings() == []
+    assert spellings(PACKAGE, RECIPES) == []
 
 
 def test_the_scan_sees_a_spelling(tmp_path):
@@ -73,8 +79,9 @@ def test_the_scan_sees_a_spelling(tmp_path):
         '    p.add_argument("--x", help="writes RUN/report.html and RUN/best.json")\n'
         '    log = run / "runs" / name / "steps.jsonl"\n'
         '    return f"{run} has no settings.json"\n')
+    (tmp_path / "recipe.py").write_text('def g(run):\n    return (run / "summary.json").read_text()\n')
     assert spellings(tmp_path) == ["mod.py:4: runs", "mod.py:4: steps.jsonl", "mod.py:4: steps.jsonl",
-                                   "mod.py:5: settings.json"]
+                                   "mod.py:5: settings.json", "recipe.py:2: summary.json", "recipe.py:2: summary.json"]
 
 
 # ---- the one policy for a cut line -----------------------------------------------------------------

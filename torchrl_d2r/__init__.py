@@ -20,12 +20,12 @@ envs + objectives (+ the recipes, outside the package) for the RL. Subpackages:
 - :mod:`torchrl_d2r.rl` — the RL layer: :mod:`~torchrl_d2r.rl.reward_sources` (reward sources by name and the
   training env that carries one), :mod:`~torchrl_d2r.rl.collectors` (TorchRL's single, multi-process and Ray
   collectors, with episodes labeled by the reward model in the trainer), :mod:`~torchrl_d2r.rl.rollouts`
-  (evaluation, warm-up, episode logs).
+  (evaluation, warm-up, episode logs), :mod:`~torchrl_d2r.rl.run_files` (an RL run's file names) and
+  :mod:`~torchrl_d2r.rl.report` (its HTML page: what its reward paid that GT did not).
 - :mod:`torchrl_d2r.lerobot_plugin` — Demo2Reward inside LeRobot: the ``"demo2reward"`` reward-model type that
   LeRobot's ``make_reward_model_config`` / ``make_reward_model`` build once it is imported.
 
-Modules: :mod:`torchrl_d2r.rl_report` (an RL run's HTML page: what its reward paid that GT did not),
-:mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free), :mod:`torchrl_d2r.run_files` (an
+Modules: :mod:`torchrl_d2r.frame_indices` (the frame-index rule, dependency-free), :mod:`torchrl_d2r.run_files` (an
 optimize run directory's files: their names, JSON readers and writers; dependency-free),
 :mod:`torchrl_d2r.extras` (which extra installs an optional dependency: the simulators and ray are extras, the
 core imports without them) and

@@ -517,7 +517,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     run = RunFiles(args.run)
     if not run.settings.is_file():
-        from torchrl_d2r.rl_report import build_rl_report, find_rl_run
+        from torchrl_d2r.rl.report import build_rl_report, find_rl_run
 
         if find_rl_run(args.run) is not None:  # a recipe's log folder: the reward-hacking monitor's page
             path = build_rl_report(args.run, args.out)

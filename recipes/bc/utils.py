@@ -12,6 +12,7 @@ from recipes.ibrl.utils import pretrain_bc
 from torchrl_d2r.objectives import make_deterministic_actor
 from torchrl_d2r.rl.reward_sources import reward_monitor
 from torchrl_d2r.rl.rollouts import evaluate_policy
+from torchrl_d2r.rl.run_files import RLRunFiles
 
 __all__ = ["eval_frames", "train_bc"]
 
@@ -46,9 +47,9 @@ def train_bc(cfg) -> dict:
     for frames in tqdm(schedule, desc=f"BC {cfg.env.task}: held-out evaluations", unit="eval"):
         last = evaluate_policy(env, policy, cfg.eval.episodes)
         log_metrics(logger, {f"eval/{k}": v for k, v in last.items()}, frames)
-    (run_dir / "episodes.jsonl").touch()  # no training episodes: BC never acts in the env
+    RLRunFiles(run_dir).episodes.touch()  # no training episodes: BC never acts in the env
     torch.save({"actor": policy.state_dict(), "bc_loss": bc_loss}, run_dir / "checkpoint.pt")
     finish_run(run_dir, frames=0, monitor=reward_monitor(env), last_eval=last, bc_loss=bc_loss)
-    print(f"wrote {run_dir / 'summary.json'}: {json.dumps(last)}")
+    print(f"wrote {RLRunFiles(run_dir).summary}: {json.dumps(last)}")
     env.close(raise_if_closed=False)
     return last

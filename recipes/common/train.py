@@ -42,6 +42,7 @@ from recipes.common.utils import (finish_run, log_metrics, make_collector, make_
 from torchrl_d2r.objectives.update import augment_pixels, autocast_dtype, optimize_step
 from torchrl_d2r.rl.reward_sources import reward_monitor
 from torchrl_d2r.rl.rollouts import EpisodeLog, batch_metrics, evaluate_policy
+from torchrl_d2r.rl.run_files import EPISODES_JSONL, RLRunFiles
 
 __all__ = ["Agent", "Run", "train", "save_checkpoint", "load_checkpoint", "RESUMABLE_CHANGES"]
 
@@ -118,7 +119,7 @@ def train(cfg, make_agent: Callable[..., Agent], *, name: str) -> Run:
     device = recipe_device(cfg)
 
     env, eval_env = make_environment(cfg), make_environment(cfg, train=False)
-    episodes = EpisodeLog(run_dir / "episodes.jsonl")
+    episodes = EpisodeLog(RLRunFiles(run_dir).episodes)
     agent = make_agent(cfg, env, episodes, fresh=resume is None)  # fills the buffer before the collector resets
     monitor = reward_monitor(env)
     frames, next_eval, last_eval = 0, 0, None
@@ -181,7 +182,8 @@ def train(cfg, make_agent: Callable[..., Agent], *, name: str) -> Run:
     save_checkpoint(run_dir, cfg, agent, monitor, frames=frames, next_eval=next_eval, last_eval=last_eval)
     extra = {"resumed_from": str(cfg.checkpoint.resume)} if resume is not None else {}
     finish_run(run_dir, frames=frames, monitor=monitor, last_eval=last_eval, **extra)
-    print(f"wrote {run_dir / 'checkpoint.pt'} and {run_dir / 'summary.json'} (logs and episodes.jsonl beside them)")
+    print(f"wrote {run_dir / 'checkpoint.pt'} and {RLRunFiles(run_dir).summary} (logs and {EPISODES_JSONL} beside "
+          "them)")
     eval_env.close(raise_if_closed=False)
     return Run(run_dir, agent, frames, last_eval)
 

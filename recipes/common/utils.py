@@ -11,6 +11,7 @@ from tensordict import TensorDictBase
 
 from torchrl_d2r.data.transitions import demo_transitions, to_training_data, transition_keys
 from torchrl_d2r.rl.reward_sources import make_reward_env, reward_monitor, reward_timing, reward_transform
+from torchrl_d2r.rl.run_files import RLRunFiles
 from torchrl_d2r.transforms import RewardHackingMonitor, TimeFeature
 
 __all__ = ["make_environment", "recipe_device", "make_collector", "make_demo_data", "make_transitions",
@@ -160,4 +161,4 @@ def finish_run(run_dir: Path, *, frames: int, monitor: RewardHackingMonitor, las
     else:
         summary["final_eval_success"] = last_eval
     summary.update(extra)
-    (run_dir / "summary.json").write_text(json.dumps(summary))
+    RLRunFiles(run_dir).summary.write_text(json.dumps(summary))

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_d2r.rl.run_files import EPISODES_JSONL, RLRunFiles
+
 ALGO_NAMES = {"ibrl": "IBRL", "rlpd": "RLPD (SAC)", "rlpd_td3": "RLPD (the IBRL repo's TD3 agent, as in the paper)",
               "rlpd_td3_bc": "RLPD+BC (TD3 + imitation term)"}
 COLORS = {"gt": "tab:blue", "premature": "tab:red", "premature-near": "tab:orange", "strict": "tab:purple",
@@ -82,7 +84,8 @@ def episode_counts(path: Path, *, chunk: float = 20000) -> dict:
     """
     episodes = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     if not episodes:
-        raise ValueError(f"{path}: no episodes logged (an empty episodes.jsonl: the run never finished an episode).")
+        raise ValueError(f"{path}: no episodes logged (an empty {EPISODES_JSONL}: the run never finished an "
+                         "episode).")
     paid = [e["reward"] > 0.5 for e in episodes]
     fp = [e["frames"] for e, r in zip(episodes, paid) if r and not e["success"]]
     fn = [e["frames"] for e, r in zip(episodes, paid) if e["success"] and not r]
@@ -106,9 +109,9 @@ def print_episode_table(groups: dict, chunk: float) -> None:
             if source.endswith("-step"):
                 continue
             for seed, run, _ in sorted(runs):
-                path = run / "episodes.jsonl"
+                path = RLRunFiles(run).episodes
                 if not path.is_file():
-                    print(f"| {algo}_{task}_{source}_s{seed} | (no episodes.jsonl in {run}) | | | | | |")
+                    print(f"| {algo}_{task}_{source}_s{seed} | (no {EPISODES_JSONL} in {run}) | | | | | |")
                     continue
                 c = episode_counts(path, chunk=chunk)
                 first = lambda f: "" if f is None else f" ({f / 1000:g}k)"  # noqa: E731

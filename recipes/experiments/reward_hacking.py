@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 from torchrl_d2r.rl.machine import machine_facts
+from torchrl_d2r.rl.run_files import SUMMARY_JSON, RLRunFiles
 
 ROOT = Path(__file__).resolve().parents[2]
 RECIPES = {"ibrl": ("ibrl", []), "rlpd": ("rlpd", []), "rlpd_td3": ("rlpd", ["--config-name", "config_td3"]),
@@ -122,8 +123,9 @@ def read_curve(run: Path, key: str) -> list[tuple[int, float]]:
 def compact_log(run: Path, **meta) -> dict:
     """What the report needs from one finished run: ``meta`` (commit, command, ...), the evaluation curves,
     the training episodes (``episodes.jsonl``) and ``summary.json``."""
-    episodes = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines() if line.strip()]
-    return {**meta, "run": str(run), "summary": json.loads((run / "summary.json").read_text()),
+    files = RLRunFiles(run)
+    episodes = [json.loads(line) for line in files.episodes.read_text().splitlines() if line.strip()]
+    return {**meta, "run": str(run), "summary": json.loads(files.summary.read_text()),
             "eval": {"success_rate": read_curve(run, "eval/success_rate"),
                      "success_any_step": read_curve(run, "eval/success_any_step")},
             "episodes": episodes}
@@ -134,7 +136,7 @@ def record(out: Path, name: str, run: Path, meta: dict) -> None:
     entries) and writes its compact log."""
     results_path = out / "results.json"
     results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results[name] = {"run": str(run), **meta, **json.loads((run / "summary.json").read_text())}
+    results[name] = {"run": str(run), **meta, **json.loads(RLRunFiles(run).summary.read_text())}
     results_path.write_text(json.dumps(results, indent=2))
     (out / "logs").mkdir(exist_ok=True)
     (out / "logs" / f"{name}.json").write_text(json.dumps(compact_log(run, cell=name, **meta)))
@@ -207,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
         if name in done:
             continue
         log_dir = out / name
-        finished = sorted(log_dir.glob("*/summary.json"))
+        finished = sorted(log_dir.glob(f"*/{SUMMARY_JSON}"))
         if finished:  # its runner was stopped after the run ended: record it, do not run it again
             launch = log_dir / "launch.json"
             meta = json.loads(launch.read_text()) if launch.is_file() else {"commit": "unknown"}
@@ -233,7 +235,7 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             running.remove(entry)
             new = [p for p in log_dir.iterdir() if p.is_dir() and p not in before and p.name != "hydra"
-                   and (p / "summary.json").is_file()]
+                   and RLRunFiles(p).summary.is_file()]
             if proc.returncode != 0 or not new:
                 failed.append(name)
                 print(f"FAILED {name} (exit {proc.returncode}); see {log_dir / 'stdout.log'}", flush=True)

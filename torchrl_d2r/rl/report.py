@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_d2r.rl.run_files import EPISODES_JSONL, SUMMARY_JSON, RLRunFiles
+
 __all__ = ["find_rl_run", "build_rl_report"]
 
 
@@ -25,7 +27,7 @@ def find_rl_run(path: str | Path) -> Path | None:
     ``None``; a grid cell folder (``OUT/<cell>/``) holds one."""
     path = Path(path)
     for candidate in (path, *sorted(p for p in path.glob("*") if p.is_dir())):
-        if (candidate / "summary.json").is_file() and (candidate / "episodes.jsonl").is_file():
+        if RLRunFiles(candidate).is_run():
             return candidate
     return None
 
@@ -81,14 +83,15 @@ def build_rl_report(path: str | Path, out: str | Path | None = None) -> Path:
     """
     run = find_rl_run(path)
     if run is None:
-        raise ValueError(f"{path} holds no recipe run (a folder with summary.json and episodes.jsonl, as "
+        raise ValueError(f"{path} holds no recipe run (a folder with {SUMMARY_JSON} and {EPISODES_JSONL}, as "
                          "recipes/ibrl and recipes/rlpd write under logger.log_dir).")
-    out = Path(out) if out is not None else run / "report.html"
+    files_of = RLRunFiles(run)
+    out = Path(out) if out is not None else files_of.report
     out.parent.mkdir(parents=True, exist_ok=True)
     files = out.parent / (out.stem + "_files")
     files.mkdir(exist_ok=True)
-    summary = json.loads((run / "summary.json").read_text())
-    episodes = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    summary = json.loads(files_of.summary.read_text())
+    episodes = [json.loads(line) for line in files_of.episodes.read_text().splitlines() if line.strip()]
     rl = [e for e in episodes if e["frames"] > 0]
     hacked = [e for e in rl if e["reward"] > 0.5 and not e["success"]]
     png = _plot(episodes, _curve(run, "eval/success_rate"), files / "curves.png")
