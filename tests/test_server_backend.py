@@ -263,7 +263,7 @@ def test_a_server_that_never_answers_fails_after_one_round_of_timeouts(faults):
         vlm.score([_query(i) for i in range(40)])
     assert time.perf_counter() - start < 3.0  # 2 tries of 0.3 s, plus backoff; not 40 clips' worth
     assert len(srv.requests) <= 4 * 2 + 4  # one round (and at most a few already in flight), not 40 clips
-    with pytest.raises(VLMError, match="--timeout"):
+    with pytest.raises(VLMError, match=r"raise the `timeout` \(or \$D2R_TIMEOUT\)"):  # the CLI: --timeout
         vlm.score([_query(i) for i in range(4)])
 
 
