@@ -194,4 +194,6 @@ def test_cli_parallel_runs_on_the_served_tiny_model_match_sequential(demo_datase
     assert main(["optimize", "--demos", str(demo_dataset), "--critic", str(tiny_vlm_path), "--meta", served_tiny,
                  "--num-demos", "1", "--out", str(tmp_path / "x"), "--parallel-runs", "2"]) == 2
     err = capsys.readouterr().err
-    assert "parallel_runs=2 needs backends that serve several callers at once" in err and "d2r serve" in err
+    # the library's parameter, as the command's flag
+    assert "--parallel-runs 2 needs backends that serve several callers at once" in err and "d2r serve" in err
+    assert "or use --parallel-runs 1." in err and "parallel_runs=" not in err
