@@ -32,7 +32,7 @@ ALLOWED: dict[str, set[str]] = {
     "testing": {"vlm", "critics", "data", "envs", "transforms"},  # test doubles (issue 18 §4)
     "optim": {"critics", "data", "run_files", "vlm"},
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
-    "rl": {"critics", "data", "envs", "extras", "frame_indices", "transforms", "vlm"},
+    "rl": {"critics", "data", "envs", "extras", "frame_indices", "run_files", "transforms", "vlm"},
     "lerobot_plugin": {"critics", "vlm"},  # the "demo2reward" LeRobot reward-model type
     "cli": {"critics", "data", "optim", "rl", "run_files", "vlm"},
 }

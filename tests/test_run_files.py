@@ -25,6 +25,8 @@ OPTIMIZE_NAMES = ("settings.json", "data.json", "best.json", "clip_scores.json",
 OPTIMIZE_FOLDERS = ("runs", "plots", "frames", ".lock", "report.html")
 #: an RL recipe run's files: only rl/run_files.py spells them
 RL_NAMES = ("summary.json", "episodes.jsonl")
+#: the folder of a page's images (run_files.page_assets), for both kinds
+PAGE_ASSETS = ("_files",)
 
 
 def _code_strings(tree: ast.AST):
@@ -64,6 +66,8 @@ def spellings(*roots: Path, owners=("run_files.py", "rl/run_files.py")) -> list[
             tree = ast.parse(path.read_text(), filename=str(path))
             found += [f"{rel}:{line}: {name}" for line, text in _code_strings(tree) for name in names
                       if name in text]
+            found += [f"{rel}:{line}: {name}" for line, text in _code_strings(tree) for name in PAGE_ASSETS
+                      if text.startswith(name)]  # a suffix: ``page.stem + "_files"``
             found += [f"{rel}:{line}: {name}" for line, name in _path_joins(tree) if name in folders]
     return sorted(found)
 
@@ -79,9 +83,11 @@ def test_the_scan_sees_a_spelling(tmp_path):
         '    p.add_argument("--x", help="writes RUN/report.html and RUN/best.json")\n'
         '    log = run / "runs" / name / "steps.jsonl"\n'
         '    return f"{run} has no settings.json"\n')
-    (tmp_path / "recipe.py").write_text('def g(run):\n    return (run / "summary.json").read_text()\n')
+    (tmp_path / "recipe.py").write_text('def g(run, page):\n    return (run / "summary.json").read_text()\n'
+                                        '    assets = page.stem + "_files"\n')
     assert spellings(tmp_path) == ["mod.py:4: runs", "mod.py:4: steps.jsonl", "mod.py:4: steps.jsonl",
-                                   "mod.py:5: settings.json", "recipe.py:2: summary.json", "recipe.py:2: summary.json"]
+                                   "mod.py:5: settings.json", "recipe.py:2: summary.json", "recipe.py:2: summary.json",
+                                   "recipe.py:3: _files"]
 
 
 # ---- the one policy for a cut line -----------------------------------------------------------------

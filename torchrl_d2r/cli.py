@@ -512,7 +512,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     import time
 
     from torchrl_d2r.optim.report import build_report
-    from torchrl_d2r.run_files import RunFiles
+    from torchrl_d2r.run_files import RunFiles, page_assets
 
     start = time.perf_counter()
     run = RunFiles(args.run)
@@ -524,7 +524,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             print(f"wrote {path} ({time.perf_counter() - start:.1f} s); open it in a browser, no server needed")
             return 0
     path = build_report(args.run, args.out)
-    size = sum(f.stat().st_size for f in [path, *path.parent.glob(path.stem + "_files/*"),
+    size = sum(f.stat().st_size for f in [path, *page_assets(path).glob("*"),
                                           *run.frames.glob("*.jpg")] if f.is_file())
     print(f"wrote {path} ({size / 1e6:.1f} MB with its images, {time.perf_counter() - start:.1f} s); open it in a "
           "browser, no server needed")

@@ -30,8 +30,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BEST_JSON", "CLIP_SCORES", "DATA_JSON", "SETTINGS_JSON", "RunFiles", "json_line", "read_json",
-           "read_jsonl", "write_json"]
+__all__ = ["BEST_JSON", "CLIP_SCORES", "DATA_JSON", "SETTINGS_JSON", "RunFiles", "json_line", "page_assets",
+           "read_json", "read_jsonl", "write_json"]
 
 SETTINGS_JSON = "settings.json"
 DATA_JSON = "data.json"
@@ -46,6 +46,7 @@ _EVALUATIONS = "evaluations.jsonl"
 _WARNINGS = "warnings.txt"
 _REPORT = "report.html"
 _LOCK = ".lock"
+_PAGE_ASSETS = "_files"
 
 
 class RunFiles:
@@ -92,6 +93,18 @@ class RunFiles:
     def step_logs(self) -> dict[str, Path]:
         """Every run's step log there is, by run name, in name order."""
         return {p.parent.name: p for p in sorted(self.runs.glob(f"*/{_STEPS}"))}
+
+
+def page_assets(page: str | Path) -> Path:
+    """The folder of an HTML page's own images, beside it (an optimize run's page or an RL run's, wherever
+    ``--out`` put it).
+
+    Examples:
+        >>> page_assets("outputs/runs/box/report.html").as_posix()
+        'outputs/runs/box/report_files'
+    """
+    page = Path(page)
+    return page.parent / (page.stem + _PAGE_ASSETS)
 
 
 def read_json(path: str | Path) -> Any:

@@ -22,7 +22,7 @@ import numpy as np
 from torchrl_d2r.critics.best_json import read_best
 from torchrl_d2r.optim.run_data import RunData
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
-from torchrl_d2r.run_files import CLIP_SCORES, SETTINGS_JSON, RunFiles, read_json, read_jsonl
+from torchrl_d2r.run_files import CLIP_SCORES, SETTINGS_JSON, RunFiles, page_assets, read_json, read_jsonl
 
 __all__ = ["ReportError", "write_clip_scores", "build_report", "word_diff"]
 #: right clips shown per instruction and split, beside every misjudged one
@@ -280,7 +280,7 @@ def build_report(run_dir: str | Path, out: str | Path | None = None) -> Path:
                           "folder passed to `d2r optimize --out`.")
     out = Path(out) if out is not None else run.report
     out.parent.mkdir(parents=True, exist_ok=True)
-    files = out.parent / (out.stem + "_files")
+    files = page_assets(out)
     files.mkdir(exist_ok=True)
     settings = _read_json(run.settings)
     run_data = RunData.load(run_dir)  # a run from before runs recorded their split has none

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_d2r.rl.run_files import EPISODES_JSONL, SUMMARY_JSON, RLRunFiles
+from torchrl_d2r.run_files import page_assets
 
 __all__ = ["find_rl_run", "build_rl_report"]
 
@@ -88,7 +89,7 @@ def build_rl_report(path: str | Path, out: str | Path | None = None) -> Path:
     files_of = RLRunFiles(run)
     out = Path(out) if out is not None else files_of.report
     out.parent.mkdir(parents=True, exist_ok=True)
-    files = out.parent / (out.stem + "_files")
+    files = page_assets(out)
     files.mkdir(exist_ok=True)
     summary = json.loads(files_of.summary.read_text())
     episodes = [json.loads(line) for line in files_of.episodes.read_text().splitlines() if line.strip()]
