@@ -263,7 +263,7 @@ def test_a_server_that_never_answers_fails_after_one_round_of_timeouts(faults):
         vlm.score([_query(i) for i in range(40)])
     assert time.perf_counter() - start < 3.0  # 2 tries of 0.3 s, plus backoff; not 40 clips' worth
     assert len(srv.requests) <= 4 * 2 + 4  # one round (and at most a few already in flight), not 40 clips
-    with pytest.raises(VLMError, match="--timeout"):
+    with pytest.raises(VLMError, match=r"raise the `timeout` \(or \$D2R_TIMEOUT\)"):  # the CLI: --timeout
         vlm.score([_query(i) for i in range(4)])
 
 
@@ -277,7 +277,7 @@ def test_one_slow_clip_is_unscored_not_a_stuck_server(faults):
 def test_the_deadline_bounds_all_requests_together(faults):
     srv, vlm = faults(["sleep"] * 20, timeout=5.0, retries=0, concurrency=2, deadline=2.0)
     start = time.perf_counter()
-    with pytest.raises(VLMError, match=r"deadline of 2 s .*--deadline"):
+    with pytest.raises(VLMError, match=r"deadline of 2 s .*`deadline` or \$D2R_DEADLINE"):
         vlm.score([_query(i) for i in range(20)])  # 10 rounds of 1.5 s would take 15 s
     assert time.perf_counter() - start < 4.0
     assert len(srv.requests) <= 6

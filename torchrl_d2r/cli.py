@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 from pathlib import Path
 from collections.abc import Sequence
+from typing import NamedTuple
 
 from torchrl_d2r import __version__
 
@@ -56,6 +58,59 @@ def _number(low: float | None = None, high: float | None = None, *, low_open: bo
 
 _POSITIVE = _int_at_least(1)
 _NON_NEGATIVE = _int_at_least(0)
+
+
+# ---- the library's words, the command's flags ----
+class _Flag(NamedTuple):
+    """How a command spells a library parameter."""
+
+    flag: str  #: ``--num-demos``
+    takes_value: bool  #: ``False``: a switch (``--real-robot``)
+    inverted: bool = False  #: a switch that sets the parameter ``False`` (``--raw-labels``)
+
+
+#: Library parameters whose flag has another name (``load_d_sub(alignment=...)`` is ``--label-alignment``).
+_PARAMETER_ALIASES = {"alignment": "label_alignment"}
+#: ... and switches that turn a parameter off (``success_once_is_enough=False`` is ``--raw-labels``).
+_INVERTED_ALIASES = {"success_once_is_enough": "raw_labels"}
+
+
+def _parameter_flags(parser: argparse.ArgumentParser) -> dict[str, _Flag]:
+    """A subcommand's parameter names -> how it spells them: every option's ``dest`` (``num_demos`` ->
+    ``--num-demos``) and the aliases (:data:`_PARAMETER_ALIASES`, :data:`_INVERTED_ALIASES`) whose flag the
+    command has."""
+    flags = {a.dest: _Flag(max(a.option_strings, key=len), a.nargs != 0)
+             for a in parser._actions if a.option_strings and a.dest != "help"}  # argparse has no public list
+    return (flags | {alias: flags[dest] for alias, dest in _PARAMETER_ALIASES.items() if dest in flags}
+            | {alias: flags[dest]._replace(inverted=True) for alias, dest in _INVERTED_ALIASES.items()
+               if dest in flags})
+
+
+def _as_flags(text: str, flags: dict[str, _Flag]) -> str:
+    """A library message with its parameters as the command's flags. The library names a parameter as
+    ``name=VALUE`` or `` `name` `` (docs/architecture.md, "Errors"); only names of the command's own parameters
+    are rewritten, so other text is left alone.
+
+    Examples:
+        >>> flags = {"num_demos": _Flag("--num-demos", True), "keep_failures": _Flag("--keep-failures", False),
+        ...          "success_once_is_enough": _Flag("--raw-labels", False, inverted=True)}
+        >>> _as_flags("num_demos=5: 3 episodes; pass `num_demos` between 1 and 3, or keep_failures=True", flags)
+        '--num-demos 5: 3 episodes; pass --num-demos between 1 and 3, or --keep-failures'
+        >>> _as_flags("keep_failures=False, my_num_demos=2, success_once_is_enough=False", flags)
+        'no --keep-failures, my_num_demos=2, --raw-labels'
+    """
+    if not flags:
+        return text
+    names = "|".join(sorted(map(re.escape, flags), key=len, reverse=True))
+
+    def assigned(m: re.Match) -> str:
+        flag, takes_value, inverted = flags[m[1]]
+        if takes_value:
+            return f"{flag} {m[2] or ''}"
+        return flag if (m[2] == "False") == inverted else f"no {flag}"
+
+    text = re.sub(rf"`({names})`", lambda m: flags[m[1]][0], text)
+    return re.sub(rf"(?<![\w.-])({names})=(True\b|False\b)?", assigned, text)
 
 
 def _cache_size(text: str) -> int | str:
@@ -193,9 +248,16 @@ def _load_d_sub(args: argparse.Namespace):
                      frame_stride=args.frame_stride, success_once_is_enough=not args.raw_labels,
                      alignment=args.label_alignment)
     for note in sel.notes:
-        print(note)
-    print(sel.summary)
-    return sel, RunData.from_selection(args.demos, sel, vars(args))
+        print(_as_flags(note, args.parameter_flags))
+    print(_as_flags(sel.summary, args.parameter_flags))
+    return sel, RunData.from_selection(args.demos, sel, _run_settings(args))
+
+
+def _run_settings(args: argparse.Namespace) -> dict:
+    """The command's flags with the run's recorded settings (:data:`~torchrl_d2r.optim.run_data.RUN_SETTINGS`)
+    under their parameters' names (``--label-alignment`` is ``alignment``, ``--raw-labels`` is
+    ``success_once_is_enough=False``)."""
+    return vars(args) | {"alignment": args.label_alignment, "success_once_is_enough": not args.raw_labels}
 
 
 def _dsub_defaults() -> dict:
@@ -206,24 +268,27 @@ def _dsub_defaults() -> dict:
 
     p = argparse.ArgumentParser(add_help=False)
     _add_dsub_args(p)
-    return {dest: p.get_default(dest) for dest in RUN_SETTINGS}
+    defaults = _run_settings(argparse.Namespace(**{a.dest: p.get_default(a.dest) for a in p._actions}))
+    return {name: defaults[name] for name in RUN_SETTINGS}
 
 
 def _reuse_run_data(args: argparse.Namespace) -> None:
     """``d2r evaluate --run RUN``: every D_sub and decision setting not given comes from RUN/data.json; one
     given with another value, or other ``--demos``, is an error naming the flag. A run written before data.json
     existed: the command's own flags, with a NOTE."""
-    from torchrl_d2r.optim.run_data import DATA_JSON, RunData
+    from torchrl_d2r.optim.run_data import RunData
+    from torchrl_d2r.run_files import DATA_JSON, SETTINGS_JSON, RunFiles
 
     data = RunData.load(args.run)
     if data is None:
         print(f"NOTE: {args.run} has no {DATA_JSON} (a run from before d2r recorded its split): D_sub and the "
-              "decision settings come from this command's flags, which must match the run's (its settings.json "
+              f"decision settings come from this command's flags, which must match the run's (its {SETTINGS_JSON} "
               "lists its demo_episodes).")
         return
-    source = Path(args.run) / DATA_JSON
-    vars(args).update(data.settings_for(vars(args), _dsub_defaults(), source=source))
-    print(data.describe(source))
+    source = RunFiles(args.run).data
+    run = data.settings_for(_run_settings(args), _dsub_defaults(), source=source)
+    vars(args).update(run, label_alignment=run["alignment"], raw_labels=run["success_once_is_enough"] is False)
+    print(_as_flags(data.describe(source), args.parameter_flags))
 
 
 def _instruction(text: str | None, task: str, args: argparse.Namespace, *,
@@ -345,7 +410,14 @@ def _print_confusion(title: str, c: dict) -> None:
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
-    from torchrl_d2r.optim import BEST_JSON, Demo2RewardOptimizer, OptimizerSettings
+    from torchrl_d2r.optim.run_lock import RunDirectoryLock
+
+    with RunDirectoryLock(args.out) as lock:  # first: a directory another run holds is refused before any load
+        return _optimize(args, lock)
+
+
+def _optimize(args: argparse.Namespace, lock) -> int:
+    from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
     from torchrl_d2r.vlm import SamplingParams
 
@@ -365,9 +437,9 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache,
                                parallel_runs=args.parallel_runs)
-    with _warnings_to(Path(args.out) / "warnings.txt"):
-        result = opt.run()
-    run_data.save(args.out)  # after run(): settings.json has accepted this directory (a new or a matching run)
+    with _warnings_to(opt.files.warnings):
+        result = opt.run(lock=lock)
+    run_data.save(args.out)  # after run(): the optimizer's settings accepted this directory (new or matching)
     plots = write_run_plots(opt, result)
     _write_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
                        result.initial["instruction"], result.instruction)
@@ -395,7 +467,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
           + f"; empty proposals skipped {sum(r.empty_proposals for r in result.runs)}")
     _print_backend(opt.critic.backend)  # the score cache's wrapper: its hits and the backend's own counts
     print(f"best instruction ({result.best_run}, objective {result.objective:.4f}):\n{result.instruction}")
-    print(f"wrote {Path(args.out) / BEST_JSON} and plots {', '.join(str(p) for p in plots)}")
+    print(f"wrote {opt.files.best} and plots {', '.join(str(p) for p in plots)}")
     _finish_report(args.out, write=args.report)
     return 0
 
@@ -446,19 +518,21 @@ def _finish_report(run_dir, *, write: bool) -> None:
 def _cmd_report(args: argparse.Namespace) -> int:
     import time
 
-    from torchrl_d2r.optim.report import FRAMES_DIR, build_report
+    from torchrl_d2r.optim.report import build_report
+    from torchrl_d2r.run_files import RunFiles, page_assets
 
     start = time.perf_counter()
-    if not (Path(args.run) / "settings.json").is_file():
-        from torchrl_d2r.rl_report import build_rl_report, find_rl_run
+    run = RunFiles(args.run)
+    if not run.settings.is_file():
+        from torchrl_d2r.rl.report import build_rl_report, find_rl_run
 
         if find_rl_run(args.run) is not None:  # a recipe's log folder: the reward-hacking monitor's page
             path = build_rl_report(args.run, args.out)
             print(f"wrote {path} ({time.perf_counter() - start:.1f} s); open it in a browser, no server needed")
             return 0
     path = build_report(args.run, args.out)
-    size = sum(f.stat().st_size for f in [path, *path.parent.glob(path.stem + "_files/*"),
-                                          *(Path(args.run) / FRAMES_DIR).glob("*.jpg")] if f.is_file())
+    size = sum(f.stat().st_size for f in [path, *page_assets(path).glob("*"),
+                                          *run.frames.glob("*.jpg")] if f.is_file())
     print(f"wrote {path} ({size / 1e6:.1f} MB with its images, {time.perf_counter() - start:.1f} s); open it in a "
           "browser, no server needed")
     return 0
@@ -485,10 +559,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name,
               "demo_episodes": [d.episode_index for d in d_sub.demos]}
-    if args.run is not None and (Path(args.run) / "score_cache.sqlite").is_file():
+    from torchrl_d2r.run_files import RunFiles, json_line
+
+    run = RunFiles(args.run) if args.run is not None else None
+    if run is not None and run.score_cache.is_file():
         from torchrl_d2r.vlm import CachedVLM
 
-        critic.backend = CachedVLM(critic.backend, Path(args.run) / "score_cache.sqlite")  # nothing scored twice
+        critic.backend = CachedVLM(critic.backend, run.score_cache)  # nothing scored twice
     report["answer_rule"] = critic.answer_rule.as_dict()
     scored = {}  # (instruction, split) -> its evaluation: the clip scores below reuse the best instruction's
     try:
@@ -507,9 +584,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     finally:  # also when a split could not be scored: what the backend saw is the first thing to look at
         report["backend"] = _print_backend(critic.backend)
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
-    if args.run is not None:  # the run directory keeps a log of its evaluations
-        with (Path(args.run) / "evaluations.jsonl").open("a") as log:
-            log.write(json.dumps(report) + "\n")
+    if run is not None:  # the run directory keeps a log of its evaluations
+        with run.evaluations.open("a") as log:
+            log.write(json_line(report))
         from torchrl_d2r.critics.best_json import read_best
 
         initial = read_best(args.run)["initial"]["instruction"]
@@ -774,6 +851,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--served-model-name", default=None)
     p.add_argument("--threads", type=_POSITIVE, default=1, help="torch threads")
     p.set_defaults(func=_cmd_serve)
+    for p in sub.choices.values():  # what the library's messages call a parameter, each command calls a flag
+        p.set_defaults(parameter_flags=_parameter_flags(p))
     return parser
 
 
@@ -787,14 +866,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ValueError, FileExistsError, FileNotFoundError, RuntimeError) as err:
-        _report_error(args.command, err)
+        _report_error(args.command, err, args.parameter_flags)
         return 2
 
 
-def _report_error(command: str, err: BaseException) -> None:
+def _report_error(command: str, err: BaseException, flags: dict[str, tuple[str, bool]] | None = None) -> None:
     """An error as one line on stderr, with the messages of the errors it was raised from (which the line would
-    otherwise drop). The errors this library raises are written to be read, so they come alone; one raised inside
-    another library (a torch ``RuntimeError``, say) or with ``D2R_TRACEBACK=1`` set also gets its traceback."""
+    otherwise drop), its parameters named as the command's ``flags`` (:func:`_as_flags`). The errors this library
+    raises are written to be read, so they come alone; one raised inside another library (a torch
+    ``RuntimeError``, say) or with ``D2R_TRACEBACK=1`` set also gets its traceback."""
     import os
     import traceback
 
@@ -802,7 +882,7 @@ def _report_error(command: str, err: BaseException) -> None:
     ours = bool(frames) and Path(frames[-1].filename).resolve().is_relative_to(Path(__file__).resolve().parent)
     if not ours or os.environ.get("D2R_TRACEBACK", "") not in ("", "0"):
         traceback.print_exception(err, file=sys.stderr)
-    print(f"d2r {command}: error: {_error_text(err)}", file=sys.stderr)
+    print(f"d2r {command}: error: {_as_flags(_error_text(err), flags or {})}", file=sys.stderr)
 
 
 def _error_text(err: BaseException) -> str:

@@ -20,31 +20,47 @@ Examples:
 """
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from torchrl_d2r.data.episode_lists import EpisodeSplit, parse_episodes
+from torchrl_d2r.run_files import DATA_JSON, RunFiles, read_json, write_json
 
 __all__ = ["DATA_JSON", "RUN_SETTINGS", "RunData", "resolved_demos"]
 
-DATA_JSON = "data.json"
-#: The D_sub and decision settings kept as given (the CLI's flag names, ``_`` for ``-``); the split (episodes,
-#: counts), the camera and the task text are kept resolved.
-RUN_SETTINGS = ("label_alignment", "raw_labels", "frame_size", "frame_stride", "success_key", "success_last_k",
+#: The D_sub and decision settings kept as given (by the names of the library's parameters: ``alignment`` and
+#: ``success_once_is_enough`` of :func:`~torchrl_d2r.data.load_d_sub`, ...); the split (episodes, counts), the camera
+#: and the task text are kept resolved.
+RUN_SETTINGS = ("alignment", "success_once_is_enough", "frame_size", "frame_stride", "success_key", "success_last_k",
                 "success_reward_above", "threshold", "lam", "answer_rule", "min_answer_mass", "real_robot")
+#: data.json keys of runs written before the settings were named by their parameters (the CLI's flags then):
+#: old key -> (its setting, the setting's value from the old one).
+_OLD_KEYS = {"label_alignment": ("alignment", lambda v: v),
+             "raw_labels": ("success_once_is_enough", lambda v: None if v is None else not v)}
+
+
+def _current(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """A data.json's contents with any old key read as its setting (:data:`_OLD_KEYS`), so a run written before
+    the rename resumes and is reused as it was.
+
+    Examples:
+        >>> _current({"label_alignment": "official", "raw_labels": True, "frame_size": 224})
+        {'frame_size': 224, 'alignment': 'official', 'success_once_is_enough': False}
+    """
+    out = dict(raw)
+    for old, (name, value) in _OLD_KEYS.items():
+        if old in out:
+            old_value = out.pop(old)
+            out.setdefault(name, value(old_value))
+    return out
 
 
 def resolved_demos(demos: str | Path) -> str:
     """A local dataset as its absolute path; a hub repo id as given."""
     path = Path(demos)
     return str(path.resolve()) if path.exists() else str(demos)
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
 
 
 @dataclass(frozen=True)
@@ -89,10 +105,10 @@ class RunData(EpisodeSplit):
     @classmethod
     def load(cls, run_dir: str | Path) -> RunData | None:
         """``run_dir``'s data.json, or ``None`` for a run written before runs recorded it."""
-        path = Path(run_dir) / DATA_JSON
+        path = RunFiles(run_dir).data
         if not path.is_file():
             return None
-        raw = json.loads(path.read_text())
+        raw = _current(read_json(path))
         return cls(demos=raw["demos"], camera=raw["camera"], episodes=raw["episodes"], num_demos=raw["num_demos"],
                    num_test=raw["num_test"], task_description=raw["task_description"],
                    settings={k: raw.get(k) for k in RUN_SETTINGS})
@@ -110,22 +126,22 @@ class RunData(EpisodeSplit):
         if Path(run_dir).exists() and not Path(run_dir).is_dir():
             raise ValueError(f"the run directory {str(run_dir)!r} is a file, not a directory: give a new or an "
                              "existing run directory.")
-        path = Path(run_dir) / DATA_JSON
+        path = RunFiles(run_dir).data
         new = self.as_json()
         if path.is_file():
-            old = json.loads(path.read_text())
+            old = _current(read_json(path))
             diff = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
             if diff:
                 raise ValueError(f"{run_dir} holds a run on other demos or settings ({path}: "
                                  + ", ".join(f"{k} {old.get(k)!r}, now {new.get(k)!r}" for k in diff)
                                  + "); use a new run directory.")
         elif not check_only:
-            path.write_text(json.dumps(new, indent=2))
+            write_json(path, new)
 
     # ---- reusing it -------------------------------------------------------------------------------
     def settings_for(self, given: Mapping[str, Any], defaults: Mapping[str, Any], *, source: str | Path) -> dict:
         """The D_sub and decision settings an evaluation of this run uses: the run's, where ``given`` (the
-        command's, by flag name) leaves a setting at its default or gives the run's own value.
+        command's, by parameter name) leaves a setting at its default or gives the run's own value.
 
         Args:
             given: ``demos``, ``episodes``, ``first_demo``, ``num_demos``, ``num_test``, ``camera``,
@@ -142,31 +158,33 @@ class RunData(EpisodeSplit):
         """
         from torchrl_d2r.data.demos import resolve_camera
 
-        fix = "or evaluate without --run."
+        fix = "or evaluate without `run`."
 
-        def conflict(flag: str, value, theirs) -> ValueError:
-            return ValueError(f"{flag} {value} differs from the run's {theirs} ({source}): drop {flag} to reuse the "
-                              f"run's split and settings, {fix}")
+        def conflict(name: str, value, theirs) -> ValueError:
+            if isinstance(value, bool) and isinstance(theirs, bool):  # a switch: both sides as settings (the
+                theirs = f"{name}={theirs}"                              # CLI shows each as its switch)
+            return ValueError(f"{name}={value} differs from the run's {theirs} ({source}): drop `{name}` to reuse "
+                              f"the run's split and settings, {fix}")
 
         if resolved_demos(given["demos"]) != self.demos:
-            raise ValueError(f"--demos {given['demos']} is not the run's dataset {self.demos} ({source}): pass "
-                             f"--demos {self.demos}, {fix}")
+            raise ValueError(f"demos={given['demos']} is not the run's dataset {self.demos} ({source}): pass "
+                             f"demos={self.demos}, {fix}")
         n, eps = self.num_demos + self.num_test, self.episodes
         for name in ("num_demos", "num_test"):
             if given[name] is not None and given[name] != getattr(self, name):
-                raise conflict(_flag(name), given[name], getattr(self, name))
+                raise conflict(name, given[name], getattr(self, name))
         if given["episodes"] and parse_episodes(given["episodes"])[:n] != eps:
-            raise conflict("--episodes", given["episodes"], ",".join(map(str, eps)))
+            raise conflict("episodes", given["episodes"], ",".join(map(str, eps)))
         if given["first_demo"] is not None and list(range(given["first_demo"], given["first_demo"] + n)) != eps:
-            raise conflict("--first-demo", given["first_demo"], f"episodes {','.join(map(str, eps))}")
+            raise conflict("first_demo", given["first_demo"], f"episodes {','.join(map(str, eps))}")
         if given["camera"] is not None and resolve_camera(given["demos"], given["camera"]) != self.camera:
-            raise conflict("--camera", given["camera"], self.camera)
+            raise conflict("camera", given["camera"], self.camera)
         task = given["task_description"]
         if task is not None and task.strip().rstrip(".") != self.task_description:
-            raise conflict("--task-description", repr(task), repr(self.task_description))
+            raise conflict("task_description", repr(task), repr(self.task_description))
         for name in RUN_SETTINGS:
             if given[name] != defaults[name] and given[name] != self.settings[name]:
-                raise conflict(_flag(name), given[name],
+                raise conflict(name, given[name],
                                "(not set)" if self.settings[name] is None else self.settings[name])
         return {"episodes": ",".join(map(str, eps)), "first_demo": None, "num_demos": self.num_demos,
                 "num_test": self.num_test, "camera": self.camera, "task_description": self.task_description,
@@ -176,4 +194,4 @@ class RunData(EpisodeSplit):
         """One line on the split and the settings an evaluation takes from the run."""
         return (f"split and settings from the run ({source}): demos {self.demos}, camera {self.camera!r}, "
                 f"optimization episodes {self.optimize_episodes}, test episodes {self.test_episodes}, "
-                + ", ".join(f"{_flag(k)[2:]} {v}" for k, v in self.settings.items() if v is not None))
+                + ", ".join(f"{k}={v}" for k, v in self.settings.items() if v is not None))
