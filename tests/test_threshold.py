@@ -66,3 +66,33 @@ def test_the_roc_curve_runs_corner_to_corner_and_its_area_is_the_auc():
     assert roc_curve(unscored, labels)[0][-1] == 1.0
     with pytest.raises(ValueError, match="both classes"):
         roc_curve([0.2, 0.3], [True, True])
+
+
+def test_evaluate_splits_is_the_library_side_of_d2r_evaluate():
+    """Each non-empty split scored once, in order, reported as ``d2r evaluate --json`` writes it; ``"auto"`` picks
+    the threshold on the optimization split and decides every split at it without scoring again."""
+    from torchrl_d2r.critics import VLMSuccessDetector
+    from torchrl_d2r.data import PrefixClipDataset
+    from torchrl_d2r.optim import evaluate_instruction, evaluate_splits
+    from torchrl_d2r.testing import LastFrameBrightnessBackend
+    from torchrl_d2r.testing.doubles import progress_demos
+
+    d_sub = PrefixClipDataset(progress_demos(4), camera="cam", num_demos=3, num_test=1)
+    backend = LastFrameBrightnessBackend()
+    critic = VLMSuccessDetector(backend, image_size=8)
+    seen = []
+    result = evaluate_splits(critic, d_sub, "Is it done?", threshold="auto", on_split=lambda s, ev: seen.append(s))
+    scored = backend.stats.queries_scored
+    assert seen == ["optimize", "test"] and scored == len(d_sub.split("optimize")) + len(d_sub.split("test"))
+    report = result.report()
+    for split in seen:
+        alone = evaluate_instruction(critic, d_sub, "Is it done?", split)
+        assert report[split]["confusion"] == alone.confusion.as_dict() and report[split]["roc_auc"] == alone.auc
+        at = alone.with_threshold(result.threshold.tau)
+        assert report[split]["at_threshold"]["confusion"] == at.confusion.as_dict()
+    assert report["threshold"] == {"mode": "auto", "tau": result.threshold.tau, "chosen_on": "optimize"}
+    assert report["optimize"]["at_threshold"]["objective"] >= report["optimize"]["objective"]
+    fixed = evaluate_splits(critic, d_sub, "Is it done?")
+    assert fixed.threshold is None and "threshold" not in fixed.report() and fixed.at_threshold() == {}
+    with pytest.raises(ValueError, match="'auto' or None"):
+        evaluate_splits(critic, d_sub, "Is it done?", threshold=0.3)

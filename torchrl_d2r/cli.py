@@ -448,10 +448,9 @@ def _optimize(args: argparse.Namespace, lock) -> int:
     if result.test_confusion is not None:
         _print_confusion("before (held-out test)  ", result.initial["test_confusion"])
         _print_confusion("after  (held-out test)  ", result.test_confusion)
-    proposals = sum(r.steps for r in result.runs)
-    parsed = proposals - sum(r.parse_failures for r in result.runs)
-    accepted = sum(len(r.accepted_steps) for r in result.runs)
-    print(f"meta-critic proposals: {proposals}, {parsed} parsed, {accepted} accepted (improved their run's "
+    counts = result.proposal_counts
+    print(f"meta-critic proposals: {counts['proposals']}, {counts['parsed']} parsed, {counts['accepted']} accepted "
+          "(improved their run's "
           f"objective); the best instruction is "
           + ("the initial one (none improved it)" if result.instruction == result.initial["instruction"]
              else f"{result.best_run}'s best accepted proposal"))
@@ -541,7 +540,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from torchrl_d2r.optim import evaluate_instruction, read_best_instruction
+    from torchrl_d2r.optim import evaluate_instruction, evaluate_splits, read_best_instruction
 
     if args.run is not None:
         _reuse_run_data(args)
@@ -567,22 +566,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
         critic.backend = CachedVLM(critic.backend, run.score_cache)  # nothing scored twice
     report["answer_rule"] = critic.answer_rule.as_dict()
-    scored = {}  # (instruction, split) -> its evaluation: the clip scores below reuse the best instruction's
+
+    def printed(split, ev):
+        _print_confusion(f"{split:<8}", ev.confusion.as_dict())
+        print(f"{'':<10}malformed answers ({ev.rule.mode} rule): {ev.n_malformed} of {len(ev.clips)}; "
+              f"ROC AUC of P(1) {ev.auc:.3f}")
+
     try:
-        for split in ("optimize", "test"):
-            if d_sub.split(split):
-                ev = scored[(instruction, split)] = evaluate_instruction(critic, d_sub, instruction, split,
-                                                                         progress=True,
-                                                                         chunk=_clip_chunk(critic.backend))
-                report[split] = {"objective": ev.objective(args.lam), "confusion": ev.confusion.as_dict(),
-                                 "roc_auc": ev.auc, **ev.answer_stats()}
-                _print_confusion(f"{split:<8}", report[split]["confusion"])
-                print(f"{'':<10}malformed answers ({ev.rule.mode} rule): {ev.n_malformed} of {len(ev.clips)}; "
-                      f"ROC AUC of P(1) {ev.auc:.3f}")
-        if args.threshold == "auto":
-            _auto_threshold(report, scored, instruction, args.lam)
+        result = evaluate_splits(critic, d_sub, instruction, lam=args.lam, progress=True, on_split=printed,
+                                 threshold="auto" if args.threshold == "auto" else None,
+                                 chunk=_clip_chunk(critic.backend))
+        report.update(result.report())
+        if result.threshold is not None:
+            _print_auto_threshold(result, report["optimize"]["objective"])
     finally:  # also when a split could not be scored: what the backend saw is the first thing to look at
         report["backend"] = _print_backend(critic.backend)
+    # the clip scores below reuse the best instruction's evaluations
+    scored = {(instruction, split): ev for split, ev in result.evaluations.items()}
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
     if run is not None:  # the run directory keeps a log of its evaluations
         with run.evaluations.open("a") as log:
@@ -607,17 +607,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _auto_threshold(report: dict, scored: dict, instruction: str, lam: float) -> None:
+def _print_auto_threshold(result, objective_at_half: float) -> None:
     """``--threshold auto``: the threshold chosen on the optimization split, then every split decided with it."""
-    choice = scored[(instruction, "optimize")].choose_threshold(lam)
-    print(f"threshold auto: P(1) > {choice.tau:.4f}, chosen on the optimization split by TNR + {lam:g}·TPR "
-          f"(objective {choice.objective:.4f}; at 0.5: {report['optimize']['objective']:.4f})")
-    report["threshold"] = {"mode": "auto", "tau": choice.tau, "chosen_on": "optimize"}
-    for split in ("optimize", "test"):
-        if (instruction, split) in scored:
-            ev = scored[(instruction, split)].with_threshold(choice.tau)
-            report[split]["at_threshold"] = {"objective": ev.objective(lam), "confusion": ev.confusion.as_dict()}
-            _print_confusion(f"{split:<8} at {choice.tau:.3f}", report[split]["at_threshold"]["confusion"])
+    choice = result.threshold
+    print(f"threshold auto: P(1) > {choice.tau:.4f}, chosen on the optimization split by TNR + {result.lam:g}·TPR "
+          f"(objective {choice.objective:.4f}; at 0.5: {objective_at_half:.4f})")
+    for split, ev in result.at_threshold().items():
+        _print_confusion(f"{split:<8} at {choice.tau:.3f}", ev.confusion.as_dict())
 
 
 def _evaluate_reward_models(args: argparse.Namespace) -> int:

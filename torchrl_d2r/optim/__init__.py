@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from torchrl_d2r.optim.demo2reward import (BEST_JSON, Demo2RewardOptimizer, OptimizationResult, OptimizerSettings,
                                            RunResult, read_best_instruction)
-from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction
+from torchrl_d2r.optim.evaluate import Evaluation, SplitEvaluations, evaluate_instruction, evaluate_splits
 from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import build_meta_query, meta_critic_system_prompt, parse_meta_answer
 
@@ -17,6 +17,8 @@ __all__ = [
     "RunResult",
     "build_meta_query",
     "evaluate_instruction",
+    "evaluate_splits",
+    "SplitEvaluations",
     "meta_critic_system_prompt",
     "objective",
     "parse_meta_answer",

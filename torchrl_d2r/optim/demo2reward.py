@@ -156,11 +156,19 @@ class OptimizationResult:
     backend: dict = field(default_factory=dict)
 
     @property
+    def proposal_counts(self) -> dict[str, int]:
+        """Over every run: the meta-critic's ``proposals`` (one per step), how many ``parsed`` (had a
+        "Final Instruction:" line) and how many were ``accepted`` (improved their run's objective)."""
+        proposals = sum(r.steps for r in self.runs)
+        return {"proposals": proposals, "parsed": proposals - sum(r.parse_failures for r in self.runs),
+                "accepted": sum(len(r.accepted_steps) for r in self.runs)}
+
+    @property
     def all_proposals_unparsed(self) -> bool:
         """Every meta-critic reply of every run failed to parse (a meta-critic ignoring the format, or a token
         budget too small for "Final Instruction:")."""
-        steps = sum(r.steps for r in self.runs)
-        return steps > 0 and sum(r.parse_failures for r in self.runs) == steps
+        counts = self.proposal_counts
+        return counts["proposals"] > 0 and counts["parsed"] == 0
 
 
 @dataclass

@@ -16,7 +16,8 @@ from torchrl_d2r.optim.prompts import FailureCase
 from torchrl_d2r.optim.threshold import ThresholdChoice, choose_threshold, roc_auc
 from torchrl_d2r.vlm.base import AnswerRule, VLMError
 
-__all__ = ["Evaluation", "evaluate_instruction", "fit_critic_caches", "refuse_unanswered"]
+__all__ = ["Evaluation", "SplitEvaluations", "evaluate_instruction", "evaluate_splits", "fit_critic_caches",
+           "refuse_unanswered"]
 
 #: Failures quoted in the error when clips could not be scored.
 _QUOTED = 3
@@ -260,3 +261,84 @@ def evaluate_instruction(
                                                else None),
                       malformed=malformed, mass=np.asarray(mass, np.float32), rule=rule,
                       threshold=float(getattr(critic, "threshold", 0.5)))
+
+
+@dataclass
+class SplitEvaluations:
+    """One instruction evaluated on every non-empty split of D_sub (``d2r evaluate``'s library side).
+
+    Args:
+        instruction: the instruction.
+        evaluations: ``{split: Evaluation}`` at the critic's threshold, in D_sub's split order.
+        lam: λ of the objective TNR + λ·TPR.
+        threshold: the threshold chosen on the optimization split (``threshold="auto"``), else ``None``.
+    """
+
+    instruction: str
+    evaluations: dict[str, Evaluation]
+    lam: float = 0.01
+    threshold: ThresholdChoice | None = None
+
+    def at_threshold(self) -> dict[str, Evaluation]:
+        """Every split decided at the chosen threshold (no clip scored again); ``{}`` without one."""
+        if self.threshold is None:
+            return {}
+        return {split: ev.with_threshold(self.threshold.tau) for split, ev in self.evaluations.items()}
+
+    def report(self) -> dict:
+        """The JSON record: per split its objective, confusion, ROC AUC of P("1") and answer statistics, and
+        with a chosen threshold ``threshold`` and each split's ``at_threshold`` objective and confusion."""
+        out: dict = {split: {"objective": ev.objective(self.lam), "confusion": ev.confusion.as_dict(),
+                             "roc_auc": ev.auc, **ev.answer_stats()} for split, ev in self.evaluations.items()}
+        if self.threshold is not None:
+            out["threshold"] = {"mode": "auto", "tau": self.threshold.tau, "chosen_on": "optimize"}
+            for split, ev in self.at_threshold().items():
+                out[split]["at_threshold"] = {"objective": ev.objective(self.lam),
+                                              "confusion": ev.confusion.as_dict()}
+        return out
+
+
+def evaluate_splits(
+    critic: VLMSuccessDetector,
+    d_sub: PrefixClipDataset,
+    instruction: str,
+    *,
+    lam: float = 0.01,
+    threshold: str | None = None,
+    chunk: int = 64,
+    progress: bool = False,
+    on_split=None,
+) -> SplitEvaluations:
+    """Scores ``instruction`` on each non-empty split (optimization, then held-out test) and, with
+    ``threshold="auto"``, chooses the threshold on the optimization split by the objective (the scores do not
+    change with it, so nothing is scored twice).
+
+    Args:
+        critic: the critic (its ``answer_rule`` and ``threshold`` apply).
+        d_sub: the prefix clips.
+        instruction: the instruction scored.
+
+    Keyword Args:
+        lam: λ of the objective.
+        threshold: ``"auto"`` to choose one, ``None`` to keep the critic's.
+        chunk, progress: as :func:`evaluate_instruction`.
+        on_split: called with ``(split, evaluation)`` as each split is scored (a caller that prints as it goes).
+
+    Examples:
+        >>> result = evaluate_splits(critic, d_sub, "Is the lid on the box?", threshold="auto")  # doctest: +SKIP
+        >>> result.threshold.tau, result.report()["optimize"]["roc_auc"]  # doctest: +SKIP
+    """
+    if threshold not in (None, "auto"):
+        raise ValueError(f"evaluate_splits: threshold is 'auto' or None (the critic's own), got {threshold!r}; a "
+                         "fixed threshold belongs on the critic (VLMSuccessDetector(threshold=...)).")
+    if not d_sub.split("optimize") and threshold == "auto":
+        raise ValueError("evaluate_splits: threshold='auto' is chosen on the optimization split, which is empty.")
+    evaluations = {}
+    for split in ("optimize", "test"):
+        if d_sub.split(split):
+            evaluations[split] = evaluate_instruction(critic, d_sub, instruction, split, chunk=chunk,
+                                                      progress=progress)
+            if on_split is not None:
+                on_split(split, evaluations[split])
+    choice = evaluations["optimize"].choose_threshold(lam) if threshold == "auto" else None
+    return SplitEvaluations(instruction, evaluations, lam=lam, threshold=choice)
