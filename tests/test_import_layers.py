@@ -203,3 +203,27 @@ def test_the_architecture_page_shows_this_table():
     shown = {cells[0].strip().strip("`"): {c.strip().strip("`") for c in cells[2].split(",")} - {"–"}
              for cells in rows}
     assert shown == ALLOWED
+
+
+def test_function_level_imports_of_the_package_say_why():
+    """An import of the package's own modules inside a function (not at the top of its module) is there for a
+    reason it states in a comment on that line or just above: a heavy dependency behind it. The CLI is the one
+    exception, and its docstring says why (each command loads only what it uses)."""
+    import ast
+
+    unexplained = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.name == "cli.py":
+            continue
+        lines = path.read_text().splitlines()
+        for fn in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("torchrl_d2r"):
+                    here, above = lines[node.lineno - 1], lines[node.lineno - 2].strip()
+                    if "#" not in here and not above.startswith("#"):
+                        unexplained.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno} {node.module}")
+    assert not unexplained, "function-level imports without their reason: " + ", ".join(sorted(set(unexplained)))
+    cli = (PACKAGE / "cli.py").read_text()
+    assert "imports the library modules it uses inside its own function" in ast.get_docstring(ast.parse(cli))

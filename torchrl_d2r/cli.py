@@ -1,4 +1,7 @@
-"""The ``d2r`` command line."""
+"""The ``d2r`` command line: it parses, calls the library and prints.
+
+Each command imports the library modules it uses inside its own function, so ``d2r --help`` and a command's
+argument errors answer without loading torch, the simulators or a model."""
 from __future__ import annotations
 
 import argparse

@@ -20,6 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from torchrl_d2r.critics.best_json import read_best_instruction
+from torchrl_d2r.run_files import BEST_JSON
+
 __all__ = ["PRESET_PREFIX", "RUN_PREFIX", "Preset", "list_presets", "get_preset", "preset", "resolve_instruction"]
 
 PRESET_PREFIX = "preset:"
@@ -123,9 +126,6 @@ def resolve_instruction(text: str | None) -> str | None:
     if text is not None and text.startswith(PRESET_PREFIX):
         return preset(text)
     if text is not None and text.startswith(RUN_PREFIX):
-        from torchrl_d2r.critics.best_json import read_best_instruction
-        from torchrl_d2r.run_files import BEST_JSON
-
         path = text[len(RUN_PREFIX):].strip()
         if not path:
             raise ValueError('instruction "run:" names no run: use "run:PATH" with a `d2r optimize` run directory '

@@ -8,9 +8,17 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from torchrl_d2r.data.lerobot_io import (
+    DONE_KEY,
+    IMAGE_PREFIX,
+    REWARD_KEY,
+    STATE_KEY,
+    SUCCESS_KEY,
+    demo_features,
+    write_lerobot_dataset,
+    write_sidecar,
+)
 from torchrl_d2r.extras import require
-from torchrl_d2r.data.lerobot_io import DONE_KEY, IMAGE_PREFIX, REWARD_KEY, STATE_KEY, SUCCESS_KEY, demo_features
-from torchrl_d2r.data.lerobot_io import write_lerobot_dataset, write_sidecar
 
 __all__ = ["CollectResult", "collect_scripted_demos", "rollout_scripted_episode", "policy_image_key"]
 
@@ -113,8 +121,8 @@ def collect_scripted_demos(
     require("metaworld", what="scripted MetaWorld demos")
     from metaworld.policies import ENV_POLICY_MAP
 
+    # the envs layer imports torchrl.envs (0.6 s): reading demos does not pay for it, only recording them
     from torchrl_d2r.envs import get_task_info, make_env
-
     info = get_task_info(task)
     if info.suite != "metaworld":
         raise ValueError(

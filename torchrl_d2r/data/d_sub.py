@@ -11,7 +11,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_d2r.data.episode_lists import EpisodeSplit
+from torchrl_d2r.data.demos import read_demo_episodes, resolve_camera, success_rule_description
+from torchrl_d2r.data.episode_lists import EpisodeSplit, parse_episodes
+from torchrl_d2r.data.lerobot_io import check_demos_source, open_lerobot_dataset, read_sidecar
 from torchrl_d2r.data.prefix_clips import LabelAlignment, PrefixClipDataset
 
 __all__ = ["DSubSelection", "load_d_sub"]
@@ -96,10 +98,6 @@ def load_d_sub(
         >>> sel = load_d_sub("outputs/demos/box-close", num_demos=3, num_test=2)  # doctest: +SKIP
         >>> sel.d_sub.split("test"), sel.task, sel.notes  # doctest: +SKIP
     """
-    from torchrl_d2r.data.demos import read_demo_episodes, resolve_camera, success_rule_description
-    from torchrl_d2r.data.episode_lists import parse_episodes
-    from torchrl_d2r.data.lerobot_io import check_demos_source, open_lerobot_dataset, read_sidecar
-
     try:  # a missing, empty or damaged folder is named before anything else
         check_demos_source(demos)
     except (FileNotFoundError, ValueError) as err:
@@ -134,6 +132,7 @@ def load_d_sub(
                          + (" or lower `first_demo`." if first else "."))
     rest = n - num_demos
     if num_test is None:  # the task's official held-out split; 5 (MetaWorld's and the real robot's) otherwise
+        # the envs layer imports torchrl.envs (0.6 s): only a default held-out split asks for the task table
         from torchrl_d2r.envs.tasks import get_task_info
 
         default = get_task_info(side["task"]).num_test_demos if "task" in side else 5

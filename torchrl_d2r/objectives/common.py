@@ -5,13 +5,13 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictParams
+from tensordict.nn import TensorDictModule, TensorDictParams
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Composite
-from tensordict.nn import TensorDictModule
-from torchrl.data import TensorSpec
+from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR, default_value_kwargs
+
+from torchrl_d2r.objectives.networks import EnsembleLinear, EnsembleQMLP
 
 __all__ = ["EnsembleCriticLoss", "action_bounds"]
 
@@ -35,8 +35,6 @@ def _ensemble_head_params(network) -> tuple[list[tuple[str, ...]] | None, int | 
     """The parameter keys that hold one slice per Q head (the weights and biases of every
     :class:`~torchrl_d2r.objectives.networks.EnsembleLinear` of an ``EnsembleQMLP``), and the number of heads;
     ``(None, None)`` for any other Q-network, or one whose ensemble layers live outside an ``EnsembleQMLP``."""
-    from torchrl_d2r.objectives.networks import EnsembleLinear, EnsembleQMLP
-
     modules = dict(network.named_modules())
     owned = {f"{name}.{sub}" if name else sub for name, m in modules.items() if isinstance(m, EnsembleQMLP)
              for sub, child in m.named_modules() if isinstance(child, EnsembleLinear)}

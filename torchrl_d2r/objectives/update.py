@@ -8,6 +8,8 @@ import warnings
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_d2r.objectives.networks import RandomShift
+
 __all__ = ["optimize_step", "augment_pixels", "autocast_dtype", "make_adam"]
 
 _AUTOCAST = {"bfloat16": torch.bfloat16}
@@ -95,8 +97,6 @@ def augment_pixels(batch: TensorDictBase, *, pad: int = 4) -> TensorDictBase:
     """DrQ's random shift (replicate-pad ``pad`` px, random crop back) of a sampled batch's ``"pixels"`` and
     ``("next", "pixels")``, in place — IBRL's and RLPD's update-time augmentation, applied to the batch so that
     acting and evaluation see the true frames. Batches without pixels pass through."""
-    from torchrl_d2r.objectives.networks import RandomShift
-
     shift = RandomShift(pad)
     for key in ("pixels", ("next", "pixels")):
         if key in batch.keys(True):

@@ -17,11 +17,12 @@ from torchrl_d2r.critics.best_json import BEST_JSON, read_best_instruction
 from torchrl_d2r.critics.success_detector import VLMSuccessDetector
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset
 from torchrl_d2r.optim.evaluate import Evaluation, evaluate_instruction, fit_critic_caches
-from torchrl_d2r.optim.race import RACE_SCHEDULES, RaceHistory, RaceRejection, race_instruction
 from torchrl_d2r.optim.prompts import build_meta_query, parse_meta_answer
+from torchrl_d2r.optim.race import RACE_SCHEDULES, RaceHistory, RaceRejection, race_instruction
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 from torchrl_d2r.run_files import RunFiles, json_line, read_json, read_jsonl, write_json
 from torchrl_d2r.vlm.base import AnswerRule, SamplingParams, VLMBackend, backend_counters
+from torchrl_d2r.vlm.score_cache import CachedVLM
 
 #: How a race orders a candidate's clips (``Demo2RewardOptimizer(race_order=...)``).
 RACE_ORDERS = ("history", "incumbent")
@@ -290,8 +291,6 @@ class Demo2RewardOptimizer:
         self.run_dir = Path(run_dir)
         self.files = RunFiles(run_dir)
         if score_cache:
-            from torchrl_d2r.vlm.score_cache import CachedVLM
-
             critic = copy.copy(critic)  # the caller's critic keeps its own backend
             critic.backend = CachedVLM(critic.backend, self.files.score_cache)
         self.critic = critic

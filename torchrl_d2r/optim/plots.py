@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_d2r.optim.threshold import roc_auc, roc_curve
 from torchrl_d2r.run_files import RunFiles, read_jsonl
 
 __all__ = ["plot_objective_curves", "plot_confusions", "plot_demo_decisions", "plot_clip_scores", "write_run_plots"]
@@ -173,8 +174,6 @@ def plot_demo_decisions(labels, p_before, p_after, out: str | Path, threshold: f
 
 def clip_scores_figure(splits: dict[str, dict[str, list[dict]]], *, threshold: float = 0.5):
     """The figure of :func:`plot_clip_scores`."""
-    from torchrl_d2r.optim.threshold import roc_auc, roc_curve
-
     plt = _plt()
     rows = [s for s in splits if any(splits[s].values())]
     fig, axes = plt.subplots(len(rows), 2, figsize=(10, 3.6 * len(rows)), squeeze=False)

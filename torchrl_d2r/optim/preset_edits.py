@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from torchrl_d2r.critics.presets import list_presets
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend, VLMError
 
 __all__ = ["PRESET_EDITS", "PresetEditProposer", "sentences"]
@@ -60,7 +61,6 @@ class PresetEditProposer(VLMBackend):
 
     def __init__(self, *, task: str | None = None) -> None:
         super().__init__()
-        from torchrl_d2r.critics.presets import list_presets
 
         presets = [p for p in list_presets() if task is not None and p.task == task] or list_presets()
         self.task = task if any(p.task == task for p in presets) else None

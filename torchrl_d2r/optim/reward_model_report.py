@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm.auto import tqdm
 
+from torchrl_d2r.critics.registry import get_reward_model, make_reward_model
 from torchrl_d2r.data.prefix_clips import PrefixClipDataset, Split
 from torchrl_d2r.optim.evaluate import _rule, fit_critic_caches, refuse_unanswered
 from torchrl_d2r.optim.objective import Confusion, objective
@@ -151,8 +152,6 @@ def compare_reward_models(
         ...                                 task="close the box")
         >>> print(format_reward_model_table(reports))  # doctest: +SKIP
     """
-    from torchrl_d2r.critics.registry import get_reward_model, make_reward_model
-
     rule = AnswerRule.of(answer_rule)
     rng = np.random.default_rng(seed)
     opt_demos = sorted({c.demo for c in d_sub.split("optimize")})

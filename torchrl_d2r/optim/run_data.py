@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from torchrl_d2r.data.demos import resolve_camera
 from torchrl_d2r.data.episode_lists import EpisodeSplit, parse_episodes
 from torchrl_d2r.run_files import DATA_JSON, RunFiles, read_json, write_json
 
@@ -156,8 +157,6 @@ class RunData(EpisodeSplit):
         Raises:
             ValueError: a given setting with another value than the run's (named, with how to fix it).
         """
-        from torchrl_d2r.data.demos import resolve_camera
-
         fix = "or evaluate without `run`."
 
         def conflict(name: str, value, theirs) -> ValueError:

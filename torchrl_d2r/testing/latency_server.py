@@ -21,7 +21,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 
-from torchrl_d2r.testing.doubles import KeywordThresholdCritic
+from torchrl_d2r.testing.doubles import KeywordThresholdCritic, progress_demos
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, VLMBackend
 from torchrl_d2r.vlm.server import chat_completion, payload_query, send_json
 
@@ -107,8 +107,6 @@ class SeededMetaCritic(VLMBackend):
 def distinct_progress_demos(n: int = 3, T: int = 20, success_from: float = 0.7, size: int = 8):
     """Like ``doubles.progress_demos`` (brightness = task progress, success from 0.7), but each demo's frames differ
     from the others' by a few pixels, so every clip is a distinct request (a score cache cannot merge demos)."""
-    from torchrl_d2r.testing.doubles import progress_demos
-
     demos = progress_demos(n, T=T, success_from=success_from, size=size)
     for e, demo in enumerate(demos):
         frames = demo.images["cam"]

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_d2r.envs.robosuite import make_robosuite_sim
+
 __all__ = ["write_robomimic_hdf5"]
 
 
@@ -17,8 +19,6 @@ def write_robomimic_hdf5(path: Path, *, num_demos: int = 2, steps: int = 12, pla
     Returns the per-demo success of every stored state, computed in the rollout itself.
     """
     import h5py
-
-    from torchrl_d2r.envs.robosuite import make_robosuite_sim
 
     sim_env = make_robosuite_sim("PickPlaceCan", render=False)
     rng = np.random.default_rng(seed)

@@ -13,6 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from torchrl_d2r.vlm.base import Query, SamplingParams, ScoreResult, Video, VLMBackend, VLMError
+from torchrl_d2r.vlm.prefix_scoring import frame_key
 
 #: how :class:`OpenAIVLM` reads the label tokens' log-probs (its ``label_logprobs``)
 LABEL_LOGPROBS = ("auto", "ids", "top")
@@ -100,8 +101,6 @@ def query_payload_messages(query: Query, *, image_uuids: bool = False, encoded: 
     Args:
         encoded: a frame-hash -> data-URL store, so a frame is PNG-encoded once across requests.
     """
-    from torchrl_d2r.vlm.prefix_scoring import frame_key
-
     content = []
     for item in query.content:
         if isinstance(item, str):
