@@ -22,6 +22,8 @@ from pathlib import Path
 
 import torch
 
+from torchrl_d2r.rl.run_files import EPISODES_JSONL, SUMMARY_JSON
+
 NETWORKS = ("actor", "qvalue", "bc", "log_alpha")
 
 
@@ -47,7 +49,7 @@ def compact_files(log: Path) -> dict[str, object]:
     import json
 
     data = json.loads(log.read_text())
-    out = {"episodes.jsonl": data["episodes"], "summary.json": data["summary"]}
+    out = {EPISODES_JSONL: data["episodes"], SUMMARY_JSON: data["summary"]}  # the names a run folder has
     for key, curve in data.get("eval", {}).items():
         out[f"eval/{key}.csv"] = [(int(f), float(v)) for f, v in curve]
     return out
@@ -115,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                 bad += not timing
             continue
         old, new = fa[key], fb[key]
-        if key == "summary.json" and compact:  # the grid adds its own keys to the summary it records
+        if key == SUMMARY_JSON and compact:  # the grid adds its own keys to the summary it records
             shared = set(old) & set(new)
             old, new = {k: old[k] for k in shared}, {k: new[k] for k in shared}
         same = old == new
