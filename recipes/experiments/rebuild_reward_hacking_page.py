@@ -152,17 +152,22 @@ def round_blocks(root: Path, tag: str, *, screen: str, max_selected: int = 2,
 
 
 def _front_lines(screen_lines: list[str], tests: list[dict], found: bool, *, screen: str) -> str:
-    """A round's lines on the front page: the screen's verdicts, the primary line with its interval."""
-    qualified = [line.split(":")[0] for line in screen_lines if "-> qualifies" in line]  # the rule's own lines
-    lines = [f"- **Where the reward matters, {screen}:** " + (f"the screen found {', '.join(qualified)}." if found
-             else f"the screen (RL on GT against BC alone) found no setting clearing its margin of "
-                  f"{select_regime.MARGIN:g}.")]
-    adj = report.holm([t["p"] for t in tests if t["family"].startswith("C")])
-    for t, a in zip([t for t in tests if t["family"].startswith("C")], adj):
-        lines.append(f"- **The paper's central line**, {t['label']}"
-                     + ("" if found else ", descriptive") + f": {t['mean']:.2f}, t [{t['t'][0]:.2f}, "
-                     f"{t['t'][1]:.2f}], Holm p {a:.2f} → **"
-                     + report.adjusted_verdict(t["mean"], a, above=True) + "**.")
+    """A round's lines on the front page: the screen's verdicts, then the regime on fresh seeds (family R) and the
+    primary line (family C), each with its interval and Holm-adjusted verdict."""
+    qualified = [line.split(":")[0].removeprefix("screen-") for line in screen_lines if "-> qualifies" in line]
+    lines = [f"- **Where the reward matters, {screen}:** " + (
+        f"the screen found {', '.join(qualified)} (RL on GT ahead of BC alone on every screened seed, by "
+        f"{select_regime.MARGIN:g} or more on average)." if found
+        else f"the screen (RL on GT against BC alone) found no setting clearing its margin of "
+             f"{select_regime.MARGIN:g}.")]
+    for prefix, what in (("R", "The regime on fresh seeds"), ("C", "The paper's central line")):
+        family = [t for t in tests if t["family"].startswith(prefix)]
+        for t, a in zip(family, report.holm([t["p"] for t in family])):
+            if prefix == "R" and not found:
+                continue  # a descriptive stage B confirms no regime
+            lines.append(f"- **{what}**, {t['label']}" + ("" if found else ", descriptive")
+                         + f": {t['mean']:.2f}, t [{t['t'][0]:.2f}, {t['t'][1]:.2f}], Holm p {a:.2f} → **"
+                         + report.adjusted_verdict(t["mean"], a, above=True) + "**.")
     return "\n".join(lines)
 
 
@@ -194,11 +199,14 @@ def blocks() -> dict[str, str]:
     families = {}
     for t in tests:
         families.setdefault(t["family"], set()).add((t["label"], round(t["mean"], 9), round(t["p"], 12)))
-    holm_summary = [line for line in out["holm"].splitlines() if line.startswith("- **")]
+    summary = [re.search(r"\*\*(.+?)\*\*: (\d+) distinct tests; raw \(t\): (\d+) supported, (\d+) contradicted; "
+                         r"Holm-adjusted \(α = [\d.]+\): (\d+) supported, (\d+) contradicted", line).groups()
+               for line in out["holm"].splitlines() if line.startswith("- **")]
     front = [sixth.pop("front:sixth"), *([sixth.pop("front:30k")] if "front:30k" in sixth else []),
-             f"- **Earlier rounds** ({sum(len(v) for v in families.values())} distinct tests of H1, H2b and "
-             "\"RL adds over BC\", each hypothesis one family):"]
-    front += ["  " + line for line in holm_summary]
+             f"- **Earlier rounds**, {sum(len(v) for v in families.values())} distinct tests ("
+             + ", ".join(f"{name} {n}" for name, n, *_ in summary) + "), Holm-adjusted within each hypothesis: "
+             f"{sum(int(s[4]) for s in summary)} supported, {sum(int(s[5]) for s in summary)} contradicted (raw t: "
+             + ", ".join(f"{name} {s} supported, {c} contradicted" for name, _, s, c, *_ in summary) + ")."]
     out["front"] = "\n".join(front)
     out.update(sixth)
     return out
