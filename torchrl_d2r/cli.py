@@ -422,6 +422,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 def _optimize(args: argparse.Namespace, lock) -> int:
     from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
     from torchrl_d2r.optim.plots import write_run_plots
+    from torchrl_d2r.optim.report import write_run_clip_scores
+    from torchrl_d2r.run_files import tee_warnings
     from torchrl_d2r.vlm import SamplingParams
 
     sel, run_data = _load_d_sub(args)
@@ -440,11 +442,11 @@ def _optimize(args: argparse.Namespace, lock) -> int:
     opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
                                racing=not args.no_racing, score_cache=not args.no_score_cache,
                                parallel_runs=args.parallel_runs)
-    with _warnings_to(opt.files.warnings):
+    with tee_warnings(opt.files.warnings):
         result = opt.run(lock=lock)
     run_data.save(args.out)  # after run(): the optimizer's settings accepted this directory (new or matching)
     plots = write_run_plots(opt, result)
-    _write_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
+    write_run_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
                        result.initial["instruction"], result.instruction)
     _print_confusion("before (optimization set)", result.initial["confusion"])
     _print_confusion("after  (optimization set)", result.confusion)
@@ -472,40 +474,6 @@ def _optimize(args: argparse.Namespace, lock) -> int:
     print(f"wrote {opt.files.best} and plots {', '.join(str(p) for p in plots)}")
     _finish_report(args.out, write=args.report)
     return 0
-
-
-def _warnings_to(path: Path):
-    """A context in which every warning is shown as usual and also appended to ``path`` (the run's
-    warnings.txt, which ``d2r report`` shows)."""
-    import contextlib
-    import warnings
-
-    @contextlib.contextmanager
-    def tee():
-        shown = warnings.showwarning
-
-        def both(message, category, filename, lineno, file=None, line=None):
-            shown(message, category, filename, lineno, file, line)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with path.open("a") as f:
-                f.write(warnings.formatwarning(message, category, filename, lineno, line))
-
-        warnings.showwarning = both
-        try:
-            yield
-        finally:
-            warnings.showwarning = shown
-
-    return tee()
-
-
-def _write_clip_scores(run_dir, d_sub, evaluate, initial: str, best: str) -> None:
-    """RUN/clip_scores.json and the frames the report shows (:func:`torchrl_d2r.optim.report.write_clip_scores`)."""
-    from torchrl_d2r.optim.report import write_clip_scores
-
-    splits = [s for s in ("optimize", "test") if d_sub.split(s)]
-    write_clip_scores(run_dir, d_sub, {which: {s: evaluate(text, s) for s in splits}
-                                       for which, text in (("initial", initial), ("best", best))})
 
 
 def _finish_report(run_dir, *, write: bool) -> None:
@@ -561,7 +529,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     _random_weights_notice(critic.backend)
     report = {"instruction": instruction, "critic": critic.backend.name,
               "demo_episodes": [d.episode_index for d in d_sub.demos]}
-    from torchrl_d2r.run_files import RunFiles, json_line
+    from torchrl_d2r.optim.report import write_run_clip_scores
+    from torchrl_d2r.run_files import RunFiles, append_jsonl
 
     run = RunFiles(args.run) if args.run is not None else None
     if run is not None and run.score_cache.is_file():
@@ -588,8 +557,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     scored = {(instruction, split): ev for split, ev in result.evaluations.items()}
     report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
     if run is not None:  # the run directory keeps a log of its evaluations
-        with run.evaluations.open("a") as log:
-            log.write(json_line(report))
+        append_jsonl(run.evaluations, report)
         from torchrl_d2r.critics.best_json import read_best
 
         initial = read_best(args.run)["initial"]["instruction"]
@@ -599,7 +567,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                                                              chunk=_clip_chunk(critic.backend))
             return scored[(text, split)]
 
-        _write_clip_scores(args.run, d_sub, evaluate, initial, instruction)
+        write_run_clip_scores(args.run, d_sub, evaluate, initial, instruction)
         _finish_report(args.run, write=args.report)
     elif args.report:
         raise ValueError("--report needs --run RUN (the page is a run's).")

@@ -25,13 +25,15 @@ unreadable line anywhere else is an error, since no kill leaves one there.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BEST_JSON", "CLIP_SCORES", "DATA_JSON", "SETTINGS_JSON", "RunFiles", "json_line", "page_assets",
-           "read_json", "read_jsonl", "write_json"]
+__all__ = ["BEST_JSON", "CLIP_SCORES", "DATA_JSON", "SETTINGS_JSON", "RunFiles", "append_jsonl", "json_line",
+           "page_assets", "read_json", "read_jsonl", "tee_warnings", "write_json"]
 
 SETTINGS_JSON = "settings.json"
 DATA_JSON = "data.json"
@@ -121,6 +123,42 @@ def write_json(path: str | Path, value: Any) -> None:
 def json_line(entry: Any) -> str:
     """One JSONL line, newline included (what an appending writer writes)."""
     return json.dumps(entry) + "\n"
+
+
+def append_jsonl(path: str | Path, entry: Any) -> None:
+    """Appends ``entry`` as one line to a JSONL log (a kill mid-write cuts at most this line: :func:`read_jsonl`)."""
+    with Path(path).open("a") as log:
+        log.write(json_line(entry))
+
+
+@contextlib.contextmanager
+def tee_warnings(path: str | Path) -> Iterator[None]:
+    """Within it, every warning is shown as usual and also appended to ``path`` (a run's ``warnings.txt``, which
+    ``d2r report`` shows).
+
+    Examples:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as d, warnings.catch_warnings():
+        ...     warnings.simplefilter("always")
+        ...     with tee_warnings(Path(d) / "warnings.txt"):
+        ...         warnings.warn("the critic is a tiny random model")
+        ...     "tiny random model" in (Path(d) / "warnings.txt").read_text()
+        True
+    """
+    path = Path(path)
+    shown = warnings.showwarning
+
+    def both(message, category, filename, lineno, file=None, line=None):
+        shown(message, category, filename, lineno, file, line)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("a") as f:
+            f.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+    warnings.showwarning = both
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
 
 
 def read_jsonl(path: str | Path, *, repair: bool = False) -> list:

@@ -25,7 +25,7 @@ from torchrl_d2r.optim.run_data import RunData
 from torchrl_d2r.optim.run_lock import RunDirectoryLock
 from torchrl_d2r.run_files import CLIP_SCORES, SETTINGS_JSON, RunFiles, page_assets, read_json, read_jsonl
 
-__all__ = ["ReportError", "write_clip_scores", "build_report", "word_diff"]
+__all__ = ["ReportError", "write_clip_scores", "write_run_clip_scores", "build_report", "word_diff"]
 #: right clips shown per instruction and split, beside every misjudged one
 SAMPLE_RIGHT = 8
 THUMB = 128
@@ -99,6 +99,21 @@ def write_clip_scores(run_dir: str | Path, d_sub, evaluations: dict[str, dict], 
             cv2.imwrite(str(path), cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
     files.clip_scores.write_text(json.dumps(out))  # compact: a record per clip, split and instruction
     return files.clip_scores
+
+
+def write_run_clip_scores(run_dir: str | Path, d_sub, evaluate, initial: str, best: str) -> Path:
+    """:func:`write_clip_scores` for a run's initial and best instruction on every non-empty split.
+
+    Args:
+        run_dir: the run directory.
+        d_sub: the run's D_sub.
+        evaluate: ``(instruction, split) -> Evaluation`` (e.g. the optimizer's :meth:`evaluate`, which reads its
+            score cache, or a caller's memo of what it scored already).
+        initial, best: the two instructions.
+    """
+    splits = [s for s in ("optimize", "test") if d_sub.split(s)]
+    return write_clip_scores(run_dir, d_sub, {which: {s: evaluate(text, s) for s in splits}
+                                              for which, text in (("initial", initial), ("best", best))})
 
 
 # ---- the page ----------------------------------------------------------------------------------------------
