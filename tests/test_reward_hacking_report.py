@@ -341,7 +341,7 @@ def test_the_front_page_is_short_and_its_numbers_are_generated():
     assert len(front.splitlines()) <= 30  # ~20 lines of prose, the generated block and one figure
     prose = front.split("<!-- begin front -->")[0] + front.split("<!-- end front -->")[1]
     numbers = [w for w in (w.strip(".,;:()*") for w in prose.split()) if re.fullmatch(r"[\d.,%–-]*\d[\d.,%k–-]*", w)]
-    assert set(numbers) <= {"256", "10k–20k"}, f"numbers in the front page's prose that no script prints: {numbers}"
+    assert set(numbers) <= {"256", "10k–30k"}, f"numbers in the front page's prose that no script prints: {numbers}"
     # verdict words are the protocol's: no bold "shown"
     bold = re.findall(r"\*\*(.+?)\*\*", PAGE_TEXT, flags=re.S)
     assert not [b for b in bold if re.search(r"\bshown\b", b)]
@@ -364,3 +364,23 @@ def test_the_sixth_rounds_prose_holds_in_the_logs():
     assert "raw (t): 0 supported, 5 contradicted" in holm
     assert "the raw t\n  intervals of five lines" in PAGE_TEXT and "over the 13 H2b tests" in PAGE_TEXT
     assert "over the 16 H1 tests" in PAGE_TEXT
+
+
+def test_the_longer_budget_rounds_prose_holds_in_the_logs():
+    """'What ran' of the longer-budget round: 12 screen cells and 20 stage-B cells (seeds 5-9), every one at the
+    protocol's commit with its machine record; the front page's words on it are its generated lines' verdicts."""
+    root = RESULTS_DIR / "reward-hacking-30k"
+    logs = [json.loads(p.read_text()) for p in sorted(root.glob("*/logs/*.json"))]
+    screen = list(root.glob("screen-*/logs/*.json"))
+    assert (len(logs), len(screen)) == (32, 12) and {log["commit"][:7] for log in logs} == {"1ef8e58"}
+    assert all("machine" in log for log in logs)
+    central = sorted(p.stem for p in root.glob("central-*/logs/*.json"))
+    assert sorted({int(c.rsplit("_s", 1)[1]) for c in central}) == [5, 6, 7, 8, 9]
+    assert "the screen's 12 cells, then stage B's 20" in PAGE_TEXT
+    front = PAGE_TEXT.split("<!-- begin front -->")[1].split("<!-- end front -->")[0]
+    regime = next(line for line in front.splitlines() if line.startswith("- **The regime on fresh seeds**"))
+    central_line = [line for line in front.splitlines() if line.startswith("- **The paper's central line**")][-1]
+    assert "(5 seeds)" in regime and regime.endswith("→ **inconclusive**.")
+    assert "(5 seeds)" in central_line and central_line.endswith("→ **inconclusive**.")
+    prose = PAGE_TEXT.split("<!-- end front -->")[1].split("## Setup")[0]
+    assert "on fresh seeds the\nregime line is inconclusive" in prose and "is inconclusive there too" in prose
