@@ -53,6 +53,11 @@ class CriticOutput:
         if self.malformed is None:
             self.malformed = self.answered & ~self.scored
 
+    def decided_at(self, threshold: float) -> torch.Tensor:
+        """The decisions at another ``threshold`` on the same scores: ``p_success > threshold``, and "no success"
+        where unscored or malformed (as ``decision`` is at the model's own threshold)."""
+        return (torch.nan_to_num(self.p_success, nan=-1.0) > threshold) & self.scored & ~self.malformed
+
     @property
     def unanswered(self) -> list[int]:
         """Indices of the clips the backend could not answer."""

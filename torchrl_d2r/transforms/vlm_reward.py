@@ -170,7 +170,7 @@ class VLMRewardTransform(EpisodeState, Transform):
         low = float(getattr(self.critic, "reward_range", (0.0, 1.0))[0])
         decision = out.decision
         if self.threshold is not None:  # the critic's scores, decided at this transform's threshold
-            decision = (torch.nan_to_num(out.p_success, nan=-1.0) > self.threshold) & out.scored & ~malformed
+            decision = out.decided_at(self.threshold)
         binary = getattr(self.critic, "binary", True)
         # the decision for binary critics, the value for continuous ones
         reward = decision.float() if binary and self.threshold is not None else out.reward.float().clone()
