@@ -253,8 +253,8 @@ def test_load_d_sub_is_the_cli_selection_as_a_library_call(robot_dataset):
 
 
 def test_a_library_error_reaches_the_cli_user_as_flags(robot_dataset, capsys):
-    """load_d_sub raises with parameter names (tests/test_library_messages.py); `d2r evaluate` prints the same error with its flags, and the
-    notes it prints too."""
+    """load_d_sub raises with parameter names (tests/test_library_messages.py); `d2r evaluate` prints the same
+    error with its flags, and the notes it prints too."""
     from torchrl_d2r.data import load_d_sub
 
     with pytest.raises(ValueError, match=r"^num_demos=4: the dataset .* pass `num_demos` between 1 and 3\.$"):

@@ -135,7 +135,10 @@ def test_every_reader_of_a_step_log_follows_the_policy(tmp_path):
     opt.meta_critics[0].count = 2  # the list double proposes step 3's candidate again
     with pytest.warns(UserWarning, match="dropped from the log"):
         opt.run()  # resumes the last step
-    strip = lambda text: [{k: v for k, v in json.loads(x).items() if k != "seconds"} for x in text.splitlines()]
+
+    def strip(text):
+        return [{k: v for k, v in json.loads(x).items() if k != "seconds"} for x in text.splitlines()]
+
     assert strip(log.read_text()) == strip(whole)
     log.write_text(lines[0] + lines[1][:25] + "\n" + "".join(lines[2:]))  # damaged in the middle
     with pytest.raises(ReportError, match="is not JSON"):

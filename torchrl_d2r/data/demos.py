@@ -205,7 +205,8 @@ def read_demo_episodes(
                 "Demo2Reward needs a per-frame success label. Choose one explicitly: "
                 "success_last_k=K (every episode is a successful demonstration whose last K frames show "
                 "success), or success_reward_above=X (success where next.reward > X), or success_key=FEATURE for "
-                "a label column under another name. Datasets from `d2r collect` / `d2r convert-robomimic` have next.success."
+                "a label column under another name. Datasets from `d2r collect` / `d2r convert-robomimic` have "
+                "next.success."
             )
     available = _image_features(feats)
     cams = list(available) if cameras is None else [_resolve_camera(source, available, c) for c in cameras]

@@ -107,8 +107,9 @@ def write_lerobot_dataset(
 
     out = Path(out)
     if out.exists():
-        raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose another "
-                              "folder, or remove it (`d2r collect --overwrite` and `d2r convert-robomimic --overwrite` replace a dataset).")
+        raise FileExistsError(f"{out} already exists; LeRobot datasets are written into a new folder. Choose "
+                              "another folder, or remove it (`d2r collect --overwrite` and "
+                              "`d2r convert-robomimic --overwrite` replace a dataset).")
     ds = LeRobotDataset.create(
         repo_id or f"local/{out.name}",
         fps=fps,

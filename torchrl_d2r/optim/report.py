@@ -1,13 +1,13 @@
 """``d2r report RUN``: one static HTML page per optimization run, to see what the critic gets wrong.
 
 A finished ``d2r optimize`` run (and ``d2r evaluate --run RUN``) writes ``clip_scores.json`` — every clip's P("1"),
-answer, decision and label under the initial and the best instruction, on both splits — and the frames the
-critic saw of the clips the page shows (misjudged ones, and a seeded sample of right ones) as JPEGs in
-``frames/`` (:class:`~torchrl_d2r.run_files.RunFiles` names the files). :func:`build_report` turns the run directory into ``report.html`` beside them: no server, no
-network, every image a relative file. It shows the objective, TPR and TNR per step with every proposal accepted
-or rejected, each accepted instruction with a word-level diff to the one before, the confusion matrices before
-and after on both splits, the galleries, and the run's settings and warnings. A run still in progress (no
-``best.json`` yet) gets a page that says so, with the steps logged so far.
+answer, decision and label under the initial and the best instruction, on both splits — and the frames the critic saw
+of the clips the page shows (misjudged ones, and a seeded sample of right ones) as JPEGs in ``frames/``
+(:class:`~torchrl_d2r.run_files.RunFiles` names the files). :func:`build_report` turns the run directory into
+``report.html`` beside them: no server, no network, every image a relative file. It shows the objective, TPR and TNR
+per step with every proposal accepted or rejected, each accepted instruction with a word-level diff to the one before,
+the confusion matrices before and after on both splits, the galleries, and the run's settings and warnings. A run
+still in progress (no ``best.json`` yet) gets a page that says so, with the steps logged so far.
 """
 from __future__ import annotations
 

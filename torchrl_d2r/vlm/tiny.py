@@ -101,8 +101,8 @@ def build_tiny_qwen3_vl(out: str | Path, *, seed: int = 0, vocab_size: int = 600
         head_dim: attention head size (16; vLLM's CPU attention takes 32, 64, 80, ...: use 64 to serve it there).
 
     A model whose critic answers are always "0" or "1": :func:`~torchrl_d2r.vlm.in_format.make_answers_in_format`
-    on the folder afterwards (:func:`torchrl_d2r.critics.tiny_in_format.build_in_format_tiny_model` does both, with the critic's
-    prompts).
+    on the folder afterwards (:func:`torchrl_d2r.critics.tiny_in_format.build_in_format_tiny_model` does both,
+    with the critic's prompts).
 
     Examples:
         >>> from transformers import AutoModelForImageTextToText, AutoProcessor
