@@ -593,3 +593,34 @@ def test_the_recipes_multi_tensor_adam_steps_bitwise_as_the_per_tensor_loop(algo
 class _NoLog:
     def write(self, *args, **kwargs) -> None:
         pass
+
+
+def test_two_grid_runners_collect_a_tasks_demos_once(tmp_path, monkeypatch):
+    """The queues run two runners side by side: when both need a task's demos, one collects and the other waits
+    for it and reuses the folder (two `d2r collect` into one new folder: the second was refused and its cells
+    lost)."""
+    import threading
+    import time
+
+    sys.path.insert(0, str(ROOT / "recipes" / "experiments"))
+    import reward_hacking as grid
+
+    calls = []
+
+    def collect(cmd, check):  # stands in for `d2r collect`: slow, then the dataset's marker file
+        calls.append(cmd)
+        out = Path(cmd[cmd.index("--out") + 1])
+        assert not out.exists(), "a second collection into an existing folder"
+        time.sleep(0.3)
+        (out / "meta").mkdir(parents=True)
+        (out / "meta" / "d2r.json").write_text("{}")
+
+    monkeypatch.setattr(grid, "ROOT", tmp_path)
+    monkeypatch.setattr(grid.subprocess, "run", collect)
+    found = []
+    runners = [threading.Thread(target=lambda: found.append(grid.ensure_demos("stick-pull"))) for _ in range(2)]
+    for r in runners:
+        r.start()
+    for r in runners:
+        r.join()
+    assert len(calls) == 1 and found == [tmp_path / "outputs" / "demos" / "metaworld_stick-pull"] * 2

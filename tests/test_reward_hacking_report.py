@@ -38,6 +38,20 @@ def test_cell_metrics_count_training_episodes_not_warm_up():
     assert m["train_paid"] == pytest.approx(0.8) and m["fpr"] == pytest.approx(0.5) and m["fnr"] == 0.0
 
 
+def test_one_rounds_seeds_read_from_two_folders(tmp_path):
+    """A round's seeds 5-9 in one folder and 10-14 in another are read as one round; a cell in both is refused."""
+    first, second = tmp_path / "a", tmp_path / "b"
+    for folder, seeds in ((first, range(5, 10)), (second, range(10, 15))):
+        folder.mkdir()
+        for seed in seeds:
+            (folder / f"rlpd_td3_bc1_stick-pull_gt_s{seed}.json").write_text(json.dumps(_log(0.1 * (seed % 3))))
+    groups = report.load(first, second)
+    assert sorted(groups[("rlpd_td3_bc1", "stick-pull")]["gt"]) == list(range(5, 15))
+    (second / "rlpd_td3_bc1_stick-pull_gt_s9.json").write_text(json.dumps(_log(0.5)))
+    with pytest.raises(SystemExit, match="rlpd_td3_bc1_stick-pull_gt_s9 is in both"):
+        report.load(first, second)
+
+
 def test_verdicts_on_hand_written_cells(tmp_path):
     for seed in range(3):
         for name, log in (("gt", _log(0.8)), ("strict", _log(0.8)), ("fp-any", _log(0.2, paid_fail=4)),
@@ -338,7 +352,8 @@ def test_the_pages_new_counts_hold_in_the_logs():
 
 def test_the_front_page_is_short_and_its_numbers_are_generated():
     front = PAGE_TEXT.split("## Setup")[0]
-    assert len(front.splitlines()) <= 30  # ~20 lines of prose, the generated block and one figure
+    assert len(front.splitlines()) <= 20  # the issue's bound: the prose, the generated block and one figure
+    assert front.count("![") == 1
     prose = front.split("<!-- begin front -->")[0] + front.split("<!-- end front -->")[1]
     numbers = [w for w in (w.strip(".,;:()*") for w in prose.split()) if re.fullmatch(r"[\d.,%–-]*\d[\d.,%k–-]*", w)]
     assert set(numbers) <= {"256", "10k–30k"}, f"numbers in the front page's prose that no script prints: {numbers}"
@@ -378,9 +393,11 @@ def test_the_longer_budget_rounds_prose_holds_in_the_logs():
     assert sorted({int(c.rsplit("_s", 1)[1]) for c in central}) == [5, 6, 7, 8, 9]
     assert "the screen's 12 cells, then stage B's 20" in PAGE_TEXT
     front = PAGE_TEXT.split("<!-- begin front -->")[1].split("<!-- end front -->")[0]
-    regime = next(line for line in front.splitlines() if line.startswith("- **The regime on fresh seeds**"))
-    central_line = [line for line in front.splitlines() if line.startswith("- **The paper's central line**")][-1]
-    assert "(5 seeds)" in regime and regime.endswith("→ **inconclusive**.")
-    assert "(5 seeds)" in central_line and central_line.endswith("→ **inconclusive**.")
+    regime = next(line for line in front.splitlines() if line.startswith("- **The regime on fresh seeds"))
+    central_line = next(line for line in front.splitlines() if line.startswith("- **The paper's central line"))
+    looks = regime.split(":** ")[1].split("; ") + central_line.split(":** ")[1].split("; ")
+    assert "stick-pull-3demo at 30,000 frames, seeds 5–9" in regime
+    # the prose's "neither held up on fresh seeds" is what every generated look says
+    assert all(look.rstrip(".").endswith("→ **inconclusive**") for look in looks), looks
     prose = PAGE_TEXT.split("<!-- end front -->")[1].split("## Setup")[0]
-    assert "on fresh seeds the\nregime line is inconclusive" in prose and "is inconclusive there too" in prose
+    assert "neither that lead nor the optimized critic's over the unoptimized one held up on\nfresh seeds" in prose

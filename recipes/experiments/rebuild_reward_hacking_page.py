@@ -36,6 +36,7 @@ PER_STEP = ROOT / "docs" / "results" / "reward-hacking-per-step"
 PER_STEP_20K = ROOT / "docs" / "results" / "reward-hacking-per-step-20k"
 SIXTH = ROOT / "docs" / "results" / "reward-hacking-sixth"  # screen-<setting>/ and central-<setting>/, each logs/
 LONGER = ROOT / "docs" / "results" / "reward-hacking-30k"  # the longer-budget round, laid out the same way
+LONGER_SEEDS10_14 = ROOT / "docs" / "results" / "reward-hacking-30k-seeds10-14"  # its stage B's seeds 10-14
 GT_BAR = 0.2  # the fourth and fifth rounds' bar: per-step GT's headline below it makes H2b no test of Fig. 2
 PREMATURES = ["fp-any", "premature-half", "premature", "premature-all"]
 STRICTS = ["strict", "strict-fnr59", "strict-fnr85"]
@@ -94,18 +95,19 @@ CENTRAL_FAMILIES = {"C (primary)": [("after − before", "paper-after", "paper-b
                                       ("GT − after", "gt", "paper-after")]}
 
 
-def round_blocks(root: Path, tag: str, *, screen: str, max_selected: int = 2,
-                 stage_b_if_none: bool = True) -> dict[str, str]:
-    """One screen-then-central round's blocks (``screen:TAG``, ``table:TAG``, ``per-seed:TAG``, ``central:TAG``,
-    ``front:TAG``): the screen's lines (the regime rule), the central cells' table, per-seed lines and the families'
-    tests with Holm's adjustment (each family over the selected settings), and whether they are descriptive.
+def round_blocks(root: Path, tag: str, *, budget: str, max_selected: int = 2,
+                 stage_b_if_none: bool = True) -> tuple[dict[str, str], dict]:
+    """One screen-then-central round's blocks (``screen:TAG``, ``table:TAG``, ``per-seed:TAG``, ``central:TAG``):
+    the screen's lines (the regime rule), the central cells' table, per-seed lines and the families' tests with
+    Holm's adjustment (each family over the selected settings), and whether they are descriptive; and what the
+    front page says of the round (a ``rounds`` entry of :func:`front_lines`).
 
     Args:
         root: the round's folder (``screen-<setting>/logs``, ``central-<setting>/logs``).
         tag: the blocks' suffix.
 
     Keyword Args:
-        screen: the screen in words, for the front page ("3 settings, seeds 0–2").
+        budget: the round's budget in words, for the front page ("15,000 frames").
         max_selected: settings stage B runs on (the protocol's).
         stage_b_if_none: whether the protocol runs a descriptive stage B where no setting qualifies (the sixth
             round's) or none (the longer-budget round's, which ran the sixth round's seeds 10–14 instead).
@@ -118,9 +120,26 @@ def round_blocks(root: Path, tag: str, *, screen: str, max_selected: int = 2,
     central = {d.name.removeprefix("screen-"): report.load(root / f"central-{d.name.removeprefix('screen-')}"
                                                              / "logs") for d in chosen}
     out = {f"screen:{tag}": "\n".join(f"- {line}" for line in lines)}
+    blocks, tests = central_blocks(central, tag, found=found)
+    out.update(blocks)
+    qualified = [line.split(":")[0].removeprefix("screen-") for line in lines if "-> qualifies" in line]
+    return out, {"budget": budget, "settings": len(screens), "qualified": qualified, "found": found,
+                 "tests": tests}
+
+
+def central_blocks(central: dict[str, dict], tag: str, *, found: bool) -> tuple[dict[str, str], list[dict]]:
+    """Stage B's blocks of one round (``table:TAG``, ``per-seed:TAG``, ``central:TAG``) and its families' tests.
+
+    Args:
+        central: setting name (``stick-pull-3demo``) -> its cells (:func:`report_reward_hacking.load`).
+        tag: the blocks' suffix.
+
+    Keyword Args:
+        found: whether the screen found the settings (else the lines are descriptive).
+    """
     if not central:
-        out[f"front:{tag}"] = _front_lines(lines, [], found, screen=screen)
-        return out
+        return {}, []
+    out = {}
     merged = {}
     for setting, groups in central.items():
         for (algo, task), sources in groups.items():
@@ -138,7 +157,7 @@ def round_blocks(root: Path, tag: str, *, screen: str, max_selected: int = 2,
                 r = report.paired(last2.get(a, {}), last2.get(b, {}))
                 tests.append({"family": family, "label": f"{setting}: {label} ({len(r['seeds'])} seeds)",
                               "mean": r["mean"], "p": r["p"], "above": True, "raw": report._word(r["t"], above=True),
-                              "t": r["t"]})
+                              "t": r["t"], "setting": setting, "seeds": sorted(r["seeds"])})
     status = ("in a setting the screen found" if found else
               "**descriptive**: the screen found no setting where the reward matters, so these lines do not test "
               "the central claim there")
@@ -147,28 +166,44 @@ def round_blocks(root: Path, tag: str, *, screen: str, max_selected: int = 2,
         body.append(f"- {t['family']}, {t['label']}: {t['mean']:.2f}, t [{t['t'][0]:.2f}, {t['t'][1]:.2f}] "
                     f"→ raw **{t['raw']}**")
     out[f"central:{tag}"] = "\n".join(body + report.holm_lines(tests))
-    out[f"front:{tag}"] = _front_lines(lines, tests, found, screen=screen)
-    return out
+    return out, tests
 
 
-def _front_lines(screen_lines: list[str], tests: list[dict], found: bool, *, screen: str) -> str:
-    """A round's lines on the front page: the screen's verdicts, then the regime on fresh seeds (family R) and the
-    primary line (family C), each with its interval and Holm-adjusted verdict."""
-    qualified = [line.split(":")[0].removeprefix("screen-") for line in screen_lines if "-> qualifies" in line]
-    lines = [f"- **Where the reward matters, {screen}:** " + (
-        f"the screen found {', '.join(qualified)} (RL on GT ahead of BC alone on every screened seed, by "
-        f"{select_regime.MARGIN:g} or more on average)." if found
-        else f"the screen (RL on GT against BC alone) found no setting clearing its margin of "
-             f"{select_regime.MARGIN:g}.")]
-    for prefix, what in (("R", "The regime on fresh seeds"), ("C", "The paper's central line")):
-        family = [t for t in tests if t["family"].startswith(prefix)]
-        for t, a in zip(family, report.holm([t["p"] for t in family])):
-            if prefix == "R" and not found:
+def _seed_range(seeds: list[int]) -> str:
+    return (f"seeds {seeds[0]}–{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1))
+            else "seeds " + ", ".join(map(str, seeds)))
+
+
+def front_lines(rounds: list[dict], earlier: str) -> str:
+    """The front page's block: where the screens found the reward to matter, then the regime on fresh seeds
+    (family R) and the paper's central line (family C) of every round and look, each with its interval and
+    Holm-adjusted verdict (Holm within the look's family), then the earlier rounds' line.
+
+    Args:
+        rounds: per round or look, in order: ``budget`` (in words), ``tests`` (its families' tests), ``found``
+            (whether its setting came from a screen that found it), and for a round with a screen ``settings``
+            (how many it screened) and ``qualified`` (their names).
+        earlier: the earlier rounds' line.
+    """
+    screens = [f"at {r['budget']}, " + (f"{', '.join(r['qualified'])} of {r['settings']}" if r["found"]
+                                         else f"none of {r['settings']} settings")
+               for r in rounds if "settings" in r]
+    lines = [f"- **Where the reward matters** (screens on seeds 0–2: RL on GT ahead of BC alone on every seed, by "
+             f"{select_regime.MARGIN:g} or more on average): " + "; ".join(screens) + "."]
+    for prefix, what in (("R", "The regime on fresh seeds (R, GT − BC alone)"),
+                         ("C", "The paper's central line (C, after − before)")):
+        looks = []
+        for r in rounds:
+            if prefix == "R" and not r["found"]:
                 continue  # a descriptive stage B confirms no regime
-            lines.append(f"- **{what}**, {t['label']}" + ("" if found else ", descriptive")
-                         + f": {t['mean']:.2f}, t [{t['t'][0]:.2f}, {t['t'][1]:.2f}], Holm p {a:.2f} → **"
-                         + report.adjusted_verdict(t["mean"], a, above=True) + "**.")
-    return "\n".join(lines)
+            family = [t for t in r["tests"] if t["family"].startswith(prefix)]
+            for t, a in zip(family, report.holm([t["p"] for t in family])):
+                looks.append(f"{t['setting']} at {r['budget']}" + ("" if r["found"] else ", descriptive")
+                             + f", {_seed_range(t['seeds'])}: {t['mean']:.2f}, t [{t['t'][0]:.2f}, "
+                             f"{t['t'][1]:.2f}], Holm p {a:.2f} → **"
+                             + report.adjusted_verdict(t["mean"], a, above=True) + "**")
+        lines.append(f"- **{what}:** " + "; ".join(looks) + ".")
+    return "\n".join([*lines, earlier])
 
 
 def blocks() -> dict[str, str]:
@@ -192,22 +227,30 @@ def blocks() -> dict[str, str]:
     out.update(per_step_blocks(per_step_20k, "per-step-20k", tests))
     out["bar:per-step-20k"] = bar_lines(per_step_20k)
     out["holm"] = "\n".join(report.holm_lines(tests))
-    sixth = round_blocks(SIXTH, "sixth", screen="15,000 frames, 3 settings, seeds 0–2")
+    sixth, sixth_front = round_blocks(SIXTH, "sixth", budget="15,000 frames")
+    rounds = [sixth_front]
     if LONGER.is_dir():
-        sixth.update(round_blocks(LONGER, "30k", screen="30,000 frames, 2 settings, seeds 0–2", max_selected=1,
-                                  stage_b_if_none=False))
+        longer, longer_front = round_blocks(LONGER, "30k", budget="30,000 frames", max_selected=1,
+                                            stage_b_if_none=False)
+        sixth.update(longer)
+        rounds.append(longer_front)
+    if LONGER_SEEDS10_14.is_dir():  # the second look: seeds 5-14 of the longer-budget round's stage B
+        central = {d.name.removeprefix("central-"): report.load(LONGER / d.name / "logs", d / "logs")
+                   for d in sorted(LONGER_SEEDS10_14.glob("central-*"))}
+        ten, ten_tests = central_blocks(central, "30k-10", found=longer_front["found"])
+        sixth.update(ten)
+        rounds.append({"budget": "30,000 frames", "found": longer_front["found"], "tests": ten_tests})
     families = {}
     for t in tests:
         families.setdefault(t["family"], set()).add((t["label"], round(t["mean"], 9), round(t["p"], 12)))
     summary = [re.search(r"\*\*(.+?)\*\*: (\d+) distinct tests; raw \(t\): (\d+) supported, (\d+) contradicted; "
                          r"Holm-adjusted \(α = [\d.]+\): (\d+) supported, (\d+) contradicted", line).groups()
                for line in out["holm"].splitlines() if line.startswith("- **")]
-    front = [sixth.pop("front:sixth"), *([sixth.pop("front:30k")] if "front:30k" in sixth else []),
-             f"- **Earlier rounds**, {sum(len(v) for v in families.values())} distinct tests ("
+    earlier = (f"- **Earlier rounds**, {sum(len(v) for v in families.values())} distinct tests ("
              + ", ".join(f"{name} {n}" for name, n, *_ in summary) + "), Holm-adjusted within each hypothesis: "
              f"{sum(int(s[4]) for s in summary)} supported, {sum(int(s[5]) for s in summary)} contradicted (raw t: "
-             + ", ".join(f"{name} {s} supported, {c} contradicted" for name, _, s, c, *_ in summary) + ")."]
-    out["front"] = "\n".join(front)
+             + ", ".join(f"{name} {s} supported, {c} contradicted" for name, _, s, c, *_ in summary) + ").")
+    out["front"] = front_lines(rounds, earlier)
     out.update(sixth)
     return out
 

@@ -90,15 +90,21 @@ def cell_metrics(log: dict) -> dict:
             "episodes": len(eps), "commit": log.get("commit", "?")}
 
 
-def load(logs_dir: Path) -> dict:
-    """{(algo, task): {source: {seed: log}}} from every ``*.json`` in ``logs_dir``."""
+def load(*logs_dirs: Path) -> dict:
+    """{(algo, task): {source: {seed: log}}} from every ``*.json`` in ``logs_dirs`` (several folders: one round's
+    seeds spread over them, e.g. seeds 5-9 in one and 10-14 in another; a cell in two of them is an error)."""
     groups: dict = defaultdict(lambda: defaultdict(dict))
-    files = sorted(logs_dir.glob("*.json"))
-    if not files:
-        raise SystemExit(f"{logs_dir}: no cell logs (*.json from reward_hacking.py's OUT/logs/).")
-    for f in files:
-        algo, task, source, seed = parse_cell(f.stem)
-        groups[(algo, task)][source][seed] = json.loads(f.read_text())
+    seen: dict[str, Path] = {}
+    for logs_dir in logs_dirs:
+        files = sorted(Path(logs_dir).glob("*.json"))
+        if not files:
+            raise SystemExit(f"{logs_dir}: no cell logs (*.json from reward_hacking.py's OUT/logs/).")
+        for f in files:
+            if f.stem in seen:
+                raise SystemExit(f"cell {f.stem} is in both {seen[f.stem]} and {logs_dir}: pass each cell once.")
+            seen[f.stem] = logs_dir
+            algo, task, source, seed = parse_cell(f.stem)
+            groups[(algo, task)][source][seed] = json.loads(f.read_text())
     return groups
 
 
@@ -414,7 +420,8 @@ def plot(groups: dict, out_prefix: Path, *, bin_frames: int = 1000) -> list[Path
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("logs", type=Path, help="folder of cell logs (reward_hacking.py's OUT/logs)")
+    parser.add_argument("logs", type=Path, nargs="+",
+                        help="folder(s) of cell logs (reward_hacking.py's OUT/logs); several are read as one")
     parser.add_argument("--premature", nargs="+", default=["fp-any", "premature-half", "premature", "premature-all"],
                         help="the false-positive sources H2 is tested on")
     parser.add_argument("--gt", default="gt", help="the reference source of H1 and H2b (per-step grid: gt-step)")
@@ -426,7 +433,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", type=Path, help="write the summary here")
     parser.add_argument("--per-seed", action="store_true", help="also print each seed's evaluation curve")
     args = parser.parse_args(argv)
-    groups = load(args.logs)
+    groups = load(*args.logs)
     summary = summarize(groups)
     print_table(summary)
     print()

@@ -23,6 +23,7 @@ evaluation curve (success at the last step and at any step), its training episod
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import subprocess
 import sys
@@ -147,9 +148,14 @@ def ensure_demos(task: str, episodes: int = 3) -> Path:
     collected first when missing."""
     name = f"metaworld_{task}" if episodes == 3 else f"metaworld_{task}_{episodes}"
     demos = ROOT / "outputs" / "demos" / name
-    if not (demos / "meta" / "d2r.json").is_file():
-        subprocess.run([str(Path(sys.executable).parent / "d2r"), "collect", "--task", f"metaworld/{task}",
-                        "--episodes", str(episodes), "--out", str(demos), "--no-shadows"], check=True)
+    demos.parent.mkdir(parents=True, exist_ok=True)
+    # two runners side by side (the queues' two chains) would both collect into the same new folder, and the
+    # second's `d2r collect` would refuse it: the first to take the lock collects, the other waits and reuses it
+    with open(demos.parent / f".{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (demos / "meta" / "d2r.json").is_file():
+            subprocess.run([str(Path(sys.executable).parent / "d2r"), "collect", "--task", f"metaworld/{task}",
+                            "--episodes", str(episodes), "--out", str(demos), "--no-shadows"], check=True)
     return demos
 
 
