@@ -378,10 +378,11 @@ def _answer_rule(args: argparse.Namespace):
 
 
 def _print_backend(backend) -> dict:
-    """The critic backend's malformed-answer, retry and unscored counts (printed after every evaluate/optimize)."""
+    """The critic backend's malformed-answer, retry and unscored counts (printed after every evaluate/optimize),
+    of a backend or as already counted (:func:`~torchrl_d2r.vlm.base.backend_counters`)."""
     from torchrl_d2r.vlm.base import backend_counters
 
-    c = backend_counters(backend)
+    c = backend if isinstance(backend, dict) else backend_counters(backend)
     print(f"critic backend: {c['malformed']} answers other than \"0\"/\"1\" (before the answer rule), "
           f"{c['retries']} retries, {c['unscored']} unscored, "
           f"{c['queries_scored']} scored, {c['cache_hits']} from the score cache"
@@ -420,10 +421,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
 
 def _optimize(args: argparse.Namespace, lock) -> int:
-    from torchrl_d2r.optim import Demo2RewardOptimizer, OptimizerSettings
-    from torchrl_d2r.optim.plots import write_run_plots
-    from torchrl_d2r.optim.report import write_run_clip_scores
-    from torchrl_d2r.run_files import tee_warnings
+    from torchrl_d2r.optim import OptimizerSettings
+    from torchrl_d2r.optim.workflows import optimize_on_demos
     from torchrl_d2r.vlm import SamplingParams
 
     sel, run_data = _load_d_sub(args)
@@ -439,15 +438,10 @@ def _optimize(args: argparse.Namespace, lock) -> int:
         sampling=SamplingParams(max_new_tokens=args.max_new_tokens, temperature=1.3, top_p=0.97, top_k=50),
     )
     initial = _instruction(args.initial_instruction or "generic", task, args, dataset_task=sel.dataset_task)
-    opt = Demo2RewardOptimizer(critic, metas, d_sub, initial, args.out, settings=settings,
-                               racing=not args.no_racing, score_cache=not args.no_score_cache,
-                               parallel_runs=args.parallel_runs)
-    with tee_warnings(opt.files.warnings):
-        result = opt.run(lock=lock)
-    run_data.save(args.out)  # after run(): the optimizer's settings accepted this directory (new or matching)
-    plots = write_run_plots(opt, result)
-    write_run_clip_scores(args.out, d_sub, lambda instruction, split: opt.evaluate(instruction, split),
-                       result.initial["instruction"], result.instruction)
+    done = optimize_on_demos(critic, metas, d_sub, initial, args.out, settings=settings, run_data=run_data,
+                             lock=lock, racing=not args.no_racing, score_cache=not args.no_score_cache,
+                             parallel_runs=args.parallel_runs)
+    opt, result, plots = done.optimizer, done.result, done.plots
     _print_confusion("before (optimization set)", result.initial["confusion"])
     _print_confusion("after  (optimization set)", result.confusion)
     if result.test_confusion is not None:
@@ -511,7 +505,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from torchrl_d2r.optim import evaluate_instruction, evaluate_splits, read_best_instruction
+    from torchrl_d2r.optim import read_best_instruction
+    from torchrl_d2r.optim.workflows import evaluate_on_demos
 
     if args.run is not None:
         _reuse_run_data(args)
@@ -519,25 +514,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return _evaluate_reward_models(args)
     if (args.instruction is None) == (args.run is None):
         raise ValueError("give exactly one of --instruction TEXT or --run RUN_DIR (got both or neither).")
+    if args.report and args.run is None:
+        raise ValueError("--report needs --run RUN (the page is a run's).")
     sel, _ = _load_d_sub(args)
-    d_sub, task = sel.d_sub, sel.task
-    instruction = args.instruction
-    if args.run is not None:
-        instruction = read_best_instruction(args.run)
-    instruction = _instruction(instruction, task, args, dataset_task=sel.dataset_task)
+    instruction = read_best_instruction(args.run) if args.run is not None else args.instruction
+    instruction = _instruction(instruction, sel.task, args, dataset_task=sel.dataset_task)
     critic = _critic(args)
     _random_weights_notice(critic.backend)
-    report = {"instruction": instruction, "critic": critic.backend.name,
-              "demo_episodes": [d.episode_index for d in d_sub.demos]}
-    from torchrl_d2r.optim.report import write_run_clip_scores
-    from torchrl_d2r.run_files import RunFiles, append_jsonl
-
-    run = RunFiles(args.run) if args.run is not None else None
-    if run is not None and run.score_cache.is_file():
-        from torchrl_d2r.vlm import CachedVLM
-
-        critic.backend = CachedVLM(critic.backend, run.score_cache)  # nothing scored twice
-    report["answer_rule"] = critic.answer_rule.as_dict()
 
     def printed(split, ev):
         _print_confusion(f"{split:<8}", ev.confusion.as_dict())
@@ -545,36 +528,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
               f"ROC AUC of P(1) {ev.auc:.3f}")
 
     try:
-        result = evaluate_splits(critic, d_sub, instruction, lam=args.lam, progress=True, on_split=printed,
-                                 threshold="auto" if args.threshold == "auto" else None,
+        done = evaluate_on_demos(critic, sel.d_sub, instruction, run=args.run, lam=args.lam, progress=True,
+                                 on_split=printed, threshold="auto" if args.threshold == "auto" else None,
                                  chunk=_clip_chunk(critic.backend))
-        report.update(result.report())
-        if result.threshold is not None:
-            _print_auto_threshold(result, report["optimize"]["objective"])
-    finally:  # also when a split could not be scored: what the backend saw is the first thing to look at
-        report["backend"] = _print_backend(critic.backend)
-    # the clip scores below reuse the best instruction's evaluations
-    scored = {(instruction, split): ev for split, ev in result.evaluations.items()}
-    report["scores_from_cache"] = getattr(critic.backend.stats, "cache_hits", 0)
-    if run is not None:  # the run directory keeps a log of its evaluations
-        append_jsonl(run.evaluations, report)
-        from torchrl_d2r.critics.best_json import read_best
-
-        initial = read_best(args.run)["initial"]["instruction"]
-        def evaluate(text, split):
-            if (text, split) not in scored:  # the initial instruction (the best one was scored above)
-                scored[(text, split)] = evaluate_instruction(critic, d_sub, text, split, progress=False,
-                                                             chunk=_clip_chunk(critic.backend))
-            return scored[(text, split)]
-
-        write_run_clip_scores(args.run, d_sub, evaluate, initial, instruction)
+    except BaseException:  # a split that could not be scored: what the backend saw is the first thing to look at
+        _print_backend(critic.backend)
+        raise
+    if done.result.threshold is not None:
+        _print_auto_threshold(done.result, done.record["optimize"]["objective"])
+    _print_backend(done.record["backend"])  # the counts of this instruction's scoring, as recorded
+    if args.run is not None:
         _finish_report(args.run, write=args.report)
-    elif args.report:
-        raise ValueError("--report needs --run RUN (the page is a run's).")
-    out = Path(args.json) if args.json else None
-    if out is not None:
-        out.write_text(json.dumps(report, indent=2))
-        print(f"wrote {out}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(done.record, indent=2))
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchrl_d2r.vlm.base import AnswerRule, ScoreResult
+from torchrl_d2r.vlm.base import AnswerRule, ScoreResult, decide_success
 
 __all__ = ["CriticOutput", "RewardModel"]
 
@@ -56,7 +56,7 @@ class CriticOutput:
     def decided_at(self, threshold: float) -> torch.Tensor:
         """The decisions at another ``threshold`` on the same scores: ``p_success > threshold``, and "no success"
         where unscored or malformed (as ``decision`` is at the model's own threshold)."""
-        return (torch.nan_to_num(self.p_success, nan=-1.0) > threshold) & self.scored & ~self.malformed
+        return decide_success(self.p_success, threshold, valid=self.scored & ~self.malformed)
 
     @property
     def unanswered(self) -> list[int]:
@@ -138,5 +138,5 @@ class RewardModel(abc.ABC):
         scored = torch.tensor([r.scored for r in results], dtype=torch.bool)
         answered = torch.tensor([r.answered for r in results], dtype=torch.bool)
         malformed = torch.tensor([rule.malformed(r) for r in results], dtype=torch.bool)
-        decision = (torch.nan_to_num(p, nan=0.0) > self.threshold) & scored & ~malformed  # malformed: no success
+        decision = decide_success(p, self.threshold, valid=scored & ~malformed)
         return CriticOutput(p, decision, scored, results, reward, answered=answered, malformed=malformed)

@@ -14,7 +14,7 @@ from torchrl_d2r.data.prefix_clips import PrefixClip, PrefixClipDataset, Split
 from torchrl_d2r.optim.objective import Confusion, objective
 from torchrl_d2r.optim.prompts import FailureCase
 from torchrl_d2r.optim.threshold import ThresholdChoice, choose_threshold, roc_auc
-from torchrl_d2r.vlm.base import AnswerRule, VLMError
+from torchrl_d2r.vlm.base import AnswerRule, VLMError, decide_success
 
 __all__ = ["Evaluation", "SplitEvaluations", "evaluate_instruction", "evaluate_splits", "fit_critic_caches",
            "refuse_unanswered"]
@@ -79,8 +79,7 @@ class Evaluation:
 
     def with_threshold(self, tau: float) -> Evaluation:
         """These scores decided at another threshold (success where P("1") > ``tau``): no clip is scored again."""
-        decisions = (np.nan_to_num(np.asarray(self.p_success, float), nan=-np.inf) > tau) & ~np.asarray(
-            self.malformed, bool)
+        decisions = decide_success(np.asarray(self.p_success, float), tau, valid=~np.asarray(self.malformed, bool))
         return replace(self, decisions=decisions, threshold=float(tau),
                        confusion=Confusion.from_decisions(decisions, self.labels, errors=self._errors))
 

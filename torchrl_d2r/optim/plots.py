@@ -11,6 +11,7 @@ import numpy as np
 
 from torchrl_d2r.optim.threshold import roc_auc, roc_curve
 from torchrl_d2r.run_files import RunFiles, read_jsonl
+from torchrl_d2r.vlm.base import decide_success
 
 __all__ = ["plot_objective_curves", "plot_confusions", "plot_demo_decisions", "plot_clip_scores", "write_run_plots"]
 
@@ -142,7 +143,8 @@ def demo_decisions_figure(labels, p_before, p_after, threshold: float = 0.5, *, 
     for ax, p, name in [(axes[1], p_before, "before"), (axes[2], p_after, "after")]:
         ax.plot(t, p, color="tab:gray", lw=1, label='P("1")')
         ax.axhline(threshold, color="tab:gray", lw=0.8, ls="--", label=f"threshold {threshold:g}")
-        ax.step(t, (np.asarray(p) > threshold).astype(float), where="post", color="tab:red", label="decision")
+        ax.step(t, decide_success(np.asarray(p, float), threshold).astype(float), where="post", color="tab:red",
+                label="decision")
         ax.set_ylabel(name)
         ax.set_ylim(-0.05, 1.05)
     axes[1].legend(fontsize=7, loc="upper left", ncol=3)

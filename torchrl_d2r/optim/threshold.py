@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from torchrl_d2r.optim.objective import Confusion, objective
+from torchrl_d2r.vlm.base import decide_success
 
 __all__ = ["roc_curve", "ThresholdChoice", "choose_threshold", "roc_auc"]
 
@@ -92,7 +93,7 @@ def choose_threshold(scores: Sequence[float], labels: Sequence[bool], *, lam: fl
                            [known[-1]] if len(known) else []])
     best = None
     for tau in sorted(set(cuts.tolist()) | {0.5}, key=lambda t: abs(t - 0.5)):
-        conf = Confusion.from_decisions(np.nan_to_num(s, nan=-np.inf) > tau, y, errors=errors)
+        conf = Confusion.from_decisions(decide_success(s, tau), y, errors=errors)
         value = objective(conf, lam)
         if best is None or value > best[1] + 1e-12:
             best = (tau, value, conf)

@@ -14,6 +14,7 @@ from torchrl_d2r.vlm.base import (
     VLMBackend,
     VLMError,
     Video,
+    decide_success,
 )
 from torchrl_d2r.vlm.factory import make_backend
 from torchrl_d2r.vlm.openai_backend import OpenAIVLM
@@ -34,6 +35,7 @@ __all__ = [
     "TransformersVLM",
     "VLMBackend",
     "VLMError",
+    "decide_success",
     "Video",
     "build_tiny_qwen3_vl",
     "is_random_weight_model",

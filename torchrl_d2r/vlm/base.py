@@ -147,10 +147,34 @@ class ScoreResult:
         return float(sum(known)) if known else math.nan
 
     def decision(self, threshold: float = 0.5) -> bool:
-        """P("1") > threshold. 0.5 reproduces greedy decoding between the two answers."""
+        """P("1") > threshold (:func:`decide_success`). 0.5 reproduces greedy decoding between the two answers."""
         if not self.scored:
             raise VLMError(f"cannot decide on an unscored query: {self.error}")
-        return self.p1 > threshold
+        return decide_success(self.p1, threshold)
+
+
+def decide_success(p_success, threshold: float, *, valid=None):
+    """The critic's decision rule, written once for every caller (a critic's output, an evaluation decided at
+    another threshold, the threshold search, the plots): success where P("1") > ``threshold``, and only where
+    ``valid`` (scored and well formed; a malformed answer is "no success"). An unscored clip's P("1") is NaN, and
+    NaN > threshold is false: it never succeeds. Floats, numpy arrays and torch tensors alike.
+
+    Args:
+        p_success: P("1") per clip (NaN where unscored).
+        threshold: 0.5 is P("1") > P("0"), greedy decoding between the two answers.
+
+    Keyword Args:
+        valid: ``bool`` per clip, the clips that may succeed at all; ``None`` for all of them.
+
+    Examples:
+        >>> import numpy as np
+        >>> decide_success(np.array([0.7, 0.3, np.nan, 0.9]), 0.5, valid=np.array([True, True, True, False]))
+        array([ True, False, False, False])
+        >>> decide_success(0.55, 0.6)
+        False
+    """
+    decision = p_success > threshold
+    return decision if valid is None else decision & valid
 
 
 #: The rules for a malformed answer (see :class:`AnswerRule`).
