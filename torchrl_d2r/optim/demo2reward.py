@@ -187,6 +187,18 @@ class _RunView:
     history: RaceHistory = field(default_factory=RaceHistory)
 
 
+@dataclass
+class _RunState:
+    """One run's incumbent and counters as its steps go (replayed from the log on resume)."""
+
+    best: Evaluation
+    accepted: list[int] = field(default_factory=list)  # the steps whose proposal was accepted
+    parse_failures: int = 0
+    empty: int = 0  # empty proposals skipped
+    malformed: int = 0  # malformed critic answers of the proposals' scoring
+    tested: str | None = None  # the last instruction scored on the test split
+
+
 class _RunStopped(Exception):
     """Another parallel run failed: this one stops at its next step (its log stays resumable)."""
 
@@ -441,45 +453,17 @@ class Demo2RewardOptimizer:
         """Runs (or resumes) restart ``r`` of meta-critic ``m``. ``stop``: set by another parallel run that failed;
         this one then stops before its next step."""
         s = self.settings
-        meta = self.meta_critics[m]
         name = self._run_name(m, r)
         log_path = self.files.steps(name)
         log_path.parent.mkdir(parents=True, exist_ok=True)
         done = self._load_log(log_path)
         view = _RunView()
-        best = self.evaluate(self.initial_instruction, view=view)
-        view.history.record_evaluation(best)
-        n_clips = len(best.clips)
-        accepted, parse_failures, empty, malformed, tested = [], 0, 0, 0, None
-        for entry in done:  # replay the log: the incumbent is the last accepted candidate
-            if entry.get("accepted"):
-                best = self.evaluate(entry["candidate"], view=view)
-                if entry["step"] > 0:  # step 0 is the initial instruction, not an accepted proposal
-                    accepted.append(entry["step"])
-            # what the run had scored in full by then (the clips its next steps count depend on it): every
-            # candidate with an objective (not raced out, not empty), and the incumbents scored on the test split
-            if entry.get("candidate") and entry.get("objective") is not None and "race" not in entry:
-                view.seen.add((entry["candidate"], "optimize"))
-            if "tested_instruction" in entry:
-                view.seen.add((entry["tested_instruction"], "test"))
-            if entry["step"] > 0 and "race" in entry and "scored_clips" in entry["race"]:
-                view.history.record_logged("optimize", n_clips, entry["race"]["scored_clips"],
-                                           entry["race"]["wrong_clips"])
-            elif entry["step"] > 0 and "wrong_clips" in entry:
-                view.history.record_logged("optimize", n_clips, range(n_clips), entry["wrong_clips"])
-            parse_failures += int(not entry.get("parsed", True))
-            empty += int(bool(entry.get("empty_proposal")))
-            malformed += int(entry.get("malformed") or 0) if entry["step"] > 0 else 0
-            tested = entry.get("tested_instruction", tested)
+        state = _RunState(best=self.evaluate(self.initial_instruction, view=view))
+        view.history.record_evaluation(state.best)
+        self._replay(done, state, view)
         with log_path.open("a") as log:
             if not done:
-                entry = {"step": 0, "candidate": best.instruction, "accepted": True, "parsed": True,
-                         "objective": best.objective(s.lam), "confusion": best.confusion.as_dict(),
-                         "malformed": best.n_malformed, "seconds": 0.0}
-                if self.has_test:
-                    entry.update(self._test_entry(best.instruction, view), tested_instruction=best.instruction)
-                    tested = best.instruction
-                log.write(json_line(entry))
+                log.write(json_line(self._initial_entry(state, view)))
                 log.flush()
             start = done[-1]["step"] + 1 if done else 1
             if done and start <= s.steps:
@@ -489,53 +473,100 @@ class Demo2RewardOptimizer:
             for step in range(start, s.steps + 1):
                 if stop is not None and stop.is_set():
                     raise _RunStopped(name)
-                t0 = time.perf_counter()
-                rng = np.random.default_rng([s.seed, m, r, step])
-                clips_before = view.clips
-                text, answer, shown = self._propose(meta, best, rng)
-                tokens = shown.pop("meta_tokens")
-                entry = {"step": step, "candidate": answer.instruction, "reasoning": answer.reasoning,
-                         "parsed": answer.parsed, "raw_answer": text, **shown, "meta_tokens": tokens}
-                parse_failures += int(not answer.parsed)
-                if answer.instruction:
-                    cand = self.challenge(answer.instruction, best, view=view)
-                    if isinstance(cand, RaceRejection):
-                        entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict(),
-                                     malformed=cand.malformed_so_far)
-                    else:
-                        entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
-                                     accepted=cand.objective(s.lam) > best.objective(s.lam),
-                                     malformed=cand.n_malformed,
-                                     wrong_clips=sorted(cand.failure_indices()))
-                    malformed += entry["malformed"]
-                    if entry["accepted"]:
-                        best = cand
-                        accepted.append(step)
-                else:
-                    # The official code would score "" as an instruction; an empty prompt tells the critic nothing
-                    # about the task, so it is skipped (and counted) rather than paid for.
-                    empty += 1
-                    entry.update(objective=None, confusion=None, accepted=False, empty_proposal=True)
-                entry["incumbent_objective"] = best.objective(s.lam)
-                if self.has_test and (step % s.test_every == 0 or step == s.steps) and tested != best.instruction:
-                    entry.update(self._test_entry(best.instruction, view), tested_instruction=best.instruction)
-                    tested = best.instruction
-                entry["clips_scored"] = view.clips - clips_before  # what this step needed, in this run's view
-                entry["seconds"] = time.perf_counter() - t0
-                log.write(json_line(entry))
+                log.write(json_line(self._step(m, r, step, state, view)))
                 log.flush()
                 with self._lock:
-                    self._best_so_far = best_so_far = max(self._best_so_far, best.objective(s.lam))
+                    self._best_so_far = best_so_far = max(self._best_so_far, state.best.objective(s.lam))
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(best=f"{best_so_far:.4f}", run=name)
+        return self._run_result(m, r, state, view)
+
+    def _replay(self, done: list[dict], state: _RunState, view: _RunView) -> None:
+        """A resumed run's log replayed into ``state`` and ``view``: the incumbent is the last accepted candidate,
+        and the view holds what the run had scored by then (the clips its next steps count depend on it)."""
+        n_clips = len(state.best.clips)
+        for entry in done:
+            if entry.get("accepted"):
+                state.best = self.evaluate(entry["candidate"], view=view)
+                if entry["step"] > 0:  # step 0 is the initial instruction, not an accepted proposal
+                    state.accepted.append(entry["step"])
+            # every candidate with an objective (not raced out, not empty), and the incumbents scored on the test
+            # split
+            if entry.get("candidate") and entry.get("objective") is not None and "race" not in entry:
+                view.seen.add((entry["candidate"], "optimize"))
+            if "tested_instruction" in entry:
+                view.seen.add((entry["tested_instruction"], "test"))
+            if entry["step"] > 0 and "race" in entry and "scored_clips" in entry["race"]:
+                view.history.record_logged("optimize", n_clips, entry["race"]["scored_clips"],
+                                           entry["race"]["wrong_clips"])
+            elif entry["step"] > 0 and "wrong_clips" in entry:
+                view.history.record_logged("optimize", n_clips, range(n_clips), entry["wrong_clips"])
+            state.parse_failures += int(not entry.get("parsed", True))
+            state.empty += int(bool(entry.get("empty_proposal")))
+            state.malformed += int(entry.get("malformed") or 0) if entry["step"] > 0 else 0
+            state.tested = entry.get("tested_instruction", state.tested)
+
+    def _initial_entry(self, state: _RunState, view: _RunView) -> dict:
+        """Step 0 of a new run's log: the initial instruction, scored (and on the test split, when there is one)."""
+        best = state.best
+        entry = {"step": 0, "candidate": best.instruction, "accepted": True, "parsed": True,
+                 "objective": best.objective(self.settings.lam), "confusion": best.confusion.as_dict(),
+                 "malformed": best.n_malformed, "seconds": 0.0}
+        if self.has_test:
+            entry.update(self._test_entry(best.instruction, view), tested_instruction=best.instruction)
+            state.tested = best.instruction
+        return entry
+
+    def _step(self, m: int, r: int, step: int, state: _RunState, view: _RunView) -> dict:
+        """One step of a run: a proposal, its race or evaluation against the incumbent, the accept rule; the
+        step's log entry. ``state`` takes an accepted candidate as the new incumbent."""
+        s = self.settings
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([s.seed, m, r, step])
+        clips_before = view.clips
+        text, answer, shown = self._propose(self.meta_critics[m], state.best, rng)
+        tokens = shown.pop("meta_tokens")
+        entry = {"step": step, "candidate": answer.instruction, "reasoning": answer.reasoning,
+                 "parsed": answer.parsed, "raw_answer": text, **shown, "meta_tokens": tokens}
+        state.parse_failures += int(not answer.parsed)
+        if answer.instruction:
+            cand = self.challenge(answer.instruction, state.best, view=view)
+            if isinstance(cand, RaceRejection):
+                entry.update(objective=None, confusion=None, accepted=False, race=cand.as_dict(),
+                             malformed=cand.malformed_so_far)
+            else:
+                entry.update(objective=cand.objective(s.lam), confusion=cand.confusion.as_dict(),
+                             accepted=cand.objective(s.lam) > state.best.objective(s.lam),
+                             malformed=cand.n_malformed, wrong_clips=sorted(cand.failure_indices()))
+            state.malformed += entry["malformed"]
+            if entry["accepted"]:
+                state.best = cand
+                state.accepted.append(step)
+        else:
+            # The official code would score "" as an instruction; an empty prompt tells the critic nothing about
+            # the task, so it is skipped (and counted) rather than paid for.
+            state.empty += 1
+            entry.update(objective=None, confusion=None, accepted=False, empty_proposal=True)
+        entry["incumbent_objective"] = state.best.objective(s.lam)
+        if (self.has_test and (step % s.test_every == 0 or step == s.steps)
+                and state.tested != state.best.instruction):
+            entry.update(self._test_entry(state.best.instruction, view), tested_instruction=state.best.instruction)
+            state.tested = state.best.instruction
+        entry["clips_scored"] = view.clips - clips_before  # what this step needed, in this run's view
+        entry["seconds"] = time.perf_counter() - t0
+        return entry
+
+    def _run_result(self, m: int, r: int, state: _RunState, view: _RunView) -> RunResult:
+        s, best = self.settings, state.best
         test = self._test_entry(best.instruction, view) if self.has_test else {}
         return RunResult(
-            run=name, meta_model=meta.name, restart=r, instruction=best.instruction,
+            run=self._run_name(m, r), meta_model=self.meta_critics[m].name, restart=r, instruction=best.instruction,
             objective=best.objective(s.lam), confusion=best.confusion.as_dict(),
             test_objective=test.get("test_objective"), test_confusion=test.get("test_confusion"),
-            accepted_steps=accepted, parse_failures=parse_failures, degenerate=best.confusion.tpr == 0.0,
-            steps=s.steps, empty_proposals=empty, malformed=best.n_malformed, malformed_answers=malformed,
+            accepted_steps=state.accepted, parse_failures=state.parse_failures,
+            degenerate=best.confusion.tpr == 0.0, steps=s.steps, empty_proposals=state.empty,
+            malformed=best.n_malformed, malformed_answers=state.malformed,
         )
 
     def _run_parallel(self, jobs: list[tuple[int, int]], bar) -> list[RunResult]:
