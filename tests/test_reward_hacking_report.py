@@ -266,7 +266,8 @@ def test_the_fifth_rounds_prose_holds_in_the_logs():
     import statistics
 
     per_step = RESULTS.parent / "reward-hacking-per-step-20k"
-    logs = {p.stem: json.loads(p.read_text()) for p in per_step.glob("*.json")}
+    # the fifth round's IBRL cells (the ten-seed round added BC alone beside them)
+    logs = {p.stem: json.loads(p.read_text()) for p in per_step.glob("ibrl_*.json")}
     h1 = [RESULTS / f"rlpd_td3_bc1_assembly_{c}_s{s}.json" for c in ("strict", "strict-fnr59", "strict-fnr85")
           for s in (8, 9)]
     new = [*logs.values(), *(json.loads(p.read_text()) for p in h1)]
@@ -401,3 +402,23 @@ def test_the_longer_budget_rounds_prose_holds_in_the_logs():
     assert all(look.rstrip(".").endswith("→ **inconclusive**") for look in looks), looks
     prose = PAGE_TEXT.split("<!-- end front -->")[1].split("## Setup")[0]
     assert "neither that lead nor the optimized critic's over the unoptimized one held up on\nfresh seeds" in prose
+
+
+def test_the_ten_seed_rounds_what_ran_and_front_figure_are_its_logs(tmp_path):
+    """The ten-seed round's 'what ran' lines count its logs and name their commit and machine; the front page's
+    one figure is drawn from the same looks as its block, one row per look at R and C."""
+    import rebuild_reward_hacking_page as page
+
+    ran = page.ran_lines().splitlines()
+    ten = sorted((RESULTS_DIR / "reward-hacking-30k-seeds10-14").glob("central-*/logs/*.json"))
+    assert ran[0].startswith(f"- Stage B, seeds 10–14 (stick-pull, 3 demos, 30,000 frames): {len(ten)} of 20 cells")
+    logs = [json.loads(p.read_text()) for p in ten]
+    assert {log["commit"][:7] for log in logs} == {page.TEN_SEED_COMMIT} and all("machine" in log for log in logs)
+    assert (len(ten) == 20) == ("not run" not in ran[0])
+    generated, looks = page.blocks_and_looks()
+    rows = sum(len([t for t in look["tests"] if t["family"][0] in "RC" and (look["found"] or t["family"][0] == "C")])
+               for look in looks)
+    front = generated["front"]
+    assert rows == front.count("Holm p")
+    assert page.front_figure(looks, tmp_path / "front.png").stat().st_size > 10_000
+    assert "](../img/reward-hacking-front.png)" in PAGE_TEXT.split("## Setup")[0]

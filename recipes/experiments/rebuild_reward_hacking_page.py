@@ -207,6 +207,12 @@ def front_lines(rounds: list[dict], earlier: str) -> str:
 
 
 def blocks() -> dict[str, str]:
+    """Every generated block of the page, by name."""
+    return blocks_and_looks()[0]
+
+
+def blocks_and_looks() -> tuple[dict[str, str], list[dict]]:
+    """The page's blocks, and the rounds' looks at R and C that the front page states (:func:`front_lines`)."""
     groups = report.load(LOGS)
     out = {}
     tests: list[dict] = []  # every H1, H2b and RL-vs-BC test on the page, for Holm's adjustment per hypothesis
@@ -238,7 +244,7 @@ def blocks() -> dict[str, str]:
         central = {d.name.removeprefix("central-"): report.load(LONGER / d.name / "logs", d / "logs")
                    for d in sorted(LONGER_SEEDS10_14.glob("central-*"))}
         ten, ten_tests = central_blocks(central, "30k-10", found=longer_front["found"])
-        sixth.update(ten)
+        sixth.update(ten, **{"ran:30k-10": ran_lines()})
         rounds.append({"budget": "30,000 frames", "found": longer_front["found"], "tests": ten_tests})
     families = {}
     for t in tests:
@@ -252,7 +258,77 @@ def blocks() -> dict[str, str]:
              + ", ".join(f"{name} {s} supported, {c} contradicted" for name, _, s, c, *_ in summary) + ").")
     out["front"] = front_lines(rounds, earlier)
     out.update(sixth)
-    return out
+    return out, rounds
+
+
+#: the ten-seed round's protocol commit (docs/results/reward-hacking-queues/grid10.sh ran every cell from it)
+TEN_SEED_COMMIT = "900b3d6"
+
+
+def ran_lines() -> str:
+    """What the ten-seed round ran, from its logs: each part's cells against the protocol's, their commit and
+    machine, and the seeds not run."""
+    def describe(what: str, logs: list[Path], planned: dict[str, list[int]]) -> str:
+        cells = [json.loads(p.read_text()) for p in logs]
+        have = {(report.parse_cell(c["cell"])[2], report.parse_cell(c["cell"])[3]) for c in cells}
+        missing = [f"{source} {_seed_range(gone)}" for source, seeds in planned.items()
+                   if (gone := [s for s in seeds if (source, s) not in have])]
+        commits = sorted({c["commit"][:7] for c in cells})
+        machines = sorted({f"{m['cpu']} family {m['cpu_family']}" for c in cells if (m := c.get("machine"))})
+        n = sum(len(s) for s in planned.values())
+        return (f"- {what}: {len(cells)} of {n} cells" + (f", at {', '.join(commits)}" if commits else "")
+                + (f", on {', '.join(machines)}" if machines else "")
+                + (f"; not run: {', '.join(missing)}" if missing else "") + ".")
+
+    ours = [] if not LONGER_SEEDS10_14.is_dir() else sorted(LONGER_SEEDS10_14.glob("central-*/logs/*.json"))
+    seeds = list(range(10, 15))
+    mine = [p for p in sorted(PER_STEP_20K.glob("bc_ibrl_*.json"))]
+    ibrl = [p for p in sorted(LOGS.glob("ibrl_assembly_strict-fnr85_s*.json"))]
+    return "\n".join([
+        describe("Stage B, seeds 10–14 (stick-pull, 3 demos, 30,000 frames)", ours,
+                 {s: seeds for s in ("gt", "paper-after", "paper-before", "demos")}),
+        describe("BC alone (IBRL's BC policy) on the fifth round's 20k per-step seeds (assembly)", mine,
+                 {"demos": list(range(5, 10))}),
+        describe("IBRL at FNR 0.85 (`strict-fnr85`) on assembly, 15,000 frames", ibrl,
+                 {"strict-fnr85": list(range(5))})])
+
+
+FRONT_FIGURE = ROOT / "docs" / "img" / "reward-hacking-front.png"
+
+
+def front_figure(rounds: list[dict], path: Path = FRONT_FIGURE) -> Path:
+    """The front page's figure: every look at the regime line (R, GT − BC alone) and the paper's central line (C,
+    after − before), each its mean over paired seeds with the t interval, beside 0 (descriptive looks hollow)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for prefix, what in (("R", "R: GT − BC alone"), ("C", "C: after − before")):
+        for r in rounds:
+            if prefix == "R" and not r["found"]:
+                continue
+            for t in (t for t in r["tests"] if t["family"].startswith(prefix)):
+                rows.append((f"{what}\n{t['setting']}, {r['budget']}, {_seed_range(t['seeds'])}", t, r["found"]))
+    fig, ax = plt.subplots(figsize=(9, 0.55 * len(rows) + 1.4))
+    for i, (label, t, found) in enumerate(rows):
+        y = len(rows) - 1 - i
+        color = "tab:blue" if label.startswith("R") else "tab:purple"
+        ax.plot([t["t"][0], t["t"][1]], [y, y], color=color, lw=2)
+        ax.plot([t["mean"]], [y], "o", color=color, mfc=color if found else "white", ms=7)
+    ax.axvline(0, color="gray", lw=0.8, ls="--")
+    ax.set_yticks(range(len(rows)), [row[0] for row in reversed(rows)], fontsize=8)
+    ax.set_xlabel("difference in held-out success at the last step (mean of the last two evaluations)\n"
+                  "mean over paired seeds and 95 % t interval; hollow: descriptive", fontsize=8)
+    ax.set_title("Does the reward matter (R), and does the optimized critic beat the unoptimized one (C)?",
+                 fontsize=9)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def rebuild(text: str, generated: dict[str, str]) -> str:
@@ -269,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true", help="compare only; exit 1 if the page is stale")
     args = parser.parse_args(argv)
     text = PAGE.read_text()
-    new = rebuild(text, blocks())
+    generated, looks = blocks_and_looks()
+    new = rebuild(text, generated)
     if args.check:
         if new != text:
             print(f"{PAGE} differs from what the cell logs give: run {Path(__file__).name}")
@@ -277,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PAGE}: every generated block matches the logs")
         return 0
     PAGE.write_text(new)
-    print(f"rebuilt {PAGE}")
+    print(f"rebuilt {PAGE} and its front figure {front_figure(looks)}")
     return 0
 
 
