@@ -76,3 +76,20 @@ def test_a_critics_output_and_an_evaluation_decide_alike_at_any_threshold(tmp_pa
     clips = d_sub.split("optimize")
     out = critic([d_sub.frames(c) for c in clips], VAGUE)
     assert out.decided_at(tau).tolist() == ev.with_threshold(tau).decisions.tolist()
+
+
+def test_the_tiny_model_calibrated_on_demos_answers_in_format_on_their_clips(demo_dataset, tmp_path):
+    """`d2r tiny-vlm --in-format --calibrate-on DEMOS`'s library side: the model answers the critic's prompt on
+    those demos' clips with a digit, every one scored."""
+    from torchrl_d2r.critics import generic_instruction
+    from torchrl_d2r.data import load_d_sub
+    from torchrl_d2r.testing.tiny_model import build_tiny_model_calibrated_on
+    from torchrl_d2r.vlm import TransformersVLM
+
+    path = build_tiny_model_calibrated_on(demo_dataset, tmp_path / "tiny")["path"]
+    chosen = load_d_sub(demo_dataset)
+    critic = VLMSuccessDetector(TransformersVLM(path, device="cpu"))
+    clips = chosen.d_sub.split("optimize")[::8]
+    out = critic([chosen.d_sub.frames(c) for c in clips], generic_instruction(chosen.task))
+    assert len(clips) >= 3 and bool(out.scored.all()) and not bool(out.malformed.any())
+    assert bool(torch.isfinite(out.p_success).all())

@@ -190,28 +190,23 @@ def _cmd_convert_robomimic(args: argparse.Namespace) -> int:
 
 
 def _cmd_tiny_vlm(args: argparse.Namespace) -> int:
-    from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
-
-    clips, instruction = None, None
+    if args.calibrate_on is not None and not args.in_format:
+        raise SystemExit("d2r tiny-vlm: --calibrate-on DEMOS calibrates the in-format readout; add --in-format.")
     if args.calibrate_on is not None:
-        if not args.in_format:
-            raise SystemExit("d2r tiny-vlm: --calibrate-on DEMOS calibrates the in-format readout; add --in-format.")
-        from torchrl_d2r.critics import generic_instruction
-        from torchrl_d2r.data.d_sub import load_d_sub
+        from torchrl_d2r.testing.tiny_model import build_tiny_model_calibrated_on
 
-        chosen = load_d_sub(args.calibrate_on)  # the D_sub `d2r optimize` builds from them, with its defaults
-        cut = chosen.d_sub.split("optimize")
-        clips = [chosen.d_sub.frames(c) for c in cut[:: max(1, len(cut) // 30)]]  # ~30 clips across every demo
-        instruction = generic_instruction(chosen.task)
-    if args.in_format:
+        path = build_tiny_model_calibrated_on(args.calibrate_on, args.out, seed=args.seed,
+                                              head_dim=args.head_dim)["path"]
+    elif args.in_format:
         from torchrl_d2r.critics.tiny_in_format import build_in_format_tiny_model
 
-        path = build_in_format_tiny_model(args.out, clips=clips, instruction=instruction, seed=args.seed,
-                                          head_dim=args.head_dim)["path"]
+        path = build_in_format_tiny_model(args.out, seed=args.seed, head_dim=args.head_dim)["path"]
     else:
+        from torchrl_d2r.vlm.tiny import build_tiny_qwen3_vl
+
         path = build_tiny_qwen3_vl(args.out, seed=args.seed, head_dim=args.head_dim)
     what = (" that answers the critic prompt with \"0\" or \"1\"" + (f" (P(\"1\") centred on {args.calibrate_on})"
-                                                                    if clips is not None else "")
+                                                                    if args.calibrate_on is not None else "")
             if args.in_format else "")
     print(f"wrote a tiny Qwen3-VL with RANDOM WEIGHTS{what} to {path} (real architecture and processor; its "
           "decisions are meaningless: for smoke runs and tests only)")
