@@ -70,6 +70,8 @@ def bar_lines(groups: dict, *, gt: str = "gt-step", bar: float = GT_BAR) -> str:
     whether it reaches the protocol's bar, hence whether the H2b line counts as evidence."""
     lines = []
     for (algo, task), sources in sorted(groups.items()):
+        if algo in report.BC_ALGOS:  # the reward-free baseline has no per-step GT headline
+            continue
         runs = sources.get(gt, {})
         mean, lo, hi = report.t_interval([report.cell_metrics(runs[s])["last2"] for s in sorted(runs)])
         met = mean >= bar
