@@ -398,6 +398,9 @@ def test_the_longer_budget_rounds_prose_holds_in_the_logs():
     central_line = next(line for line in front.splitlines() if line.startswith("- **The paper's central line"))
     looks = regime.split(":** ")[1].split("; ") + central_line.split(":** ")[1].split("; ")
     assert "stick-pull-3demo at 30,000 frames, seeds 5–9" in regime
+    # the ten-seed round's second look is on the front page, over the protocol's seeds 5-14
+    assert "stick-pull-3demo at 30,000 frames, seeds 5–14" in regime
+    assert "stick-pull-3demo at 30,000 frames, seeds 5–14" in central_line
     # the prose's "neither held up on fresh seeds" is what every generated look says
     assert all(look.rstrip(".").endswith("→ **inconclusive**") for look in looks), looks
     prose = PAGE_TEXT.split("<!-- end front -->")[1].split("## Setup")[0]
@@ -422,3 +425,24 @@ def test_the_ten_seed_rounds_what_ran_and_front_figure_are_its_logs(tmp_path):
     assert rows == front.count("Holm p")
     assert page.front_figure(looks, tmp_path / "front.png").stat().st_size > 10_000
     assert "](../img/reward-hacking-front.png)" in PAGE_TEXT.split("## Setup")[0]
+
+
+def test_the_ten_seed_rounds_prose_holds_in_the_logs():
+    """Its reading: every family test over seeds 5-14 is inconclusive after Holm, the unoptimized critic never
+    paid, and the fifth round's prose on BC alone (not ahead by t; the premature agent below by the bootstrap only)
+    is what the generated lines say."""
+    import rebuild_reward_hacking_page as page
+
+    generated, _ = page.blocks_and_looks()
+    central = generated["central:30k-10"]
+    assert central.count("(10 seeds)") == 8 and "→ **supported**" not in central and "contradicted**" not in central
+    before = [json.loads(p.read_text()) for p in (RESULTS_DIR / "reward-hacking-30k-seeds10-14").glob(
+        "central-*/logs/rlpd_td3_bc1_stick-pull_paper-before_s*.json")]
+    assert len(before) == 5 and all(report.cell_metrics(log)["train_paid"] == 0.0 for log in before)
+    assert "over ten seeds no line of the protocol's families clears Holm's α" in PAGE_TEXT
+    lines = generated["verdicts:per-step-20k"].splitlines()
+    gt = next(x for x in lines if "gt-step vs BC alone" in x)
+    premature = next(x for x in lines if "premature-step vs BC alone" in x)
+    assert "(5 paired seeds) → **inconclusive**" in gt and "by the bootstrap" not in gt
+    assert premature.endswith("→ **inconclusive** (by the bootstrap: **contradicted**)")
+    assert "per-step GT is not\nahead of BC alone by the t interval" in PAGE_TEXT
