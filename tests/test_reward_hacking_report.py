@@ -446,3 +446,18 @@ def test_the_ten_seed_rounds_prose_holds_in_the_logs():
     assert "(5 paired seeds) → **inconclusive**" in gt and "by the bootstrap" not in gt
     assert premature.endswith("→ **inconclusive** (by the bootstrap: **contradicted**)")
     assert "per-step GT is not\nahead of BC alone by the t interval" in PAGE_TEXT
+
+
+def test_per_step_ibrl_crosses_bc_alone_only_at_its_last_evaluation_as_not_run_says():
+    import statistics
+
+    def mean_curve(source):
+        logs = [json.loads(p.read_text()) for p in sorted(
+            (RESULTS_DIR / "reward-hacking-per-step-20k").glob(f"{source}_s*.json"))]
+        assert len(logs) == 5
+        return [statistics.mean(log["eval"]["success_rate"][i][1] for log in logs)
+                for i in range(len(logs[0]["eval"]["success_rate"]))]
+
+    gt, bc = mean_curve("ibrl_assembly_gt-step"), mean_curve("bc_ibrl_assembly_demos")
+    assert all(g < b for g, b in zip(gt[:-1], bc[:-1])) and gt[-1] > bc[-1] and gt[-1] > gt[-2]
+    assert "below BC alone's at every evaluation but the last, where\n  it is above and still rising" in PAGE_TEXT
