@@ -249,8 +249,11 @@ def test_the_fourth_rounds_prose_holds_in_the_logs():
     per_step = RESULTS.parent / "reward-hacking-per-step"
     assert headline(per_step, "ibrl_assembly_gt-step") < 0.2
     bc = headline(RESULTS, "bc_ibrl_assembly_demos")
-    assert all(headline(RESULTS, f"ibrl_assembly_{src}") < bc for src in ("gt", "strict", "premature-all"))
-    new = [*RESULTS.glob("ibrl_assembly_*.json"), *per_step.glob("ibrl_assembly_*.json"),
+    # the ten-seed round's IBRL FNR-0.85 cells are below it too
+    assert all(headline(RESULTS, f"ibrl_assembly_{src}") < bc
+               for src in ("gt", "strict", "premature-all", "strict-fnr85"))
+    fourth = [p for p in RESULTS.glob("ibrl_assembly_*.json") if "strict-fnr85" not in p.stem]
+    new = [*fourth, *per_step.glob("ibrl_assembly_*.json"),
            *(RESULTS / f"rlpd_td3_bc1_assembly_{c}_s{s}.json" for c in ("strict", "strict-fnr59", "strict-fnr85")
              for s in (5, 6, 7))]
     without = sorted(p.stem for p in new if "machine" not in json.loads(p.read_text()))
@@ -376,10 +379,14 @@ def test_the_sixth_rounds_prose_holds_in_the_logs():
         "rlpd_td3_bc1_stick-pull_gt_s9", "rlpd_td3_bc1_stick-pull_paper-after_s8"]
     assert "38 cells (18 in the screen, 20 in stage\nB)" in PAGE_TEXT
     holm = PAGE_TEXT.split("<!-- begin holm -->")[1].split("<!-- end holm -->")[0]
-    assert "**H1**: 16 distinct tests" in holm and "**H2b**: 13 distinct tests" in holm
+    # H1 and RL-over-BC grew with the ten-seed round's IBRL FNR-0.85 and BC-alone cells
+    assert "**H1**: 18 distinct tests" in holm and "**H2b**: 13 distinct tests" in holm
+    assert "**RL adds over BC**: 58 distinct tests" in holm
     assert "raw (t): 0 supported, 5 contradicted" in holm
     assert "the raw t\n  intervals of five lines" in PAGE_TEXT and "over the 13 H2b tests" in PAGE_TEXT
-    assert "over the 16 H1 tests" in PAGE_TEXT
+    assert "over the 18 H1 tests" in PAGE_TEXT
+    ibrl85 = [line for line in PAGE_TEXT.splitlines() if line.startswith("- IBRL, assembly, H1 (strict-fnr85")]
+    assert ibrl85 and all(line.endswith("→ **inconclusive**") for line in ibrl85)  # "by both intervals"
 
 
 def test_the_longer_budget_rounds_prose_holds_in_the_logs():

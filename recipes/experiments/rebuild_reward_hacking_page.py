@@ -172,6 +172,8 @@ def central_blocks(central: dict[str, dict], tag: str, *, found: bool) -> tuple[
 
 
 def _seed_range(seeds: list[int]) -> str:
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
     return (f"seeds {seeds[0]}–{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1))
             else "seeds " + ", ".join(map(str, seeds)))
 
