@@ -70,10 +70,25 @@ def test_gym_env_recipe_rewards_each_episode_end(render_transform):
     env.close()
 
 
-def test_gym_env_recipe_with_the_tiny_qwen3_vl(tiny_vlm):
-    """The same recipe on the real Qwen3-VL architecture (random weights: the decision means nothing)."""
+def test_gym_env_recipe_with_the_tiny_qwen3_vl(tiny_vlm_path):
+    """The same recipe on the real Qwen3-VL architecture (random weights: the decision means nothing). Run in a
+    fresh interpreter, as the RLPD-on-a-gym-env test below and for its reason: in a 2-worker run gymnasium's
+    offscreen viewer once returned black frames here too (the transform refused them), never alone."""
+    import subprocess
+    import sys
+
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import test_any_env as t; "
+            f"t._gym_env_recipe_with_the_tiny_qwen3_vl({str(tiny_vlm_path)!r})")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+
+
+def _gym_env_recipe_with_the_tiny_qwen3_vl(tiny_vlm_path: str) -> None:
+    from torchrl_d2r.vlm import TransformersVLM
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        tiny_vlm = TransformersVLM(tiny_vlm_path, device="cpu")
         env = make_gym_reward_env(VLMSuccessDetector(tiny_vlm), max_steps=4)
         td = env.rollout(4, break_when_any_done=False)
     assert td["next", "vlm_scored"].squeeze(-1).tolist() == [False, False, False, True]

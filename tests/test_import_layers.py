@@ -34,7 +34,7 @@ ALLOWED: dict[str, set[str]] = {
     # the RL layer: reward sources, collectors with trainer labeling, rollouts (evaluation, warm-up, episode log)
     "rl": {"critics", "data", "envs", "extras", "frame_indices", "run_files", "transforms", "vlm"},
     "lerobot_plugin": {"critics", "vlm"},  # the "demo2reward" LeRobot reward-model type
-    "cli": {"critics", "data", "optim", "rl", "run_files", "testing", "vlm"},  # testing: d2r tiny-vlm
+    "cli": {"critics", "data", "optim", "rl", "run_files", "vlm"},
 }
 
 

@@ -83,7 +83,7 @@ def test_the_tiny_model_calibrated_on_demos_answers_in_format_on_their_clips(dem
     those demos' clips with a digit, every one scored."""
     from torchrl_d2r.critics import generic_instruction
     from torchrl_d2r.data import load_d_sub
-    from torchrl_d2r.testing.tiny_model import build_tiny_model_calibrated_on
+    from torchrl_d2r.optim.tiny_critic import build_tiny_model_calibrated_on
     from torchrl_d2r.vlm import TransformersVLM
 
     path = build_tiny_model_calibrated_on(demo_dataset, tmp_path / "tiny")["path"]

@@ -193,7 +193,7 @@ def _cmd_tiny_vlm(args: argparse.Namespace) -> int:
     if args.calibrate_on is not None and not args.in_format:
         raise SystemExit("d2r tiny-vlm: --calibrate-on DEMOS calibrates the in-format readout; add --in-format.")
     if args.calibrate_on is not None:
-        from torchrl_d2r.testing.tiny_model import build_tiny_model_calibrated_on
+        from torchrl_d2r.optim.tiny_critic import build_tiny_model_calibrated_on
 
         path = build_tiny_model_calibrated_on(args.calibrate_on, args.out, seed=args.seed,
                                               head_dim=args.head_dim)["path"]

@@ -1,6 +1,7 @@
-"""The tiny random-weight Qwen3-VL answering in the critic's format, its P("1") centred on a demo dataset's clips
-(``d2r tiny-vlm --in-format --calibrate-on DEMOS``): the model the README's main job and smoke runs use where no
-real weights exist. Its decisions are meaningless; it exercises every path of a real model.
+"""The critic for smoke runs of ``d2r optimize``: the tiny random-weight Qwen3-VL answering in the critic's format,
+its P("1") centred on the D_sub the optimizer builds from a demo dataset (``d2r tiny-vlm --in-format --calibrate-on
+DEMOS``; the README's main job uses it where no real weights exist). Its decisions are meaningless; it exercises
+every path of a real model.
 """
 from __future__ import annotations
 
