@@ -178,6 +178,18 @@ def _seed_range(seeds: list[int]) -> str:
             else "seeds " + ", ".join(map(str, seeds)))
 
 
+def front_looks(rounds: list[dict], prefix: str):
+    """``(round, test, Holm-adjusted p)`` of every look at family ``prefix`` (``"R"`` or ``"C"``) the front page
+    shows, in order: Holm within each look's family; no R look where the round's stage B is descriptive (it
+    confirms no regime)."""
+    for r in rounds:
+        if prefix == "R" and not r["found"]:
+            continue
+        family = [t for t in r["tests"] if t["family"].startswith(prefix)]
+        for t, a in zip(family, report.holm([t["p"] for t in family])):
+            yield r, t, a
+
+
 def front_lines(rounds: list[dict], earlier: str) -> str:
     """The front page's block: where the screens found the reward to matter, then the regime on fresh seeds
     (family R) and the paper's central line (family C) of every round and look, each with its interval and
@@ -196,16 +208,10 @@ def front_lines(rounds: list[dict], earlier: str) -> str:
              f"{select_regime.MARGIN:g} or more on average): " + "; ".join(screens) + "."]
     for prefix, what in (("R", "The regime on fresh seeds (R, GT − BC alone)"),
                          ("C", "The paper's central line (C, after − before)")):
-        looks = []
-        for r in rounds:
-            if prefix == "R" and not r["found"]:
-                continue  # a descriptive stage B confirms no regime
-            family = [t for t in r["tests"] if t["family"].startswith(prefix)]
-            for t, a in zip(family, report.holm([t["p"] for t in family])):
-                looks.append(f"{t['setting']} at {r['budget']}" + ("" if r["found"] else ", descriptive")
-                             + f", {_seed_range(t['seeds'])}: {t['mean']:.2f}, t [{t['t'][0]:.2f}, "
-                             f"{t['t'][1]:.2f}], Holm p {a:.2f} → **"
-                             + report.adjusted_verdict(t["mean"], a, above=True) + "**")
+        looks = [f"{t['setting']} at {r['budget']}" + ("" if r["found"] else ", descriptive")
+                 + f", {_seed_range(t['seeds'])}: {t['mean']:.2f}, t [{t['t'][0]:.2f}, {t['t'][1]:.2f}], "
+                 f"Holm p {a:.2f} → **" + report.adjusted_verdict(t["mean"], a, above=True) + "**"
+                 for r, t, a in front_looks(rounds, prefix)]
         lines.append(f"- **{what}:** " + "; ".join(looks) + ".")
     return "\n".join([*lines, earlier])
 
@@ -274,7 +280,7 @@ def ran_lines() -> str:
     machine, and the seeds not run."""
     def describe(what: str, logs: list[Path], planned: dict[str, list[int]]) -> str:
         cells = [json.loads(p.read_text()) for p in logs]
-        have = {(report.parse_cell(c["cell"])[2], report.parse_cell(c["cell"])[3]) for c in cells}
+        have = {report.parse_cell(c["cell"])[2:] for c in cells}
         missing = [f"{source} {_seed_range(gone)}" for source, seeds in planned.items()
                    if (gone := [s for s in seeds if (source, s) not in have])]
         commits = sorted({c["commit"][:7] for c in cells})
@@ -286,7 +292,7 @@ def ran_lines() -> str:
 
     ours = [] if not LONGER_SEEDS10_14.is_dir() else sorted(LONGER_SEEDS10_14.glob("central-*/logs/*.json"))
     seeds = list(range(10, 15))
-    mine = [p for p in sorted(PER_STEP_20K.glob("bc_ibrl_*.json"))]
+    mine = sorted(PER_STEP_20K.glob("bc_ibrl_*.json"))
     ibrl = [p for p in sorted(LOGS.glob("ibrl_assembly_strict-fnr85_s*.json"))]
     return "\n".join([
         describe("Stage B, seeds 10–14 (stick-pull, 3 demos, 30,000 frames)", ours,
@@ -308,13 +314,9 @@ def front_figure(rounds: list[dict], path: Path = FRONT_FIGURE) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = []
-    for prefix, what in (("R", "R: GT − BC alone"), ("C", "C: after − before")):
-        for r in rounds:
-            if prefix == "R" and not r["found"]:
-                continue
-            for t in (t for t in r["tests"] if t["family"].startswith(prefix)):
-                rows.append((f"{what}\n{t['setting']}, {r['budget']}, {_seed_range(t['seeds'])}", t, r["found"]))
+    rows = [(f"{what}\n{t['setting']}, {r['budget']}, {_seed_range(t['seeds'])}", t, r["found"])
+            for prefix, what in (("R", "R: GT − BC alone"), ("C", "C: after − before"))
+            for r, t, _ in front_looks(rounds, prefix)]
     fig, ax = plt.subplots(figsize=(9, 0.55 * len(rows) + 1.4))
     for i, (label, t, found) in enumerate(rows):
         y = len(rows) - 1 - i
