@@ -32,6 +32,10 @@ def test_lerobots_factory_builds_the_critic_and_it_decides_as_ours(tiny_vlm_path
     assert p.shape == (3,) and torch.allclose(p, ours.p_success.float(), atol=1e-5)
     model.config.output = "decision"
     assert model.compute_reward(batch).tolist() == ours.decision.float().tolist()
+    # lerobot 0.7's name (its reward classifier's contract): 0/1 at config.threshold, or at the one given
+    assert model.predict_reward(batch).tolist() == ours.decision.float().tolist()
+    mid = float(ours.p_success.median())
+    assert model.predict_reward(batch, threshold=mid).tolist() == (ours.p_success > mid).float().tolist()
 
 
 def test_bad_batches_and_configs_are_named():

@@ -50,7 +50,9 @@ def test_scores_are_lerobots_own_on_the_frames_it_says(critic, lerobots_own):
         assert torch.equal(batch[IMAGE_KEY], torch.from_numpy(clip[idx]).permute(0, 3, 1, 2).unsqueeze(0))
         assert batch["task"] == "close the box"
         with torch.no_grad():
-            own = model.compute_reward(preprocessor(batch)).item()  # log P("True"), LeRobot's number
+            # log P("True"), LeRobot's number, by its own name: compute_log_probability from lerobot 0.7
+            own_method = getattr(model, "compute_log_probability", None) or model.compute_reward
+            own = own_method(preprocessor(batch)).item()
         assert p.item() == pytest.approx(float(np.exp(own)), rel=1e-5)
     assert bool(out.scored.all()) and not bool(out.malformed.any())
     assert out.results[0].answer.startswith("log P(True) ")
@@ -127,3 +129,27 @@ def test_evaluate_reward_model_cli_states_the_threshold(demo_dataset, tiny_vlm_p
     assert row["name"] == "TOPReward (LeRobot's; P(True) > 0.5, 16 frames)" and row["split"] == "optimize[::25]"
     assert row["confusion"]["positives"] + row["confusion"]["negatives"] == 4
     assert "TOPReward" in capsys.readouterr().out
+
+
+def test_lerobots_log_likelihood_is_called_by_the_installed_versions_name():
+    from torchrl_d2r.critics.topreward import lerobot_log_p_true
+
+    class Old:
+        def compute_reward(self, batch):
+            return torch.tensor([-1.0])
+
+    class New:
+        def compute_log_probability(self, batch):
+            return torch.tensor([-2.0])
+
+    import lerobot
+    from packaging.version import Version
+
+    if Version(lerobot.__version__) >= Version("0.7.0"):
+        assert lerobot_log_p_true(New(), {}).item() == -2.0
+        with pytest.raises(AttributeError):
+            lerobot_log_p_true(Old(), {})
+    else:
+        assert lerobot_log_p_true(Old(), {}).item() == -1.0
+        with pytest.raises(AttributeError):
+            lerobot_log_p_true(New(), {})

@@ -1,6 +1,7 @@
 """TOPReward (Chen et al. 2026, "Token Probabilities as Hidden Zero-Shot Rewards for Robotics") as a peer critic,
 through LeRobot's own implementation (``lerobot.rewards.topreward``): its prompt, its encoder step and its
-``compute_reward``, run on the VLM this package already loaded.
+log-likelihood (``compute_log_probability`` from lerobot 0.7, ``compute_reward`` before), run on the VLM this
+package already loaded.
 
 TOPReward reads log P("True") — the likelihood of the last token of "… Decide whether the above statement is
 True or not. The answer is: True" after a video of the episode and the task statement — as the episode's
@@ -16,6 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from torchrl._utils import implement_for
 
 from torchrl_d2r.critics.base import CriticOutput, RewardModel
 from torchrl_d2r.critics.frames import as_clip, subsample_indices
@@ -26,6 +28,26 @@ __all__ = ["TOPRewardCritic", "TOPRewardCriticConfig"]
 
 #: LeRobot's TOPReward reads its frames from this observation key (its config's default); the critic fills it.
 IMAGE_KEY = "observation.images.top"
+
+
+@implement_for("lerobot")
+def lerobot_log_p_true(model: Any, batch: dict[str, Any]) -> torch.Tensor:
+    """LeRobot's TOPReward log P("True") of one pre-processed batch, by the name the installed lerobot gives it.
+
+    lerobot 0.7 renamed ``compute_reward`` to ``compute_log_probability`` (its base class's ``compute_reward``
+    now raises); the number is the same.
+    """
+    raise ImportError("the topreward reward model needs lerobot (pip install 'torchrl_d2r[lerobot]').")
+
+
+@lerobot_log_p_true.register(from_version=None, to_version="0.7.0")
+def _(model: Any, batch: dict[str, Any]) -> torch.Tensor:
+    return model.compute_reward(batch)
+
+
+@lerobot_log_p_true.register(from_version="0.7.0")
+def _(model: Any, batch: dict[str, Any]) -> torch.Tensor:
+    return model.compute_log_probability(batch)
 
 
 def _lerobot_topreward(backend: VLMBackend, *, num_frames: int, fps: float):
@@ -42,7 +64,7 @@ def _lerobot_topreward(backend: VLMBackend, *, num_frames: int, fps: float):
 
     class _OnLoadedVLM(TOPRewardModel):
         """LeRobot's TOPReward with the VLM handed in instead of loaded a second time (its ``__init__`` only
-        loads ``vlm_name``; ``compute_reward`` is LeRobot's, unchanged)."""
+        loads ``vlm_name``; its log-likelihood method is LeRobot's, unchanged)."""
 
         def __init__(self, config: TOPRewardConfig, vlm: torch.nn.Module) -> None:
             PreTrainedRewardModel.__init__(self, config)
@@ -56,7 +78,7 @@ def _lerobot_topreward(backend: VLMBackend, *, num_frames: int, fps: float):
 
 
 class TOPRewardCritic(RewardModel):
-    """TOPReward on episode clips: P("True") from LeRobot's ``compute_reward`` on ``num_frames`` frames of the
+    """TOPReward on episode clips: P("True") from LeRobot's log-likelihood on ``num_frames`` frames of the
     clip (uniformly, the last one kept: the rule D_sub's clips are cut by), thresholded.
 
     Args:
@@ -111,7 +133,8 @@ class TOPRewardCritic(RewardModel):
     def log_p_true(self, clips: Sequence[np.ndarray], instruction: str | None = None, *,
                    subsample: bool = True) -> torch.Tensor:
         """LeRobot's TOPReward reward, log P("True"), one clip at a time (clips differ in length)."""
-        out = [self.lerobot_model.compute_reward(self.preprocessor(self.batch(c, instruction, subsample=subsample)))
+        out = [lerobot_log_p_true(self.lerobot_model,
+                                  self.preprocessor(self.batch(c, instruction, subsample=subsample)))
                for c in clips]
         return torch.cat(out).float().cpu() if out else torch.zeros(0)
 

@@ -1,4 +1,8 @@
-"""The ``"demo2reward"`` LeRobot reward model: ``compute_reward(batch)`` asks the critic about each clip."""
+"""The ``"demo2reward"`` LeRobot reward model: it asks the critic about each clip of a batch.
+
+``predict_reward(batch, threshold)`` is lerobot 0.7's name (its reward classifier's: 0 or 1 per sample, what its
+reward-classifier processor step calls); ``compute_reward(batch)`` is the name before 0.7, paying
+``config.output``."""
 from __future__ import annotations
 
 from typing import Any
@@ -43,12 +47,24 @@ class Demo2RewardRewardModel(PreTrainedRewardModel):
                                          num_frames=config.num_frames, threshold=config.threshold,
                                          answer_rule=config.answer_rule)
 
-    def compute_reward(self, batch: dict[str, Any]) -> torch.Tensor:
-        """One reward per sample: the critic's decision (or P("1")) on the sample's clip ``batch[image_key]``."""
+    def _critic_output(self, batch: dict[str, Any]):
         if self.config.image_key not in batch:
             raise KeyError(f"demo2reward: the batch has no {self.config.image_key!r} (config.image_key); its keys: "
                            f"{sorted(batch)}.")
-        out = self.critic(clips_from_batch(batch[self.config.image_key]))
+        return self.critic(clips_from_batch(batch[self.config.image_key]))
+
+    def predict_reward(self, batch: dict[str, Any], threshold: float | None = None) -> torch.Tensor:
+        """0 or 1 per sample: P("1") > ``threshold`` on the sample's clip ``batch[image_key]`` (default:
+        ``config.threshold``), 0 where the answer is malformed or missing, as lerobot 0.7's reward classifier
+        answers its ``predict_reward``."""
+        out = self._critic_output(batch)
+        decision = out.decision if threshold is None else out.decided_at(float(threshold))
+        return decision.float().to(self.config.device or "cpu")
+
+    def compute_reward(self, batch: dict[str, Any]) -> torch.Tensor:
+        """One reward per sample: the critic's decision (or P("1"), ``config.output``) on the sample's clip
+        ``batch[image_key]`` (lerobot before 0.7 calls reward models by this name)."""
+        out = self._critic_output(batch)
         value = out.decision.float() if self.config.output == "decision" else out.p_success.float()
         return value.to(self.config.device or "cpu")
 
