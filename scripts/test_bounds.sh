@@ -23,7 +23,9 @@ UV=.venv/bin/uv
 VENV=".venv-$END"
 DIST="$(mktemp -d)"
 log "building the wheel"
-"$UV" build --wheel -q -o "$DIST" .
+# from the sdist, as wheel_smoke.sh builds it: a wheel built straight from the tree picks up whatever a stale
+# build/lib/ still holds (a module since removed reached .venv-highest so, once)
+"$UV" build -q -o "$DIST" .
 WHEEL="$(ls "$DIST"/torchrl_d2r-*.whl)"
 log "resolving ($RESOLUTION, Python $VERSION)"
 "$UV" pip compile pyproject.toml --extra all --extra test --python-version "$VERSION" --resolution "$RESOLUTION" \
