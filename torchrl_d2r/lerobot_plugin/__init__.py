@@ -7,10 +7,10 @@ with LeRobot's reward-model registry, so a LeRobot user gets the critic from LeR
     >>> from lerobot.rewards import make_reward_model, make_reward_model_config  # doctest: +SKIP
     >>> cfg = make_reward_model_config("demo2reward", critic="Qwen/Qwen3-VL-8B-Instruct",  # doctest: +SKIP
     ...                                instruction="run:outputs/runs/box-close")
-    >>> rewards = make_reward_model(cfg).predict_reward(batch)  # doctest: +SKIP  (compute_reward before lerobot 0.7)
+    >>> rewards = make_reward_model(cfg).predict_reward(batch)  # doctest: +SKIP
 
 The module names follow LeRobot's plugin convention (``configuration_<name>`` / ``modeling_<name>``), by which its
-factory finds the model class of a registered config.
+factory finds the model class of a registered config. Before lerobot 0.7 the method is ``compute_reward(batch)``.
 """
 from __future__ import annotations
 
