@@ -37,7 +37,7 @@ def lerobot_log_p_true(model: Any, batch: dict[str, Any]) -> torch.Tensor:
     lerobot 0.7 renamed ``compute_reward`` to ``compute_log_probability`` (its base class's ``compute_reward``
     now raises); the number is the same.
     """
-    raise ImportError("the topreward reward model needs lerobot (pip install 'torchrl_d2r[lerobot]').")
+    raise NotImplementedError("no TOPReward log-likelihood for the installed lerobot version")
 
 
 @lerobot_log_p_true.register(from_version=None, to_version="0.7.0")
