@@ -15,7 +15,6 @@ from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import GymEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -25,6 +24,7 @@ from tqdm import tqdm
 
 from torchrl_d2r.objectives import (EnsembleTD3Loss, RLPDLoss, make_deterministic_actor, make_ensemble_qvalue,
                                     make_tanh_normal_actor)
+from torchrl_d2r.rl.collectors import make_collector
 
 
 def make_agent(kind: str, env):
@@ -55,7 +55,7 @@ def run(kind: str, frames: int, seed: int) -> list[tuple[int, float]]:
     updater = SoftUpdate(loss, tau=tau)
     optim = torch.optim.Adam([p for p in loss.parameters() if p.requires_grad], lr=lr)
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(frames), batch_size=256)
-    collector = Collector(env, policy, frames_per_batch=200, total_frames=frames, init_random_frames=1000)
+    collector = make_collector(env, policy, frames_per_batch=200, total_frames=frames, init_random_frames=1000)
     curve, done = [], 0
     bar = tqdm(total=frames, desc=kind)
     for batch in collector:
